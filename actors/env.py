@@ -1,0 +1,193 @@
+"""The driving POMDP as a gymnasium environment over real highway-env scenarios.
+
+Action: one step of a macro-action in the Frenet frame of the ego's route, (acceleration m/s^2,
+lateral speed m/s). Observation: the query-centric dict of `actors.observation`. Reward (DESIGN.md):
+r = r_col + r_prog - w * r_expert. `info` carries the termination reason, the expert's state at the
+same step, the reward terms, the public scene (for planners; no hidden intentions) and, on the last
+step, hindsight ground-truth futures of the tracked agents for every step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from actors.expert import ExpertCache, ExpertLog
+from actors.geometry import ReferencePath
+from actors.observation import AGENT_FEATURES, MAP_FEATURES, LaneMap, ObservationBuilder, TrajectoryLog
+from actors.scenarios import Scenario, Suite, load_suite
+from actors.simulator import AgentStates, Simulator
+from common.config import Config
+
+ACTION_LOW = np.array([-8.0, -2.0], dtype=np.float32)
+ACTION_HIGH = np.array([4.0, 2.0], dtype=np.float32)
+TERMINAL = ("arrived", "collision", "offroad")
+MAX_ADMISSION_TRIES = 100
+
+
+@dataclass
+class Scene:
+    """What a non-privileged planner may know: the ego's Frenet state, its route, observed agents."""
+
+    path: ReferencePath
+    goal_s: float
+    s: float
+    l: float
+    speed: float
+    acceleration: float
+    agents: AgentStates  # the observed agents (ego first), current step
+    step: int
+    dt: float
+
+
+class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        cfg: Config,
+        suite: Suite | str | None = "online",
+        expert_cache: ExpertCache | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.suite = load_suite(suite) if isinstance(suite, str) else suite
+        self.sim = Simulator(cfg.scenario)
+        self.experts = expert_cache or ExpertCache(cfg.scenario)
+        self.builder = ObservationBuilder(cfg.observation)
+        self.log = TrajectoryLog()
+        self.render_mode = render_mode
+        self._lane_maps: dict[tuple[str, tuple[Any, ...]], LaneMap] = {}
+        o = cfg.observation
+        n_tok = o.num_agents + o.num_polylines
+        big = np.float32(1e6)
+        self.observation_space = spaces.Dict(
+            {
+                "agents": spaces.Box(-big, big, (o.num_agents, o.history_steps, len(AGENT_FEATURES)), np.float32),
+                "agents_mask": spaces.MultiBinary((o.num_agents, o.history_steps)),
+                "polylines": spaces.Box(-big, big, (o.num_polylines, o.waypoints, len(MAP_FEATURES)), np.float32),
+                "polylines_mask": spaces.MultiBinary((o.num_polylines, o.waypoints)),
+                "rel_pose": spaces.Box(-big, big, (n_tok, n_tok, 3), np.float32),
+                "agent_ids": spaces.Box(-1, np.iinfo(np.int64).max, (o.num_agents,), np.int64),
+                "tracked": spaces.Box(-1, o.num_agents - 1, (o.num_tracked,), np.int64),
+            }
+        )
+        self.action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+        self.scenario: Scenario | None = None
+        self.expert: ExpertLog | None = None
+        self._tracked_ids: list[NDArray[np.int64]] = []
+        self._t = 0
+
+    # ---- gymnasium API -------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
+        super().reset(seed=seed)
+        scenario = (options or {}).get("scenario")
+        if scenario is None:
+            scenario = self._draw_scenario()
+        self.scenario = scenario
+        self.expert = self.experts.get(scenario)
+        self.sim.reset(scenario)
+        key = (scenario.template, tuple(self.sim.route))
+        if key not in self._lane_maps:
+            self._lane_maps[key] = LaneMap(self.sim.lanes(), self.cfg.observation)
+        self.builder.reset(self._lane_maps[key])
+        self.log.reset()
+        self._tracked_ids = []
+        self._t = 0
+        obs = self._observe()
+        info = {"scenario": scenario, "expert_state": self.expert.state_at(0), "scene": self.scene(obs)}
+        return obs, info
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[dict[str, NDArray[Any]], float, bool, bool, dict[str, Any]]:
+        if self.scenario is None or self.expert is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 2 finite numbers (acceleration, lateral speed), got {action!r}")
+        acc, lat = np.clip(a, ACTION_LOW, ACTION_HIGH)
+        s_before = self.sim.ego.s
+        self.sim.step(float(acc), float(lat))
+        self._t += 1
+        obs = self._observe()
+        status = self.sim.status()
+        truncated = status is None and self._t >= self.cfg.scenario.max_steps
+        reason = status or ("timeout" if truncated else None)
+        expert_state = self.expert.state_at(self._t)
+        r_prog = float(self.sim.ego.s - s_before)
+        r_expert = float(np.linalg.norm(self.sim.ego.position - expert_state[:2]))
+        r_col = self.cfg.scenario.collision_reward if status == "collision" else 0.0
+        reward = r_col + r_prog - self.cfg.scenario.expert_weight * r_expert
+        info: dict[str, Any] = {
+            "reason": reason,
+            "expert_state": expert_state,
+            "r_col": r_col,
+            "r_prog": r_prog,
+            "r_expert": r_expert,
+            "step": self._t,
+            "scene": self.scene(obs),
+        }
+        if reason is not None:
+            info["hindsight"] = self.hindsight_futures()
+        return obs, float(reward), status in TERMINAL, bool(truncated), info
+
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode != "rgb_array":
+            return None
+        env = self.sim.env
+        env.render_mode = "rgb_array"
+        frame: NDArray[np.uint8] = env.render()
+        return frame
+
+    # ---- helpers -------------------------------------------------------------------------
+    def _draw_scenario(self) -> Scenario:
+        if self.suite is None:
+            raise ValueError("reset() needs options={'scenario': ...} when the env has no suite")
+        for _ in range(MAX_ADMISSION_TRIES):
+            k = int(self.np_random.integers(self.suite.size))
+            candidate = self.suite.candidate(k)
+            if self.experts.admits(candidate):
+                return candidate
+        raise RuntimeError(f"no admissible scenario in {MAX_ADMISSION_TRIES} draws from suite '{self.suite.name}'")
+
+    def _observe(self) -> dict[str, NDArray[Any]]:
+        states = self.sim.states()
+        self.log.record(states)
+        self.builder.record(states)
+        obs = self.builder.build()
+        ids = obs["agent_ids"][obs["tracked"][obs["tracked"] >= 0]]
+        self._tracked_ids.append(ids)
+        return obs
+
+    def scene(self, obs: dict[str, NDArray[Any]]) -> Scene:
+        ego = self.sim.ego
+        states = self.builder.current
+        assert states is not None
+        observed = obs["agent_ids"] >= 0
+        index = {int(i): k for k, i in enumerate(states.ids)}
+        rows = np.array([index[int(i)] for i in obs["agent_ids"][observed]])
+        seen = AgentStates(states.ids[rows], states.pose[rows], states.speed[rows], states.size[rows])
+        return Scene(
+            self.sim.path, self.sim.goal_s, ego.s, ego.l, ego.v, ego.acc, seen, self._t, self.cfg.scenario.dt
+        )
+
+    def hindsight_futures(self) -> dict[str, NDArray[Any]]:
+        """Ground truth for every step so far: tracked ids and their futures in their own frames."""
+        n, tf = self.cfg.observation.num_tracked, self.cfg.observation.future_steps
+        steps = len(self._tracked_ids)
+        ids = np.full((steps, n), -1, dtype=np.int64)
+        fut = np.zeros((steps, n, tf, 2), dtype=np.float32)
+        valid = np.zeros((steps, n, tf), dtype=bool)
+        for t, tracked in enumerate(self._tracked_ids):
+            ids[t, : len(tracked)] = tracked
+            f, v = self.log.futures(t, ids[t], tf)
+            fut[t], valid[t] = f, v
+        return {"ids": ids, "futures": fut, "valid": valid}

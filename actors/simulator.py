@@ -1,0 +1,216 @@
+"""One highway-env road driven at dt with our kinematic ego; the only module that touches highway-env.
+
+`reset` builds the scene with highway-env's own `reset(seed)` (its spawn logic, its RNG), then swaps
+its ego for a `KinematicEgo` on the same pose and route. `step` advances the road the way
+`AbstractEnv.step` does at simulation_frequency == policy_frequency, without computing
+highway-env's observation and reward, which we do not use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers the environments)
+import numpy as np
+from numpy.typing import NDArray
+
+from actors.geometry import ReferencePath
+from actors.scenarios import TEMPLATES, Scenario
+from actors.vehicles import IntentionVehicle, KinematicEgo
+from common.config import ScenarioConfig
+
+EGO_ID = 0
+PATH_EXTENSION_M = 400.0  # route continues straight past its end so an 8 s plan never runs off it
+
+
+@dataclass
+class AgentStates:
+    """All vehicles at one step, ego first. Arrays of length V."""
+
+    ids: NDArray[np.int64]
+    pose: NDArray[np.float64]  # (V, 3) x, y, heading
+    speed: NDArray[np.float64]
+    size: NDArray[np.float64]  # (V, 2) length, width
+
+    @property
+    def velocity(self) -> NDArray[np.float64]:
+        h = self.pose[:, 2]
+        return np.stack([np.cos(h), np.sin(h)], axis=1) * self.speed[:, None]
+
+
+def _sample_lane(lane: Any, start: float, stop: float, spacing: float) -> NDArray[np.float64]:
+    # straight lanes need only their ends; curved ones are sampled finely
+    if type(lane).__name__ == "StraightLane":
+        s = np.array([start, stop])
+    else:
+        s = np.r_[np.arange(start, stop, spacing), stop]
+    return np.array([lane.position(float(x), 0.0) for x in s])
+
+
+class Simulator:
+    def __init__(self, cfg: ScenarioConfig) -> None:
+        self.cfg = cfg
+        self._envs: dict[str, Any] = {}
+        self.env: Any = None
+        self.ego: KinematicEgo
+        self.path: ReferencePath
+        self.goal_s = 0.0
+        self.route: list[tuple[str, str, int]] = []
+        self.steps = 0
+        self._next_id = 1
+        self.template = ""
+
+    # ---- scene construction -------------------------------------------------------------
+    def reset(self, scenario: Scenario) -> None:
+        template = TEMPLATES[scenario.template]
+        IntentionVehicle.profile = template.profile(self.cfg)
+        if scenario.template not in self._envs:
+            self._envs[scenario.template] = gym.make(
+                template.env_id, config=template.env_config(self.cfg)
+            ).unwrapped
+        env = self._envs[scenario.template]
+        env.reset(seed=scenario.seed)
+        self.env = env
+        self.template = scenario.template
+        stock_ego = env.vehicle
+        self.route = self._plan_route(stock_ego)
+        self.path, lane_starts = self._build_path(self.route)
+        s0, _ = self.path.project(stock_ego.position)
+        self.goal_s = self._goal(template.goal_rule, lane_starts, float(s0))
+        ego = KinematicEgo(env.road, self.path, float(s0), 0.0, float(stock_ego.speed))
+        ego.agent_id = EGO_ID
+        road_vehicles = env.road.vehicles
+        road_vehicles[road_vehicles.index(stock_ego)] = ego
+        env.controlled_vehicles = [ego]
+        self.ego = ego
+        self.steps = 0
+        self._next_id = 1
+        self._assign_ids()
+
+    def _plan_route(self, vehicle: Any) -> list[tuple[str, str, int]]:
+        net = self.env.road.network
+        route = list(vehicle.route or [vehicle.lane_index])
+        resolved: list[tuple[str, str, int]] = []
+        lane_id = route[0][2] or 0
+        for a, b, i in route:
+            n = len(net.graph[a][b])
+            lane_id = min(i if i is not None else lane_id, n - 1)
+            resolved.append((a, b, lane_id))
+        if vehicle.route:
+            return resolved
+        # no planned route (merge, highway): follow the lane graph to its end
+        while resolved[-1][1] in net.graph and len(resolved) < 32:
+            a, b, i = resolved[-1]
+            nexts = net.graph[b]
+            if len(nexts) != 1:
+                break
+            (c, lanes), = nexts.items()
+            resolved.append((b, c, min(i, len(lanes) - 1)))
+        return resolved
+
+    def _build_path(
+        self, route: list[tuple[str, str, int]]
+    ) -> tuple[ReferencePath, dict[tuple[str, str, int], float]]:
+        net = self.env.road.network
+        pieces, limits, starts = [], [], {}
+        s = 0.0
+        for index in route:
+            lane = net.get_lane(index)
+            length = min(float(lane.length), 5000.0)
+            pts = _sample_lane(lane, 0.0, length, 0.5)
+            starts[index] = s
+            s += length
+            pieces.append(pts if not pieces else pts[1:])
+            limits.append(np.full(len(pieces[-1]), float(lane.speed_limit or 30.0)))
+        pts = np.concatenate(pieces)
+        lim = np.concatenate(limits)
+        d = pts[-1] - pts[-2]
+        pts = np.vstack([pts, pts[-1] + d / np.linalg.norm(d) * PATH_EXTENSION_M])
+        return ReferencePath(pts, np.r_[lim, lim[-1]]), starts
+
+    def _goal(self, rule: str, starts: dict[tuple[str, str, int], float], s0: float) -> float:
+        kind, _, arg = rule.partition(":")
+        if kind == "after":
+            prefix, offset = arg.split(":")
+            for index, start in starts.items():
+                if index[0].startswith(prefix):
+                    return start + float(offset)
+        if kind == "route_end":
+            last = self.route[-1]
+            return starts[last] + float(self.env.road.network.get_lane(last).length)
+        if kind == "absolute":
+            return float(arg)
+        if kind == "travel":
+            return s0 + self.cfg.highway_route_m
+        raise ValueError(f"unknown goal rule {rule!r}")
+
+    # ---- dynamics -----------------------------------------------------------------------
+    def step(self, acceleration: float, lateral_speed: float) -> None:
+        env = self.env
+        self.ego.command(acceleration, lateral_speed)
+        env.time += self.cfg.dt
+        env.road.act()
+        env.road.step(self.cfg.dt)
+        env.steps += 1
+        if self.template == "intersection":
+            # IntersectionEnv.step does this after the simulation step: vehicles leave and spawn
+            env._clear_vehicles()
+            env._spawn_vehicle(spawn_probability=env.config["spawn_probability"])
+        self.steps += 1
+        self._assign_ids()
+
+    def _assign_ids(self) -> None:
+        # road.vehicles order is deterministic, so ids are reproducible per scenario seed
+        for v in self.env.road.vehicles:
+            if getattr(v, "agent_id", None) is None:
+                v.agent_id = self._next_id
+                self._next_id += 1
+
+    # ---- state queries ------------------------------------------------------------------
+    def lanes(self) -> list[tuple[Any, bool]]:
+        """Every lane of the road network with whether it is on the ego's route."""
+        on_route = set(self.route)
+        return [
+            (lane, (a, b, i) in on_route)
+            for a, tos in self.env.road.network.graph.items()
+            for b, lanes in tos.items()
+            for i, lane in enumerate(lanes)
+        ]
+
+    @property
+    def others(self) -> list[Any]:
+        return [v for v in self.env.road.vehicles if v is not self.ego]
+
+    def states(self) -> AgentStates:
+        vehicles = [self.ego, *self.others]
+        return AgentStates(
+            ids=np.array([v.agent_id for v in vehicles], dtype=np.int64),
+            pose=np.array([[v.position[0], v.position[1], v.heading] for v in vehicles]),
+            speed=np.array([v.speed for v in vehicles], dtype=np.float64),
+            size=np.array([[v.LENGTH, v.WIDTH] for v in vehicles], dtype=np.float64),
+        )
+
+    @property
+    def crashed(self) -> bool:
+        return bool(self.ego.crashed)
+
+    @property
+    def on_road(self) -> bool:
+        return bool(self.ego.on_road)
+
+    @property
+    def arrived(self) -> bool:
+        return self.ego.s >= self.goal_s
+
+    def status(self) -> str | None:
+        """Why the episode ends now ('collision', 'offroad', 'arrived'), or None if it goes on."""
+        if self.crashed:
+            return "collision"
+        if not self.on_road:
+            return "offroad"
+        if self.arrived:
+            return "arrived"
+        return None
+

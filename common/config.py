@@ -1,0 +1,354 @@
+"""Typed configuration: one dataclass per concern, loaded from YAML with `--set` overrides.
+
+Every field has a type, a default (the `default.yaml` laptop scale unless noted) and, where it
+matters, an allowed range. Loading fails on unknown keys, wrong types and out-of-range values with
+a message naming the key and the file, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Union, get_args, get_origin
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration file or override is invalid; the message names the key and the source."""
+
+
+def bounded(default: Any, lo: float | None = None, hi: float | None = None) -> Any:
+    """A dataclass field whose value (or every element of a tuple value) must lie in [lo, hi]."""
+    return field(default=default, metadata={"range": (lo, hi)})
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    dt: float = bounded(0.1, 0.01, 1.0)
+    """Simulation and decision interval in seconds (the paper: 0.1 s, 10 Hz)."""
+    max_steps: int = bounded(200, 10, 10_000)
+    """Episode time limit in steps; reaching it without arriving is a failure ('timeout')."""
+    min_expert_travel_m: float = bounded(20.0, 0.0, None)
+    """Static-scenario filter: a scenario enters a suite only if the expert travels at least this far."""
+    collision_reward: float = bounded(-10.0, None, 0.0)
+    """r_col, added once on collision."""
+    expert_weight: float = bounded(0.01, 0.0, None)
+    """Weight of r_expert (distance to the expert's state at the same time) in the reward."""
+    intersection_vehicles: int = bounded(10, 1, 40)
+    """Initial vehicle count of intersection-v2."""
+    intersection_spawn_probability: float = bounded(0.6, 0.0, 1.0)
+    """Per-step spawn probability of new vehicles in intersection-v2."""
+    highway_vehicles: int = bounded(20, 1, 100)
+    """Vehicle count of the highway template."""
+    highway_lanes: int = bounded(3, 2, 6)
+    """Lane count of the highway template."""
+    highway_route_m: float = bounded(300.0, 50.0, 5000.0)
+    """Route length of the highway template (arrival = travelling this far)."""
+    desired_speed_factor: tuple[float, float] = bounded((0.8, 1.15), 0.1, 2.0)
+    """Hidden intention: desired speed as a factor of the lane speed limit, uniform in this range."""
+    time_headway_s: tuple[float, float] = bounded((0.8, 2.2), 0.1, 5.0)
+    """Hidden intention: IDM time headway in seconds, uniform in this range."""
+    politeness: tuple[float, float] = bounded((0.0, 1.0), 0.0, 1.0)
+    """Hidden intention: MOBIL politeness, uniform in this range."""
+    cache_dir: str = "runs/cache"
+    """Where expert trajectories are cached (one small file per scenario)."""
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    num_agents: int = bounded(16, 2, 64)
+    """N_a: closest agents observed, ego first."""
+    history_steps: int = bounded(20, 1, 100)
+    """T_h: history steps per agent, current step included."""
+    num_polylines: int = bounded(50, 1, 256)
+    """N_m: closest lane-centreline polylines."""
+    waypoints: int = bounded(20, 2, 100)
+    """N_w: waypoints per polyline."""
+    waypoint_spacing_m: float = bounded(1.0, 0.1, 10.0)
+    """Spacing of polyline waypoints along the lane."""
+    num_tracked: int = bounded(8, 1, 63)
+    """N: agents (besides the ego) that get beliefs: the nearest valid ones."""
+    future_steps: int = bounded(80, 1, 400)
+    """T_f: ground-truth future length (and prediction horizon)."""
+    radius_m: float = bounded(100.0, 5.0, 1000.0)
+    """Agents and polylines farther than this from the ego are not observed."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    hidden_dim: int = bounded(256, 8, 4096)
+    """D: token width."""
+    attention_layers: int = bounded(3, 1, 24)
+    """Query-centric attention layers in the encoder."""
+    attention_heads: int = bounded(8, 1, 64)
+    """Heads per attention layer."""
+    ffn_dim: int = bounded(1024, 8, 16384)
+    """Feed-forward width inside each attention layer."""
+    modes: int = bounded(6, 1, 64)
+    """M: trajectory modes of the GMM decoder."""
+    num_actions: int = bounded(11, 1, 64)
+    """Q-network outputs: one value per macro-action."""
+    ego_plan_steps: int = bounded(20, 1, 400)
+    """T_o of the belief update's ego input: planned steps relative to each agent."""
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    option_length: int = bounded(20, 1, 400)
+    """T_o: steps per macro-action."""
+    horizon: int = bounded(80, 1, 400)
+    """Planning horizon in steps (T_f); depth T_d = horizon / option_length."""
+    iterations: int = bounded(100, 1, 100_000)
+    """MCTS iterations per decision."""
+    time_budget_ms: float | None = None
+    """Optional wall-clock budget per decision (anytime search); None = iterations only."""
+    gamma: float = bounded(0.8, 0.0, 1.0)
+    """Per-second discount inside the tree: gamma ** (n * T_o * dt)."""
+    c_p: float = bounded(100.0, 0.0, None)
+    """Exploration temperature C_p of the selection rule."""
+    p_threshold: float = bounded(0.15, 0.0, 1.0)
+    """p_th: modes below this probability are ignored in collision risk."""
+    most_likely_only: bool = False
+    """Use only each agent's most likely mode in collision risk (Table III's p_max row)."""
+    prior: Literal["uniform", "q", "il"] = "q"
+    """Root prior: uniform, softmax of Q values, or imitation-learning prior."""
+    w_collision: float = bounded(100.0, 0.0, None)
+    """Weight of collision risk."""
+    w_acceleration: float = bounded(0.1, 0.0, None)
+    """Weight of squared acceleration."""
+    w_jerk: float = bounded(0.01, 0.0, None)
+    """Weight of squared jerk."""
+    w_lateral_acceleration: float = bounded(0.1, 0.0, None)
+    """Weight of squared lateral acceleration."""
+    w_route: float = bounded(1.0, 0.0, None)
+    """Weight of squared lateral deviation from the route."""
+    w_speed: float = bounded(0.5, 0.0, None)
+    """Weight of squared difference between speed and speed limit."""
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    offline_episodes: int = bounded(400, 1, 10_000_000)
+    """Episodes of the offline suite logged for offline training (the paper: 20,000 scenarios)."""
+    offline_epochs: int = bounded(10, 1, 10_000)
+    """Offline training epochs (the paper: 40)."""
+    offline_lr: float = bounded(2e-4, 0.0, 1.0)
+    """AdamW learning rate of offline training, halved every `offline_lr_halving_epochs`."""
+    offline_lr_halving_epochs: int = bounded(5, 1, 10_000)
+    """Epochs between halvings of the offline learning rate."""
+    offline_batch_size: int = bounded(256, 1, 65_536)
+    """Offline batch size."""
+    online_scenarios: int = bounded(2_000, 1, 10_000_000)
+    """Pool of admitted `online` suite scenarios that online training draws from (the paper: 2,000)."""
+    online_steps: int = bounded(20_000, 1, 100_000_000)
+    """N_t: online environment steps (the paper: 300,000)."""
+    lr: float = bounded(3e-4, 0.0, 1.0)
+    """Adam learning rate of online learning."""
+    lr_decay: float = bounded(0.7, 0.0, 1.0)
+    """Multiplier applied to the online learning rate every `lr_decay_steps` (the paper: cut 30%)."""
+    lr_decay_steps: int = bounded(50_000, 1, None)
+    """Learner steps between learning-rate cuts."""
+    epsilon_start: float = bounded(0.8, 0.0, 1.0)
+    """Initial exploration rate lambda."""
+    epsilon_end: float = bounded(0.05, 0.0, 1.0)
+    """Final exploration rate."""
+    epsilon_decay_fraction: float = bounded(0.5, 0.0, 1.0)
+    """Fraction of training over which lambda decays linearly (the paper: the middle)."""
+    gamma: float = bounded(0.99, 0.0, 1.0)
+    """Discount of Q-learning."""
+    replay_capacity: int = bounded(100_000, 1, None)
+    """Replay buffer capacity."""
+    batch_size: int = bounded(128, 1, 65_536)
+    """Q-learning batch size."""
+    update_to_data: float = bounded(1.0, 0.0, 1000.0)
+    """Learner updates per environment step received."""
+    target_tau: float = bounded(0.005, 0.0, 1.0)
+    """Polyak factor of the target Q networks."""
+
+
+@dataclass(frozen=True)
+class DistributedConfig:
+    num_actors: int = bounded(2, 1, 10_000)
+    """Rollout actors."""
+    actor_num_cpus: float = bounded(1.0, 0.0, 256.0)
+    """CPUs reserved by each rollout actor."""
+    max_in_flight: int = bounded(4, 1, 1024)
+    """Unacknowledged sends per actor before it waits (backpressure)."""
+    chunk_size: int = bounded(64, 1, 100_000)
+    """Transitions per wire chunk."""
+    max_staleness: int = bounded(10, 0, None)
+    """Data produced by weights older than this many versions is dropped."""
+    checkpoint_every_s: float = bounded(300.0, 1.0, None)
+    """Seconds between periodic learner checkpoints."""
+    max_restarts: int = bounded(5, 0, 1000)
+    """Ray restarts of a rollout actor before the run gives up on it."""
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    suite: str = "test"
+    """Suite name (configs/suites/NAME.yaml) or a path to a suite YAML."""
+    episodes: int = bounded(20, 1, 100_000)
+    """Episodes per evaluation."""
+
+
+@dataclass(frozen=True)
+class Config:
+    seed: int = bounded(0, 0, None)
+    """Master seed of training (scenario seeds come from the suites)."""
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+    distributed: DistributedConfig = field(default_factory=DistributedConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def digest(self, *sections: str) -> str:
+        """Short stable hash of the named sections (all when none): keys caches and checkpoints."""
+        data = self.to_dict()
+        picked = {k: data[k] for k in sections} if sections else data
+        blob = json.dumps(picked, sort_keys=True, default=list).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _coerce(value: Any, tp: Any, key: str, src: str) -> Any:
+    """Check `value` against the annotation `tp`; ints are accepted where floats are expected."""
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        options = get_args(tp)
+        if value is None and type(None) in options:
+            return None
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(value, option, key, src)
+            except ConfigError:
+                pass
+        raise ConfigError(f"{src}: '{key}' must be {_type_name(tp)}, got {value!r}")
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise ConfigError(f"{src}: '{key}' must be one of {list(get_args(tp))}, got {value!r}")
+        return value
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise ConfigError(f"{src}: '{key}' must be a list of {len(args)} values, got {value!r}")
+        return tuple(_coerce(v, a, key, src) for v, a in zip(value, args, strict=True))
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{src}: '{key}' must be a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{src}: '{key}' must be an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{src}: '{key}' must be true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{src}: '{key}' must be a string, got {value!r}")
+        return value
+    raise ConfigError(f"{src}: '{key}' has an unsupported type {_type_name(tp)}")
+
+
+def _check_range(value: Any, f: dataclasses.Field[Any], key: str, src: str) -> None:
+    lo, hi = f.metadata.get("range", (None, None))
+    for v in value if isinstance(value, tuple) else (value,):
+        if v is None:
+            continue
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            raise ConfigError(f"{src}: '{key}' = {v!r} is outside [{lo}, {hi}]")
+
+
+def _build(cls: type[Any], data: Any, prefix: str, src: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{src}: '{prefix or 'top level'}' must be a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
+        raise ConfigError(f"{src}: unknown key '{where}' (known: {', '.join(sorted(fields))})")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        key = f"{prefix}.{name}" if prefix else name
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[name] = _build(tp, value, key, src)
+        else:
+            kwargs[name] = _coerce(value, tp, key, src)
+            _check_range(kwargs[name], fields[name], key, src)
+    return cls(**kwargs)
+
+
+def _set_path(tree: dict[str, Any], dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    node = tree
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"--set {dotted}: '{part}' is not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def config_from_dict(data: dict[str, Any], src: str = "<dict>") -> Config:
+    """Validate a nested dict (as read from YAML) into a Config."""
+    result: Config = _build(Config, data, "", src)
+    planner = result.planner
+    if planner.horizon % planner.option_length:
+        raise ConfigError(
+            f"{src}: 'planner.horizon' ({planner.horizon}) must be a multiple of "
+            f"'planner.option_length' ({planner.option_length})"
+        )
+    if result.observation.num_tracked >= result.observation.num_agents:
+        raise ConfigError(f"{src}: 'observation.num_tracked' must be below 'observation.num_agents'")
+    return result
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Load a YAML config (None: all defaults) and apply `key.sub=value` overrides (YAML values)."""
+    data: dict[str, Any] = {}
+    src = "<defaults>"
+    if path is not None:
+        src = str(path)
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise ConfigError(f"{src}: cannot read config ({exc.strerror})") from exc
+        try:
+            loaded = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{src}: invalid YAML: {exc}") from exc
+        data = loaded if loaded is not None else {}
+        if not isinstance(data, dict):
+            raise ConfigError(f"{src}: top level must be a mapping")
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        key, raw = item.split("=", 1)
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {item!r}: invalid value: {exc}") from exc
+        _set_path(data, key.strip(), value)
+    if overrides:
+        src = f"{src} (with --set overrides)"
+    return config_from_dict(data, src)

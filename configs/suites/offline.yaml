@@ -1,0 +1,9 @@
+# Suite 'offline': scenario k has seed start + k; its template is drawn from these weights by that seed.
+# Seed ranges of the built-in suites are disjoint (tests/test_scenarios.py checks it).
+name: offline
+seeds: [0, 100000]
+templates:
+  intersection: 0.4
+  roundabout: 0.2
+  merge: 0.2
+  highway: 0.2
