@@ -18,7 +18,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from actors.expert import ExpertCache, ExpertLog
-from actors.geometry import ReferencePath
+from actors.geometry import ReferencePath, values_equal
 from actors.observation import AGENT_FEATURES, MAP_FEATURES, LaneMap, ObservationBuilder, TrajectoryLog
 from actors.scenarios import Scenario, Suite, load_suite
 from actors.simulator import AgentStates, Simulator
@@ -30,7 +30,7 @@ TERMINAL = ("arrived", "collision", "offroad")
 MAX_ADMISSION_TRIES = 100
 
 
-@dataclass
+@dataclass(eq=False)
 class Scene:
     """What a non-privileged planner may know: the ego's Frenet state, its route, observed agents."""
 
@@ -43,6 +43,9 @@ class Scene:
     agents: AgentStates  # the observed agents (ego first), current step
     step: int
     dt: float
+
+    def __eq__(self, other: object) -> bool:
+        return values_equal(self, other)
 
 
 class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):

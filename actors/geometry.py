@@ -8,6 +8,16 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
+def values_equal(a: object, b: object) -> bool:
+    """Equality of dataclass-like objects whose fields may hold numpy arrays."""
+    if type(a) is not type(b):
+        return False
+    da, db = vars(a), vars(b)
+    return da.keys() == db.keys() and all(
+        np.array_equal(da[k], db[k]) if isinstance(da[k], np.ndarray) else da[k] == db[k] for k in da
+    )
+
+
 def wrap_angle(a: NDArray[np.floating]) -> NDArray[np.floating]:
     """Map angles to [-pi, pi)."""
     return (a + np.pi) % (2.0 * np.pi) - np.pi
@@ -56,6 +66,11 @@ class ReferencePath:
         self.length = float(self.s_points[-1])
         limits = np.full(len(pts), np.inf) if speed_limits is None else np.asarray(speed_limits)[keep]
         self.speed_limits = limits.astype(np.float64)
+
+    def __eq__(self, other: object) -> bool:
+        return values_equal(self, other)
+
+    __hash__ = None  # type: ignore[assignment]
 
     def _segment(self, s: Array) -> NDArray[np.intp]:
         idx = np.searchsorted(self.s_points, s, side="right") - 1

@@ -147,7 +147,8 @@ class ObservationBuilder:
         feats = np.concatenate(
             [xy, np.cos(dh)[..., None], np.sin(dh)[..., None], vx[..., None], vy[..., None], size], axis=-1
         )
-        feats *= hist_valid[..., None]
+        # np.where, not multiplication: stale negative values times 0 would leave -0.0 behind
+        feats = np.where(hist_valid[..., None], feats, 0.0)
         agents = np.zeros((na, th, len(AGENT_FEATURES)), dtype=np.float32)
         agents_mask = np.zeros((na, th), dtype=np.int8)
         agents[: len(picked)] = feats
@@ -178,7 +179,7 @@ class ObservationBuilder:
             ],
             axis=-1,
         )
-        pfeats *= pmask[..., None]
+        pfeats = np.where(pmask[..., None], pfeats, 0.0)
         polylines = np.zeros((nm, nw, len(MAP_FEATURES)), dtype=np.float32)
         polylines_mask = np.zeros((nm, nw), dtype=np.int8)
         polylines[: len(near)] = pfeats
@@ -191,7 +192,7 @@ class ObservationBuilder:
         valid[: len(picked)] = True
         poses[na : na + len(near)] = porigin
         valid[na : na + len(near)] = True
-        rel = relative_poses(poses) * (valid[:, None] & valid[None, :])[..., None]
+        rel = np.where((valid[:, None] & valid[None, :])[..., None], relative_poses(poses), 0.0)
 
         tracked = np.full(cfg.num_tracked, -1, dtype=np.int64)
         n_tr = min(cfg.num_tracked, len(picked) - 1)
@@ -255,4 +256,4 @@ class TrajectoryLog:
         fut = pose[rows][:, steps, :2]
         ok = valid[rows][:, steps] & inside[None, :] & valid[rows, t][:, None]
         local = to_local(fut, pose[rows, t][:, None, :])
-        return local * ok[..., None], ok
+        return np.where(ok[..., None], local, 0.0), ok

@@ -16,7 +16,7 @@ import highway_env  # noqa: F401  (registers the environments)
 import numpy as np
 from numpy.typing import NDArray
 
-from actors.geometry import ReferencePath
+from actors.geometry import ReferencePath, values_equal
 from actors.scenarios import TEMPLATES, Scenario
 from actors.vehicles import IntentionVehicle, KinematicEgo
 from common.config import ScenarioConfig
@@ -25,7 +25,7 @@ EGO_ID = 0
 PATH_EXTENSION_M = 400.0  # route continues straight past its end so an 8 s plan never runs off it
 
 
-@dataclass
+@dataclass(eq=False)
 class AgentStates:
     """All vehicles at one step, ego first. Arrays of length V."""
 
@@ -33,6 +33,9 @@ class AgentStates:
     pose: NDArray[np.float64]  # (V, 3) x, y, heading
     speed: NDArray[np.float64]
     size: NDArray[np.float64]  # (V, 2) length, width
+
+    def __eq__(self, other: object) -> bool:
+        return values_equal(self, other)
 
     @property
     def velocity(self) -> NDArray[np.float64]:

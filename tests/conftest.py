@@ -1,0 +1,16 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from common.config import Config, load_config
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def smoke_cfg(tmp_path_factory: pytest.TempPathFactory) -> Config:
+    """The smoke config with its expert cache in a per-session temporary folder."""
+    cache = tmp_path_factory.mktemp("cache")
+    return load_config(ROOT / "configs" / "smoke.yaml", [f"scenario.cache_dir={cache}"])

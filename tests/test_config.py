@@ -1,0 +1,80 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from common.config import ConfigError, load_config
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("name", ["smoke", "default", "paper"])
+def test_shipped_configs_load(name: str) -> None:
+    cfg = load_config(ROOT / "configs" / f"{name}.yaml")
+    assert cfg.planner.horizon % cfg.planner.option_length == 0
+
+
+def test_paper_config_holds_the_papers_numbers() -> None:
+    cfg = load_config(ROOT / "configs" / "paper.yaml")
+    o, m, p, t = cfg.observation, cfg.model, cfg.planner, cfg.training
+    assert (o.num_agents, o.history_steps, o.num_polylines, o.waypoints, o.num_tracked, o.future_steps) == (
+        16, 20, 50, 20, 8, 80,
+    )
+    assert (m.hidden_dim, m.attention_layers, m.modes, m.num_actions) == (256, 3, 6, 11)
+    assert (p.option_length, p.horizon, p.iterations, p.gamma, p.c_p, p.p_threshold) == (20, 80, 100, 0.8, 100.0, 0.15)
+    assert (t.offline_epochs, t.offline_lr, t.offline_lr_halving_epochs, t.offline_batch_size) == (40, 2e-4, 5, 256)
+    assert (t.online_steps, t.lr, t.lr_decay, t.lr_decay_steps) == (300_000, 3e-4, 0.7, 50_000)
+    assert (t.epsilon_start, t.epsilon_end, t.epsilon_decay_fraction) == (0.8, 0.05, 0.5)
+    assert (t.gamma, t.replay_capacity, t.batch_size) == (0.99, 100_000, 128)
+    assert (cfg.scenario.dt, cfg.scenario.collision_reward, cfg.scenario.expert_weight) == (0.1, -10.0, 0.01)
+
+
+def test_overrides_apply_with_yaml_types() -> None:
+    cfg = load_config(None, ["planner.iterations=7", "planner.time_budget_ms=12.5", "planner.prior=uniform"])
+    assert cfg.planner.iterations == 7
+    assert cfg.planner.time_budget_ms == 12.5
+    assert cfg.planner.prior == "uniform"
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("planner:\n  iteratons: 5\n", "unknown key 'planner.iteratons'"),
+        ("plannr:\n  iterations: 5\n", "unknown key 'plannr'"),
+        ("planner:\n  iterations: many\n", "'planner.iterations' must be an integer"),
+        ("planner:\n  iterations: 2.5\n", "'planner.iterations' must be an integer"),
+        ("planner:\n  gamma: 1.5\n", "'planner.gamma' = 1.5 is outside [0.0, 1.0]"),
+        ("planner:\n  prior: magic\n", "'planner.prior' must be one of"),
+        ("planner:\n  option_length: 30\n", "must be a multiple of"),
+        ("scenario:\n  politeness: [0.1]\n", "'scenario.politeness' must be a list of 2"),
+        ("observation:\n  num_agents: 4\n  num_tracked: 4\n", "num_tracked"),
+        ("- a\n- b\n", "top level must be a mapping"),
+        ("planner: [1, 2\n", "invalid YAML"),
+    ],
+)
+def test_bad_files_name_the_key_and_the_file(tmp_path: Path, text: str, needle: str) -> None:
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(f)
+    assert needle in str(err.value)
+    assert str(f) in str(err.value)
+
+
+def test_bad_override_names_the_key() -> None:
+    with pytest.raises(ConfigError, match="'training.batch_size' = 0 is outside"):
+        load_config(None, ["training.batch_size=0"])
+    with pytest.raises(ConfigError, match="expected key=value"):
+        load_config(None, ["training.batch_size"])
+
+
+def test_missing_file_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read config"):
+        load_config(tmp_path / "nope.yaml")
+
+
+def test_digest_tracks_content() -> None:
+    a, b = load_config(), load_config(None, ["model.hidden_dim=64"])
+    assert a.digest("model") != b.digest("model")
+    assert a.digest("planner") == b.digest("planner")

@@ -1,0 +1,58 @@
+"""The evaluation harness, through its command line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from common.config import Config
+from distributed.evaluate import main
+from tests.conftest import ROOT
+
+REPORT_KEYS = {
+    "policy", "suite", "episodes", "success_rate", "task_time", "log_divergence", "episode_reward",
+    "minADE", "consistency", "score_accuracy", "decision_ms_median", "decision_ms_p95", "scenarios",
+}
+
+
+def run(smoke_cfg: Config, *args: str) -> int:
+    base = ["--config", str(ROOT / "configs" / "smoke.yaml"), "--set", f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}"]
+    return main([*base, "--no-progress", *args])
+
+
+def test_idm_report(smoke_cfg: Config, tmp_path: Path) -> None:
+    assert run(smoke_cfg, "--policy", "idm", "--suite", "test", "--episodes", "3", "--out", str(tmp_path)) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert set(report) == REPORT_KEYS
+    assert report["policy"] == "idm" and report["episodes"] == 3 and len(report["scenarios"]) == 3
+    assert report["minADE"] is None  # IDM predicts nothing
+    assert 0.0 <= report["success_rate"] <= 1.0
+    rows = report["scenarios"]
+    assert report["task_time"] == pytest.approx(sum(r["steps"] for r in rows) / 3)
+    assert report["success_rate"] == pytest.approx(sum(r["success"] for r in rows) / 3)
+    md = (tmp_path / "report.md").read_text()
+    assert "success_rate" in md and rows[0]["scenario"] in md
+
+
+def test_expert_scores_perfectly_on_its_own_suite(smoke_cfg: Config, tmp_path: Path) -> None:
+    assert run(smoke_cfg, "--policy", "expert", "--episodes", "2", "--out", str(tmp_path)) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["success_rate"] == 1.0 and report["log_divergence"] < 1e-6
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--policy", "magic"], "unknown policy 'magic' (known: constant, expert, idm)"),
+        (["--policy", "idm", "--suite", "nosuch"], "no such suite"),
+        (["--policy", "idm", "--set", "planner.gamma=2"], "'planner.gamma' = 2.0 is outside"),
+    ],
+)
+def test_bad_arguments_are_clear_errors(
+    smoke_cfg: Config, tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], needle: str
+) -> None:
+    assert run(smoke_cfg, *args, "--out", str(tmp_path)) == 2
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / "report.json").exists()
