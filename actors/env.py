@@ -69,11 +69,15 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         o = cfg.observation
         n_tok = o.num_agents + o.num_polylines
         big = np.float32(1e6)
-        self.observation_space = spaces.Dict(
+        self.observation_space = spaces.Dict(  # type: ignore[assignment]
             {
-                "agents": spaces.Box(-big, big, (o.num_agents, o.history_steps, len(AGENT_FEATURES)), np.float32),
+                "agents": spaces.Box(
+                    -big, big, (o.num_agents, o.history_steps, len(AGENT_FEATURES)), np.float32
+                ),
                 "agents_mask": spaces.MultiBinary((o.num_agents, o.history_steps)),
-                "polylines": spaces.Box(-big, big, (o.num_polylines, o.waypoints, len(MAP_FEATURES)), np.float32),
+                "polylines": spaces.Box(
+                    -big, big, (o.num_polylines, o.waypoints, len(MAP_FEATURES)), np.float32
+                ),
                 "polylines_mask": spaces.MultiBinary((o.num_polylines, o.waypoints)),
                 "rel_pose": spaces.Box(-big, big, (n_tok, n_tok, 3), np.float32),
                 "agent_ids": spaces.Box(-1, np.iinfo(np.int64).max, (o.num_agents,), np.int64),
@@ -159,7 +163,9 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
             candidate = self.suite.candidate(k)
             if self.experts.admits(candidate):
                 return candidate
-        raise RuntimeError(f"no admissible scenario in {MAX_ADMISSION_TRIES} draws from suite '{self.suite.name}'")
+        raise RuntimeError(
+            f"no admissible scenario in {MAX_ADMISSION_TRIES} draws from suite '{self.suite.name}'"
+        )
 
     def _observe(self) -> dict[str, NDArray[Any]]:
         states = self.sim.states()

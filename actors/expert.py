@@ -59,7 +59,6 @@ def privileged_futures(vehicles: list[Any], times: NDArray[np.float64]) -> NDArr
     """Each vehicle's positions along its true planned route (a hidden intention) at its current speed."""
     out = np.empty((len(vehicles), len(times), 2))
     for k, v in enumerate(vehicles):
-        net = v.road.network
         lanes = _remaining_route(v)
         dist = v.lane.local_coordinates(v.position)[0] + max(v.speed, 0.0) * times
         for h, d in enumerate(dist):

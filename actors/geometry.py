@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+ArrayLike = Array | float
 
 
 def values_equal(a: object, b: object) -> bool:
@@ -72,11 +73,11 @@ class ReferencePath:
 
     __hash__ = None  # type: ignore[assignment]
 
-    def _segment(self, s: Array) -> NDArray[np.intp]:
+    def _segment(self, s: ArrayLike) -> NDArray[np.intp]:
         idx = np.searchsorted(self.s_points, s, side="right") - 1
         return np.clip(idx, 0, len(self.seg_len) - 1)
 
-    def position(self, s: Array, l: Array | float = 0.0) -> Array:
+    def position(self, s: ArrayLike, l: ArrayLike = 0.0) -> Array:
         """Cartesian (..., 2) of Frenet coordinates."""
         s = np.asarray(s, dtype=np.float64)
         i = self._segment(s)
@@ -85,11 +86,11 @@ class ReferencePath:
         normal = np.stack([-d[..., 1], d[..., 0]], axis=-1)
         return base + normal * np.asarray(l, dtype=np.float64)[..., None]
 
-    def heading(self, s: Array) -> Array:
+    def heading(self, s: ArrayLike) -> Array:
         """Path tangent heading at arc length s."""
         return self.seg_heading[self._segment(np.asarray(s, dtype=np.float64))]
 
-    def speed_limit(self, s: Array) -> Array:
+    def speed_limit(self, s: ArrayLike) -> Array:
         return self.speed_limits[self._segment(np.asarray(s, dtype=np.float64))]
 
     def project(self, xy: Array) -> tuple[Array, Array]:

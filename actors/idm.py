@@ -44,7 +44,9 @@ def idm_acceleration(v: float, v0: float, gap: float, v_lead: float, p: IDMParam
     free = 1.0 - (v / max(v0, 0.1)) ** p.delta
     if not np.isfinite(gap):
         return float(np.clip(p.acc_max * free, -p.max_brake, p.acc_max))
-    s_star = p.jam_distance + max(0.0, v * p.time_headway + v * (v - v_lead) / (2 * np.sqrt(p.acc_max * p.comfort_brake)))
+    s_star = p.jam_distance + max(
+        0.0, v * p.time_headway + v * (v - v_lead) / (2 * np.sqrt(p.acc_max * p.comfort_brake))
+    )
     acc = p.acc_max * (free - (s_star / max(gap, 0.1)) ** 2)
     return float(np.clip(acc, -p.max_brake, p.acc_max))
 

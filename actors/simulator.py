@@ -109,7 +109,7 @@ class Simulator:
             nexts = net.graph[b]
             if len(nexts) != 1:
                 break
-            (c, lanes), = nexts.items()
+            ((c, lanes),) = nexts.items()
             resolved.append((b, c, min(i, len(lanes) - 1)))
         return resolved
 
@@ -117,7 +117,9 @@ class Simulator:
         self, route: list[tuple[str, str, int]]
     ) -> tuple[ReferencePath, dict[tuple[str, str, int], float]]:
         net = self.env.road.network
-        pieces, limits, starts = [], [], {}
+        pieces: list[NDArray[np.float64]] = []
+        limits: list[NDArray[np.float64]] = []
+        starts: dict[tuple[str, str, int], float] = {}
         s = 0.0
         for index in route:
             lane = net.get_lane(index)
@@ -216,4 +218,3 @@ class Simulator:
         if self.arrived:
             return "arrived"
         return None
-

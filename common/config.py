@@ -96,6 +96,8 @@ class ModelConfig:
     """Q-network outputs: one value per macro-action."""
     ego_plan_steps: int = bounded(20, 1, 400)
     """T_o of the belief update's ego input: planned steps relative to each agent."""
+    belief_ego_input: bool = True
+    """Belief update uses the ego's planned trajectory (the "w/ ego" variant); False drops it."""
 
 
 @dataclass(frozen=True)
@@ -290,7 +292,7 @@ def _build(cls: type[Any], data: Any, prefix: str, src: str) -> Any:
     for name, value in data.items():
         key = f"{prefix}.{name}" if prefix else name
         tp = hints[name]
-        if dataclasses.is_dataclass(tp):
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
             kwargs[name] = _build(tp, value, key, src)
         else:
             kwargs[name] = _coerce(value, tp, key, src)

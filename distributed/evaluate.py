@@ -1,4 +1,7 @@
-"""Evaluate a policy on a suite: `python -m distributed.evaluate --policy idm --suite test --episodes N --out DIR`.
+"""Evaluate a policy on a suite of scenarios.
+
+    python -m distributed.evaluate --policy idm --suite test --episodes N --out DIR
+
 
 Writes DIR/report.json (keys in DESIGN.md; prediction metrics null for policies that predict
 nothing) and DIR/report.md (summary plus one row per episode).
@@ -23,7 +26,9 @@ from common.config import Config, ConfigError, load_config
 from learner.metrics import PREDICTION_KEYS, task_metrics
 
 
-def evaluate(cfg: Config, policy_name: str, suite_name: str, episodes: int, progress: bool = True) -> dict[str, Any]:
+def evaluate(
+    cfg: Config, policy_name: str, suite_name: str, episodes: int, progress: bool = True
+) -> dict[str, Any]:
     suite = load_suite(suite_name)
     policy = make_policy(policy_name, cfg)
     cache = ExpertCache(cfg.scenario)

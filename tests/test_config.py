@@ -19,11 +19,28 @@ def test_paper_config_holds_the_papers_numbers() -> None:
     cfg = load_config(ROOT / "configs" / "paper.yaml")
     o, m, p, t = cfg.observation, cfg.model, cfg.planner, cfg.training
     assert (o.num_agents, o.history_steps, o.num_polylines, o.waypoints, o.num_tracked, o.future_steps) == (
-        16, 20, 50, 20, 8, 80,
+        16,
+        20,
+        50,
+        20,
+        8,
+        80,
     )
     assert (m.hidden_dim, m.attention_layers, m.modes, m.num_actions) == (256, 3, 6, 11)
-    assert (p.option_length, p.horizon, p.iterations, p.gamma, p.c_p, p.p_threshold) == (20, 80, 100, 0.8, 100.0, 0.15)
-    assert (t.offline_epochs, t.offline_lr, t.offline_lr_halving_epochs, t.offline_batch_size) == (40, 2e-4, 5, 256)
+    assert (p.option_length, p.horizon, p.iterations, p.gamma, p.c_p, p.p_threshold) == (
+        20,
+        80,
+        100,
+        0.8,
+        100.0,
+        0.15,
+    )
+    assert (t.offline_epochs, t.offline_lr, t.offline_lr_halving_epochs, t.offline_batch_size) == (
+        40,
+        2e-4,
+        5,
+        256,
+    )
     assert (t.online_steps, t.lr, t.lr_decay, t.lr_decay_steps) == (300_000, 3e-4, 0.7, 50_000)
     assert (t.epsilon_start, t.epsilon_end, t.epsilon_decay_fraction) == (0.8, 0.05, 0.5)
     assert (t.gamma, t.replay_capacity, t.batch_size) == (0.99, 100_000, 128)

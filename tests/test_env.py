@@ -22,7 +22,12 @@ from actors.vehicles import IntentionVehicle
 from common.config import Config
 from tests.conftest import ROOT
 
-SCENARIOS = [Scenario("intersection", 900000), Scenario("roundabout", 900006), Scenario("merge", 900005), Scenario("highway", 900003)]
+SCENARIOS = [
+    Scenario("intersection", 900000),
+    Scenario("roundabout", 900006),
+    Scenario("merge", 900005),
+    Scenario("highway", 900003),
+]
 
 
 def episode_digest(env: DrivingEnv, scenario: Scenario) -> str:
@@ -61,7 +66,9 @@ def test_reward_is_the_design_formula(smoke_cfg: Config) -> None:
     s0 = env.sim.ego.s
     _, r, _, _, info = env.step(np.array([1.0, 0.0], dtype=np.float32))
     assert info["r_prog"] == pytest.approx(env.sim.ego.s - s0)
-    assert info["r_expert"] == pytest.approx(float(np.linalg.norm(env.sim.ego.position - info["expert_state"][:2])))
+    assert info["r_expert"] == pytest.approx(
+        float(np.linalg.norm(env.sim.ego.position - info["expert_state"][:2]))
+    )
     assert r == pytest.approx(info["r_col"] + info["r_prog"] - 0.01 * info["r_expert"])
 
 
@@ -145,8 +152,17 @@ def test_intersection_class_attributes_do_not_leak_into_highway(smoke_cfg: Confi
     # ... but highway vehicles carry their own template's values as instance attributes
     assert all(v.DISTANCE_WANTED == 10.0 and v.COMFORT_ACC_MIN == -5.0 for v in env.sim.others)
     out = subprocess.run(
-        [sys.executable, "-c", HIGHWAY_SCRIPT, str(ROOT / "configs" / "smoke.yaml"), smoke_cfg.scenario.cache_dir],
-        capture_output=True, text=True, cwd=ROOT, check=True,
+        [
+            sys.executable,
+            "-c",
+            HIGHWAY_SCRIPT,
+            str(ROOT / "configs" / "smoke.yaml"),
+            smoke_cfg.scenario.cache_dir,
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        check=True,
     )
     assert json.loads(out.stdout.strip().splitlines()[-1]) == in_process
 

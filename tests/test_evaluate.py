@@ -12,18 +12,36 @@ from distributed.evaluate import main
 from tests.conftest import ROOT
 
 REPORT_KEYS = {
-    "policy", "suite", "episodes", "success_rate", "task_time", "log_divergence", "episode_reward",
-    "minADE", "consistency", "score_accuracy", "decision_ms_median", "decision_ms_p95", "scenarios",
+    "policy",
+    "suite",
+    "episodes",
+    "success_rate",
+    "task_time",
+    "log_divergence",
+    "episode_reward",
+    "minADE",
+    "consistency",
+    "score_accuracy",
+    "decision_ms_median",
+    "decision_ms_p95",
+    "scenarios",
 }
 
 
 def run(smoke_cfg: Config, *args: str) -> int:
-    base = ["--config", str(ROOT / "configs" / "smoke.yaml"), "--set", f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}"]
+    base = [
+        "--config",
+        str(ROOT / "configs" / "smoke.yaml"),
+        "--set",
+        f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}",
+    ]
     return main([*base, "--no-progress", *args])
 
 
 def test_idm_report(smoke_cfg: Config, tmp_path: Path) -> None:
-    assert run(smoke_cfg, "--policy", "idm", "--suite", "test", "--episodes", "3", "--out", str(tmp_path)) == 0
+    assert (
+        run(smoke_cfg, "--policy", "idm", "--suite", "test", "--episodes", "3", "--out", str(tmp_path)) == 0
+    )
     report = json.loads((tmp_path / "report.json").read_text())
     assert set(report) == REPORT_KEYS
     assert report["policy"] == "idm" and report["episodes"] == 3 and len(report["scenarios"]) == 3

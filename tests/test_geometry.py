@@ -15,7 +15,9 @@ def test_local_global_round_trip(pts: list[tuple[float, float]], ox: float, oy: 
     p = np.array(pts)
     origin = np.array([ox, oy, oh])
     np.testing.assert_allclose(to_global(to_local(p, origin), origin), p, atol=1e-8)
-    np.testing.assert_allclose(np.linalg.norm(to_local(p, origin), axis=-1), np.linalg.norm(p - origin[:2], axis=-1), atol=1e-8)
+    np.testing.assert_allclose(
+        np.linalg.norm(to_local(p, origin), axis=-1), np.linalg.norm(p - origin[:2], axis=-1), atol=1e-8
+    )
 
 
 def test_local_frame_axes() -> None:

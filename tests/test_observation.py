@@ -10,12 +10,19 @@ from actors.observation import AGENT_FEATURES, MAP_FEATURES, LaneMap, Observatio
 from actors.simulator import AgentStates
 from common.config import ObservationConfig
 
-CFG = ObservationConfig(num_agents=4, history_steps=3, num_polylines=5, waypoints=4, num_tracked=2, future_steps=3, radius_m=50.0)
+CFG = ObservationConfig(
+    num_agents=4, history_steps=3, num_polylines=5, waypoints=4, num_tracked=2, future_steps=3, radius_m=50.0
+)
 
 
 def states(ids: list[int], poses: list[tuple[float, float, float]], speeds: list[float]) -> AgentStates:
     n = len(ids)
-    return AgentStates(np.array(ids), np.array(poses, dtype=float), np.array(speeds, dtype=float), np.tile([5.0, 2.0], (n, 1)))
+    return AgentStates(
+        np.array(ids),
+        np.array(poses, dtype=float),
+        np.array(speeds, dtype=float),
+        np.tile([5.0, 2.0], (n, 1)),
+    )
 
 
 @pytest.fixture

@@ -88,7 +88,9 @@ def test_expert_logs_are_cached_on_disk_and_reused(smoke_cfg: Config, tmp_path: 
     assert ExpertCache(other).path(scenario) != path
 
 
-def test_a_corrupt_cache_entry_is_recomputed(smoke_cfg: Config, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_a_corrupt_cache_entry_is_recomputed(
+    smoke_cfg: Config, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     cfg = dataclasses.replace(smoke_cfg.scenario, cache_dir=str(tmp_path))
     scenario = Scenario("highway", 900003)
     good = ExpertCache(cfg).get(scenario)

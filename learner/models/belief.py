@@ -1,0 +1,38 @@
+"""Belief update f_rho: b_t = GRUCell(z_t + gate * ego_feature, b_{t-1}), b_0 = z_0.
+
+The ego feature encodes the ego's planned short-term trajectory expressed in the tracked agent's
+frame (T_o x 3); the gate (a second MLP) lets agents the ego cannot influence ignore it. The
+variant without ego input uses z_t alone.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from learner.models.encoder import POSE_SCALE, mlp
+
+
+class BeliefUpdate(nn.Module):
+    def __init__(self, hidden_dim: int, plan_steps: int, use_ego: bool = True) -> None:
+        super().__init__()
+        self.use_ego = use_ego
+        self.plan_steps = plan_steps
+        self.ego_mlp = mlp([plan_steps * 4, hidden_dim, hidden_dim])
+        self.gate = nn.Sequential(mlp([2 * hidden_dim, hidden_dim, 1]), nn.Sigmoid())
+        self.cell = nn.GRUCell(hidden_dim, hidden_dim)
+
+    def forward(self, z: Tensor, belief: Tensor, ego_plan: Tensor | None = None) -> Tensor:
+        """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame."""
+        x = z
+        if self.use_ego:
+            if ego_plan is None:
+                raise ValueError("this belief update uses the ego plan; pass ego_plan")
+            f = torch.cat(
+                [ego_plan[..., :2] / POSE_SCALE, torch.cos(ego_plan[..., 2:]), torch.sin(ego_plan[..., 2:])],
+                -1,
+            )
+            feat = self.ego_mlp(f.flatten(-2))
+            x = z + self.gate(torch.cat([z, feat], -1)) * feat
+        shape = z.shape
+        return self.cell(x.reshape(-1, shape[-1]), belief.reshape(-1, shape[-1])).view(shape)

@@ -1,0 +1,137 @@
+"""Scene encoder f_theta: agent GRU, polyline MLP + max-pool, query-centric attention layers.
+
+Attention follows the paper: Q^i = h^i, K^ij = V^ij = h^j + e^ij with e^ij = PE(dx, dy, dheading)
+of token j in token i's frame. Computing W_k (h_j + e_ij) for every pair costs O(T^2 D^2); since
+projections are linear, q_i . W_k (h_j + e_ij) = q_i . k_j + (W_k^T q_i) . e_ij and
+sum_j a_ij W_v (h_j + e_ij) = sum_j a_ij v_j + W_v sum_j a_ij e_ij, which is exact and O(T^2 D).
+`naive_attention` keeps the direct form for the tests.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from common.config import ModelConfig
+
+AGENT_DIM = 8
+MAP_DIM = 6
+POSE_SCALE = 20.0  # metres; relative offsets are divided by it before the PE network
+
+
+def mlp(sizes: list[int], last_act: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2 or last_act:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def pose_features(rel_pose: Tensor) -> Tensor:
+    """(..., 3) dx, dy, dheading -> (..., 4) scaled offsets and heading as cos/sin."""
+    return torch.cat(
+        [rel_pose[..., :2] / POSE_SCALE, torch.cos(rel_pose[..., 2:]), torch.sin(rel_pose[..., 2:])], -1
+    )
+
+
+class QueryCentricAttention(nn.Module):
+    """Multi-head attention with keys and values h_j + e_ij (pre-norm residual block with FFN)."""
+
+    def __init__(self, d: int, heads: int, ffn: int) -> None:
+        super().__init__()
+        if d % heads:
+            raise ValueError(f"hidden_dim {d} must be divisible by attention_heads {heads}")
+        self.h, self.dh = heads, d // heads
+        self.q, self.k, self.v, self.o = (nn.Linear(d, d) for _ in range(4))
+        self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
+        self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
+
+    def attend(self, x: Tensor, e: Tensor, key_mask: Tensor) -> Tensor:
+        """x (B, T, D) tokens, e (B, T, T, D) pair encodings, key_mask (B, T) valid tokens."""
+        b, t, d = x.shape
+        q = self.q(x).view(b, t, self.h, self.dh).transpose(1, 2)  # (B, H, T, dh)
+        k = self.k(x).view(b, t, self.h, self.dh).transpose(1, 2)
+        v = self.v(x).view(b, t, self.h, self.dh).transpose(1, 2)
+        wk = self.k.weight.view(self.h, self.dh, d)  # per-head rows of W_k
+        wv = self.v.weight.view(self.h, self.dh, d)
+        u = torch.einsum("bhid,hde->bhie", q, wk)  # W_k^T q_i, (B, H, T, D)
+        # k's bias is inside k_j; W_k e_ij has no bias because e enters only through the weight
+        logits = q @ k.transpose(-1, -2) + torch.einsum("bhie,bije->bhij", u, e)
+        logits = logits / math.sqrt(self.dh)
+        logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
+        a = torch.softmax(logits, dim=-1)
+        a = torch.nan_to_num(a)  # a query with no valid key (padding) attends to nothing
+        ae = torch.einsum("bhij,bije->bhie", a, e)  # sum_j a_ij e_ij, (B, H, T, D)
+        out = a @ v + torch.einsum("bhie,hde->bhid", ae, wv)
+        return self.o(out.transpose(1, 2).reshape(b, t, d))
+
+    def forward(self, x: Tensor, e: Tensor, key_mask: Tensor) -> Tensor:
+        x = x + self.attend(self.norm1(x), e, key_mask)
+        x = x + self.ffn(self.norm2(x))
+        return x * key_mask[..., None]
+
+
+def naive_attention(layer: QueryCentricAttention, x: Tensor, e: Tensor, key_mask: Tensor) -> Tensor:
+    """The direct O(T^2 D^2) form of `QueryCentricAttention.attend` (reference for tests)."""
+    b, t, d = x.shape
+    kv_in = x[:, None, :, :] + e  # (B, Tq, Tk, D): h_j + e_ij
+    q = layer.q(x).view(b, t, layer.h, layer.dh)
+    k = layer.k(kv_in).view(b, t, t, layer.h, layer.dh)
+    v = layer.v(kv_in).view(b, t, t, layer.h, layer.dh)
+    logits = torch.einsum("bihd,bijhd->bhij", q, k) / math.sqrt(layer.dh)
+    logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
+    a = torch.nan_to_num(torch.softmax(logits, dim=-1))
+    out = torch.einsum("bhij,bijhd->bihd", a, v).reshape(b, t, d)
+    return layer.o(out)
+
+
+class SceneEncoder(nn.Module):
+    """f_theta: observation -> token encodings z (B, N_a + N_m, D); agent tokens first."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.hidden_dim
+        self.agent_in = mlp([AGENT_DIM, d], last_act=True)
+        self.agent_gru = nn.GRUCell(d, d)
+        self.map_mlp = mlp([MAP_DIM, d, d])
+        self.pe = mlp([4, 64, d])
+        self.layers = nn.ModuleList(
+            QueryCentricAttention(d, cfg.attention_heads, cfg.ffn_dim) for _ in range(cfg.attention_layers)
+        )
+        self.norm = nn.LayerNorm(d)
+
+    def encode_agents(self, agents: Tensor, mask: Tensor) -> Tensor:
+        """Masked GRU over history: invalid steps leave the hidden state unchanged."""
+        b, n, t, _ = agents.shape
+        x = self.agent_in(agents.reshape(b * n, t, -1))
+        m = mask.reshape(b * n, t, 1).to(x.dtype)
+        h = x.new_zeros(b * n, x.shape[-1])
+        for step in range(t):
+            h = m[:, step] * self.agent_gru(x[:, step], h) + (1 - m[:, step]) * h
+        return h.view(b, n, -1)
+
+    def encode_polylines(self, polylines: Tensor, mask: Tensor) -> Tensor:
+        f = self.map_mlp(polylines).masked_fill(~mask[..., None], float("-inf"))
+        pooled = f.max(dim=2).values
+        return torch.where(mask.any(-1, keepdim=True), pooled, torch.zeros_like(pooled))
+
+    def forward(
+        self,
+        agents: Tensor,
+        agents_mask: Tensor,
+        polylines: Tensor,
+        polylines_mask: Tensor,
+        rel_pose: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """Returns (z, token_mask); z of invalid tokens is zero."""
+        amask, pmask = agents_mask.bool(), polylines_mask.bool()
+        h = torch.cat([self.encode_agents(agents, amask), self.encode_polylines(polylines, pmask)], dim=1)
+        token_mask = torch.cat([amask[..., -1], pmask.any(-1)], dim=1)  # agents: present now
+        h = h * token_mask[..., None]
+        e = self.pe(pose_features(rel_pose))
+        for layer in self.layers:
+            h = layer(h, e, token_mask)
+        return self.norm(h) * token_mask[..., None], token_mask

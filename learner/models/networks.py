@@ -1,0 +1,70 @@
+"""All networks of the method in one module, so one state_dict holds them and one checkpoint restores them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor, nn
+
+from common.config import Config
+from learner.models.belief import BeliefUpdate
+from learner.models.decoder import GMMDecoder, GMMOutput
+from learner.models.encoder import SceneEncoder
+from learner.models.qnet import TwinQ
+
+OBS_KEYS = ("agents", "agents_mask", "polylines", "polylines_mask", "rel_pose")
+
+
+class Networks(nn.Module):
+    """f_theta (encoder), f_phi (decoder), the IL ego head, f_rho (belief) and the twin Q nets."""
+
+    def __init__(self, cfg: Config) -> None:
+        super().__init__()
+        m, o = cfg.model, cfg.observation
+        self.encoder = SceneEncoder(m)
+        self.decoder = GMMDecoder(m.hidden_dim, m.modes, o.future_steps)
+        self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps)
+        self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps, use_ego=m.belief_ego_input)
+        self.q = TwinQ(m.hidden_dim, m.num_actions)
+
+    def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        return self.encoder(*(batch[k] for k in OBS_KEYS))  # type: ignore[no-any-return]
+
+    def predict_offline(self, batch: dict[str, Tensor]) -> tuple[GMMOutput, GMMOutput, Tensor]:
+        """The offline model: decode every agent token (others via f_phi, the ego via the IL head)."""
+        z, mask = self.encode(batch)
+        na = batch["agents"].shape[1]
+        return self.decoder(z[:, 1:na]), self.ego_head(z[:, :1]), mask[:, :na]
+
+
+@dataclass
+class InferenceSettings:
+    """Actors run frozen weights on one intra-op thread with no autograd state."""
+
+    threads: int = 1
+
+    def apply(self) -> None:
+        torch.set_num_threads(self.threads)
+
+
+def relative_poses_torch(poses: Tensor) -> Tensor:
+    """(B, T, 3) token poses in any common frame -> (B, T, T, 3) pose of j in the frame of i."""
+    d = poses[:, None, :, :2] - poses[:, :, None, :2]
+    h = poses[:, :, None, 2]
+    c, s = torch.cos(h), torch.sin(h)
+    x = c * d[..., 0] + s * d[..., 1]
+    y = -s * d[..., 0] + c * d[..., 1]
+    dh = torch.remainder(poses[:, None, :, 2] - poses[:, :, None, 2] + np.pi, 2 * np.pi) - np.pi
+    return torch.stack([x, y, dh], dim=-1)
+
+
+def obs_to_batch(observations: list[dict[str, NDArray[np.generic]]]) -> dict[str, Tensor]:
+    """Stack env observations into model inputs (masks as bool)."""
+    out: dict[str, Tensor] = {}
+    for k in OBS_KEYS:
+        arr = np.stack([o[k] for o in observations])
+        out[k] = torch.from_numpy(arr.astype(bool) if k.endswith("mask") else arr.astype(np.float32))
+    return out
