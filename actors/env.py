@@ -71,13 +71,9 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         big = np.float32(1e6)
         self.observation_space = spaces.Dict(  # type: ignore[assignment]
             {
-                "agents": spaces.Box(
-                    -big, big, (o.num_agents, o.history_steps, len(AGENT_FEATURES)), np.float32
-                ),
+                "agents": spaces.Box(-big, big, (o.num_agents, o.history_steps, len(AGENT_FEATURES)), np.float32),
                 "agents_mask": spaces.MultiBinary((o.num_agents, o.history_steps)),
-                "polylines": spaces.Box(
-                    -big, big, (o.num_polylines, o.waypoints, len(MAP_FEATURES)), np.float32
-                ),
+                "polylines": spaces.Box(-big, big, (o.num_polylines, o.waypoints, len(MAP_FEATURES)), np.float32),
                 "polylines_mask": spaces.MultiBinary((o.num_polylines, o.waypoints)),
                 "rel_pose": spaces.Box(-big, big, (n_tok, n_tok, 3), np.float32),
                 "agent_ids": spaces.Box(-1, np.iinfo(np.int64).max, (o.num_agents,), np.int64),
@@ -112,9 +108,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         info = {"scenario": scenario, "expert_state": self.expert.state_at(0), "scene": self.scene(obs)}
         return obs, info
 
-    def step(
-        self, action: NDArray[np.float32]
-    ) -> tuple[dict[str, NDArray[Any]], float, bool, bool, dict[str, Any]]:
+    def step(self, action: NDArray[np.float32]) -> tuple[dict[str, NDArray[Any]], float, bool, bool, dict[str, Any]]:
         if self.scenario is None or self.expert is None:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -163,9 +157,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
             candidate = self.suite.candidate(k)
             if self.experts.admits(candidate):
                 return candidate
-        raise RuntimeError(
-            f"no admissible scenario in {MAX_ADMISSION_TRIES} draws from suite '{self.suite.name}'"
-        )
+        raise RuntimeError(f"no admissible scenario in {MAX_ADMISSION_TRIES} draws from suite '{self.suite.name}'")
 
     def _observe(self) -> dict[str, NDArray[Any]]:
         states = self.sim.states()
@@ -184,9 +176,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         index = {int(i): k for k, i in enumerate(states.ids)}
         rows = np.array([index[int(i)] for i in obs["agent_ids"][observed]])
         seen = AgentStates(states.ids[rows], states.pose[rows], states.speed[rows], states.size[rows])
-        return Scene(
-            self.sim.path, self.sim.goal_s, ego.s, ego.l, ego.v, ego.acc, seen, self._t, self.cfg.scenario.dt
-        )
+        return Scene(self.sim.path, self.sim.goal_s, ego.s, ego.l, ego.v, ego.acc, seen, self._t, self.cfg.scenario.dt)
 
     def hindsight_futures(self) -> dict[str, NDArray[Any]]:
         """Ground truth for every step so far: tracked ids and their futures in their own frames."""

@@ -47,9 +47,7 @@ class IDMPolicy:
         scene: Scene = info["scene"]
         others = scene.agents
         futures = constant_velocity_futures(others.pose[1:], others.speed[1:], FORESIGHT_TIMES)
-        acc = conflict_idm(
-            scene.path, scene.s, scene.speed, EGO_LENGTH, futures, FORESIGHT_TIMES, self.params
-        )
+        acc = conflict_idm(scene.path, scene.s, scene.speed, EGO_LENGTH, futures, FORESIGHT_TIMES, self.params)
         return np.array([acc, 0.0], dtype=np.float32)
 
 
@@ -70,9 +68,7 @@ class ExpertPolicy:
         assert self.env is not None, "reset() first"
         sim = self.env.sim
         futures = privileged_futures(sim.others, FORESIGHT_TIMES)
-        acc = conflict_idm(
-            sim.path, sim.ego.s, sim.ego.v, sim.ego.LENGTH, futures, FORESIGHT_TIMES, self.params
-        )
+        acc = conflict_idm(sim.path, sim.ego.s, sim.ego.v, sim.ego.LENGTH, futures, FORESIGHT_TIMES, self.params)
         return np.array([acc, 0.0], dtype=np.float32)
 
 

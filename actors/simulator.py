@@ -70,9 +70,7 @@ class Simulator:
         template = TEMPLATES[scenario.template]
         IntentionVehicle.profile = template.profile(self.cfg)
         if scenario.template not in self._envs:
-            self._envs[scenario.template] = gym.make(
-                template.env_id, config=template.env_config(self.cfg)
-            ).unwrapped
+            self._envs[scenario.template] = gym.make(template.env_id, config=template.env_config(self.cfg)).unwrapped
         env = self._envs[scenario.template]
         env.reset(seed=scenario.seed)
         self.env = env
@@ -113,9 +111,7 @@ class Simulator:
             resolved.append((b, c, min(i, len(lanes) - 1)))
         return resolved
 
-    def _build_path(
-        self, route: list[tuple[str, str, int]]
-    ) -> tuple[ReferencePath, dict[tuple[str, str, int], float]]:
+    def _build_path(self, route: list[tuple[str, str, int]]) -> tuple[ReferencePath, dict[tuple[str, str, int], float]]:
         net = self.env.road.network
         pieces: list[NDArray[np.float64]] = []
         limits: list[NDArray[np.float64]] = []

@@ -42,7 +42,9 @@ def ours_ms(env: DrivingEnv, template: str, steps: int) -> tuple[float, float]:
     suite = load_suite("test")
     seeds = [suite.candidate(k).seed for k in range(400) if suite.candidate(k).template == template]
     policy = IDMPolicy()
-    step_t, obs_t, k = [], [], 0
+    step_t: list[float] = []
+    obs_t: list[float] = []
+    k = 0
     obs, info = env.reset(options={"scenario": Scenario(template, seeds[k])})
     while len(step_t) < steps:
         action = policy.select_action(obs, info)
@@ -70,9 +72,7 @@ def main() -> None:
         raw = raw_ms(template.env_id, template.env_config(cfg.scenario), args.steps)
         step, obs = ours_ms(env, name, args.steps)
         result[name] = {"raw_step_ms": raw, "env_step_ms": step, "observation_ms": obs}
-        print(
-            f"{name:13s} raw highway-env {raw:6.2f} ms | our env step {step:6.2f} ms | observation {obs:5.2f} ms"
-        )
+        print(f"{name:13s} raw highway-env {raw:6.2f} ms | our env step {step:6.2f} ms | observation {obs:5.2f} ms")
     print(json.dumps(result))
 
 

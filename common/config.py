@@ -138,6 +138,10 @@ class PlannerConfig:
 class TrainingConfig:
     offline_episodes: int = bounded(400, 1, 10_000_000)
     """Episodes of the offline suite logged for offline training (the paper: 20,000 scenarios)."""
+    offline_stride: int = bounded(5, 1, 1000)
+    """Every k-th step of an offline episode becomes a training sample (neighbours are near-duplicates)."""
+    offline_val_fraction: float = bounded(0.1, 0.0, 0.9)
+    """Fraction of offline episodes held out for validation."""
     offline_epochs: int = bounded(10, 1, 10_000)
     """Offline training epochs (the paper: 40)."""
     offline_lr: float = bounded(2e-4, 0.0, 1.0)

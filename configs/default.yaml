@@ -1,4 +1,6 @@
-# A 2-core laptop: the paper's model and planner sizes, with data and training scaled down.
+# A 2-core laptop: the paper's observation and planner sizes; a narrower model (D = 128 instead of
+# 256: training costs 17 instead of 48 ms per sample here) and far less data. configs/paper.yaml has
+# the paper's numbers.
 # Every key and its meaning: common/config.py. Values not listed take the defaults there.
 seed: 0
 scenario:
@@ -10,6 +12,12 @@ observation:
   waypoints: 20
   num_tracked: 8
   future_steps: 80
+model:
+  hidden_dim: 128
+  attention_layers: 3
+  attention_heads: 4
+  ffn_dim: 512
+  modes: 6
 planner:
   option_length: 20
   horizon: 80
@@ -17,6 +25,8 @@ planner:
 training:
   offline_episodes: 400
   offline_epochs: 10
+  offline_lr: 0.0005
+  offline_batch_size: 64
   online_scenarios: 500
   online_steps: 20000
 evaluation:

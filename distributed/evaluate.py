@@ -26,9 +26,7 @@ from common.config import Config, ConfigError, load_config
 from learner.metrics import PREDICTION_KEYS, task_metrics
 
 
-def evaluate(
-    cfg: Config, policy_name: str, suite_name: str, episodes: int, progress: bool = True
-) -> dict[str, Any]:
+def evaluate(cfg: Config, policy_name: str, suite_name: str, episodes: int, progress: bool = True) -> dict[str, Any]:
     suite = load_suite(suite_name)
     policy = make_policy(policy_name, cfg)
     cache = ExpertCache(cfg.scenario)

@@ -66,9 +66,7 @@ def test_reward_is_the_design_formula(smoke_cfg: Config) -> None:
     s0 = env.sim.ego.s
     _, r, _, _, info = env.step(np.array([1.0, 0.0], dtype=np.float32))
     assert info["r_prog"] == pytest.approx(env.sim.ego.s - s0)
-    assert info["r_expert"] == pytest.approx(
-        float(np.linalg.norm(env.sim.ego.position - info["expert_state"][:2]))
-    )
+    assert info["r_expert"] == pytest.approx(float(np.linalg.norm(env.sim.ego.position - info["expert_state"][:2])))
     assert r == pytest.approx(info["r_col"] + info["r_prog"] - 0.01 * info["r_expert"])
 
 

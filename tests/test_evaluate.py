@@ -39,9 +39,7 @@ def run(smoke_cfg: Config, *args: str) -> int:
 
 
 def test_idm_report(smoke_cfg: Config, tmp_path: Path) -> None:
-    assert (
-        run(smoke_cfg, "--policy", "idm", "--suite", "test", "--episodes", "3", "--out", str(tmp_path)) == 0
-    )
+    assert run(smoke_cfg, "--policy", "idm", "--suite", "test", "--episodes", "3", "--out", str(tmp_path)) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     assert set(report) == REPORT_KEYS
     assert report["policy"] == "idm" and report["episodes"] == 3 and len(report["scenarios"]) == 3

@@ -32,9 +32,7 @@ def mlp(sizes: list[int], last_act: bool = False) -> nn.Sequential:
 
 def pose_features(rel_pose: Tensor) -> Tensor:
     """(..., 3) dx, dy, dheading -> (..., 4) scaled offsets and heading as cos/sin."""
-    return torch.cat(
-        [rel_pose[..., :2] / POSE_SCALE, torch.cos(rel_pose[..., 2:]), torch.sin(rel_pose[..., 2:])], -1
-    )
+    return torch.cat([rel_pose[..., :2] / POSE_SCALE, torch.cos(rel_pose[..., 2:]), torch.sin(rel_pose[..., 2:])], -1)
 
 
 class QueryCentricAttention(nn.Module):

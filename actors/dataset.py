@@ -1,0 +1,130 @@
+"""Offline dataset logging: expert episodes of the `offline` suite, as shards plus a manifest.
+
+Every `stride`-th step of each episode becomes one sample: the observation (with token poses in
+the ego frame instead of the T x T relative poses, which the reader recomputes) and, filled in
+hindsight, every observed agent's ground-truth future in its own frame. Shards hold whole
+episodes; a re-run reuses every shard the manifest lists with a matching checksum.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from actors.env import DrivingEnv
+from actors.expert import ExpertCache, admitted_scenarios
+from actors.policies import ExpertPolicy
+from actors.scenarios import Scenario, load_suite
+from common.config import Config
+from common.files import DATASET_FORMAT_VERSION as FORMAT_VERSION
+from common.files import DATASET_SAMPLE_KEYS as SAMPLE_KEYS
+from common.files import sha256
+
+EPISODES_PER_SHARD = 20
+
+
+def dataset_digest(cfg: Config) -> str:
+    """What the data depends on: scenarios, observation layout, sampling stride."""
+    return cfg.digest("scenario", "observation") + f"-s{cfg.training.offline_stride}"
+
+
+def log_episode(env: DrivingEnv, scenario: Scenario, stride: int) -> dict[str, NDArray[Any]]:
+    """Drive the expert through one scenario; return its samples stacked per key."""
+    policy = ExpertPolicy()
+    obs, info = env.reset(options={"scenario": scenario})
+    policy.reset(env)
+    kept: list[tuple[int, dict[str, NDArray[Any]]]] = []
+    t, done = 0, False
+    while not done:
+        if t % stride == 0:
+            kept.append((t, obs))
+        obs, _, term, trunc, info = env.step(policy.select_action(obs, info))
+        t += 1
+        done = term or trunc
+    tf = env.cfg.observation.future_steps
+    out: dict[str, list[NDArray[Any]]] = {k: [] for k in SAMPLE_KEYS}
+    for step, o in kept:
+        fut, valid = env.log.futures(step, o["agent_ids"], tf)
+        out["agents"].append(o["agents"])
+        out["agents_mask"].append(o["agents_mask"])
+        out["polylines"].append(o["polylines"])
+        out["polylines_mask"].append(o["polylines_mask"])
+        out["token_pose"].append(o["rel_pose"][0])  # token poses in the ego frame
+        out["futures"].append(fut.astype(np.float32))
+        out["futures_valid"].append(valid)
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def log_offline_dataset(cfg: Config, out: Path, progress: bool = True) -> Path:
+    """Write (or complete) the dataset in `out`; returns the manifest path."""
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / "manifest.json"
+    digest = dataset_digest(cfg)
+    old: dict[str, Any] = {}
+    if manifest_path.is_file():
+        old = json.loads(manifest_path.read_text())
+        if old.get("config_digest") != digest or old.get("format_version") != FORMAT_VERSION:
+            raise ValueError(
+                f"{out} holds a dataset for another config or format "
+                f"(digest {old.get('config_digest')} vs {digest}); use a new --out"
+            )
+    cache = ExpertCache(cfg.scenario)
+    scenarios = admitted_scenarios(load_suite("offline"), cfg.training.offline_episodes, cache)
+    env = DrivingEnv(cfg, None, expert_cache=cache)
+    done_shards = {s["file"]: s for s in old.get("shards", [])}
+    shards, fields = [], old.get("fields", {})
+    chunks = [scenarios[i : i + EPISODES_PER_SHARD] for i in range(0, len(scenarios), EPISODES_PER_SHARD)]
+    bar = tqdm(total=len(scenarios), desc="offline dataset", unit="ep", disable=not progress)
+    for k, chunk in enumerate(chunks):
+        name = f"shard_{k:05d}.npz"
+        prev = done_shards.get(name)
+        reusable = prev is not None and prev["scenarios"] == [str(s) for s in chunk] and (out / name).is_file()
+        if reusable and prev is not None and sha256(out / name) == prev["sha256"]:
+            shards.append(prev)
+            bar.update(len(chunk))
+            continue
+        episodes = []
+        for sc in chunk:
+            episodes.append(log_episode(env, sc, cfg.training.offline_stride))
+            bar.update(1)
+        data = {key: np.concatenate([e[key] for e in episodes]) for key in SAMPLE_KEYS}
+        data["episode"] = np.concatenate(
+            [np.full(len(e["agents"]), k * EPISODES_PER_SHARD + j) for j, e in enumerate(episodes)]
+        )
+        tmp = out / f".{name}.{os.getpid()}.tmp.npz"
+        np.savez(tmp, **data)  # type: ignore[arg-type]
+        os.replace(tmp, out / name)
+        fields = {key: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for key, v in data.items()}
+        shards.append(
+            {
+                "file": name,
+                "samples": len(data["agents"]),
+                "scenarios": [str(s) for s in chunk],
+                "sha256": sha256(out / name),
+            }
+        )
+        # the manifest is rewritten after every shard so an interrupted run resumes where it stopped
+        _write_manifest(manifest_path, digest, fields, shards, cfg)
+    bar.close()
+    _write_manifest(manifest_path, digest, fields, shards, cfg)
+    return manifest_path
+
+
+def _write_manifest(path: Path, digest: str, fields: dict[str, Any], shards: list[dict[str, Any]], cfg: Config) -> None:
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "config_digest": digest,
+        "stride": cfg.training.offline_stride,
+        "fields": fields,
+        "shards": shards,
+        "samples": sum(s["samples"] for s in shards),
+    }
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(manifest, indent=1))
+    os.replace(tmp, path)

@@ -1,0 +1,107 @@
+"""The checkpoint format every part of the project reads and writes.
+
+One file: format version, the full config, the networks' state_dict, optional optimizer /
+scheduler / replay / counter state, and metadata (git commit, time, steps). Saved atomically;
+loaded with `torch.load(weights_only=True)`, so a file can carry tensors and plain containers but
+never code. Loading against a config checks the format version and every tensor shape and says
+which one differs.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from common.config import Config, ConfigError, config_from_dict
+
+FORMAT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is unreadable, of another format version, or does not fit the config."""
+
+
+@dataclass
+class Checkpoint:
+    config: Config
+    model: dict[str, torch.Tensor]
+    optimizer: dict[str, Any] | None = None
+    state: dict[str, Any] = field(default_factory=dict)
+    """Anything else a trainer needs to resume: scheduler, counters, replay, RNG states."""
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def save_checkpoint(path: Path, ckpt: Checkpoint, steps: int = 0) -> None:
+    payload = {
+        "format_version": FORMAT_VERSION,
+        "config": ckpt.config.to_dict(),
+        "model": ckpt.model,
+        "optimizer": ckpt.optimizer,
+        "state": ckpt.state,
+        "metadata": {"git_commit": git_commit(), "time": time.time(), "steps": steps, **ckpt.metadata},
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, expect: Config | None = None) -> Checkpoint:
+    """Read a checkpoint; with `expect`, check that its networks have the shapes `expect` builds."""
+    if not Path(path).is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(f"{path}: refused to load (it holds more than tensors and plain data): {exc}") from exc
+    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile) as exc:
+        raise CheckpointError(f"{path}: unreadable or corrupt checkpoint ({exc})") from exc
+    if not isinstance(raw, dict) or "format_version" not in raw:
+        raise CheckpointError(f"{path}: not a checkpoint of this project")
+    if raw["format_version"] != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint format version {raw['format_version']}, this code reads version {FORMAT_VERSION}"
+        )
+    try:
+        cfg = config_from_dict(raw["config"], f"{path} (stored config)")
+    except ConfigError as exc:
+        raise CheckpointError(str(exc)) from exc
+    ckpt = Checkpoint(cfg, raw["model"], raw.get("optimizer"), raw.get("state") or {}, raw.get("metadata") or {})
+    if expect is not None:
+        from learner.models.networks import Networks
+
+        check_shapes(path, ckpt.model, Networks(expect))
+    return ckpt
+
+
+def check_shapes(path: Path, state: dict[str, torch.Tensor], net: nn.Module) -> None:
+    want = net.state_dict()
+    missing = sorted(set(want) - set(state))
+    extra = sorted(set(state) - set(want))
+    if missing or extra:
+        raise CheckpointError(f"{path}: networks differ from the config: missing {missing[:3]}, unexpected {extra[:3]}")
+    for k, v in want.items():
+        if tuple(state[k].shape) != tuple(v.shape):
+            raise CheckpointError(
+                f"{path}: '{k}' has shape {tuple(state[k].shape)} in the checkpoint but {tuple(v.shape)} "
+                "under this config (check model.* and observation.* sizes)"
+            )

@@ -1,0 +1,133 @@
+"""Offline stage: log the dataset, then train f_theta + f_phi (+ the IL ego head) on it.
+
+    python -m learner.offline --config configs/default.yaml --out runs/offline
+
+Writes OUT/dataset/ (shards + manifest; reused on re-runs), OUT/tb/ (TensorBoard scalars) and
+OUT/checkpoints/epoch_K.pt + last.pt every epoch; an interrupted run resumes from last.pt.
+The dataset logging steps the simulator and so lives in `actors.dataset`; this module only
+orchestrates it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from common.config import Config, ConfigError, load_config
+from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from learner.dataset import DatasetError, OfflineDataset
+from learner.losses import gmm_loss
+from learner.metrics import min_ade
+from learner.models.networks import Networks
+
+
+def offline_parameters(net: Networks) -> list[torch.nn.Parameter]:
+    return [*net.encoder.parameters(), *net.decoder.parameters(), *net.ego_head.parameters()]
+
+
+def offline_losses(net: Networks, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    others, ego, mask = net.predict_offline(batch)
+    fut, valid = batch["futures"], batch["futures_valid"] & mask[..., None]
+    agent_loss, _ = gmm_loss(others, fut[:, 1:], valid[:, 1:])
+    ego_loss, _ = gmm_loss(ego, fut[:, :1], valid[:, :1])
+    with torch.no_grad():
+        ade = min_ade(others.mean, fut[:, 1:], valid[:, 1:])
+    return {"loss": agent_loss + ego_loss, "agent_gmm": agent_loss, "ego_gmm": ego_loss, "minADE": ade}
+
+
+def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True) -> Path:
+    t = cfg.training
+    torch.manual_seed(cfg.seed)
+    data = OfflineDataset(data_dir)
+    train_idx, val_idx = data.split(t.offline_val_fraction, cfg.seed)
+    net = Networks(cfg)
+    opt = torch.optim.AdamW(offline_parameters(net), lr=t.offline_lr)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=t.offline_lr_halving_epochs, gamma=0.5)
+    ckpt_dir = out / "checkpoints"
+    start_epoch, step = 0, 0
+    last = ckpt_dir / "last.pt"
+    if last.is_file():
+        ck = load_checkpoint(last, expect=cfg)
+        net.load_state_dict(ck.model)
+        opt.load_state_dict(ck.optimizer or {})
+        sched.load_state_dict(ck.state["scheduler"])
+        start_epoch, step = ck.state["epoch"] + 1, ck.state["step"]
+    writer = SummaryWriter(str(out / "tb"))
+    rng = np.random.default_rng(cfg.seed + start_epoch)
+    for epoch in range(start_epoch, t.offline_epochs):
+        net.train()
+        bar = tqdm(
+            data.batches(train_idx, t.offline_batch_size, rng),
+            total=-(-len(train_idx) // t.offline_batch_size),
+            desc=f"epoch {epoch + 1}/{t.offline_epochs}",
+            disable=not progress,
+        )
+        for batch in bar:
+            losses = offline_losses(net, batch)
+            opt.zero_grad()
+            losses["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(offline_parameters(net), 5.0)
+            opt.step()
+            step += 1
+            for k, v in losses.items():
+                writer.add_scalar(f"train/{k}", float(v), step)
+            bar.set_postfix(loss=f"{float(losses['loss']):.3f}", ade=f"{float(losses['minADE']):.2f}")
+        sched.step()
+        val = evaluate_offline(net, data, val_idx, t.offline_batch_size)
+        for name, value in val.items():
+            writer.add_scalar(f"val/{name}", value, step)
+        writer.add_scalar("lr", opt.param_groups[0]["lr"], step)
+        state = {"epoch": epoch, "step": step, "scheduler": sched.state_dict(), "val": val}
+        ck = Checkpoint(cfg, net.state_dict(), opt.state_dict(), state, {"stage": "offline"})
+        save_checkpoint(ckpt_dir / f"epoch_{epoch + 1:03d}.pt", ck, steps=step)
+        save_checkpoint(last, ck, steps=step)
+        if progress:
+            print(f"epoch {epoch + 1}: " + json.dumps({k: round(v, 4) for k, v in val.items()}), flush=True)
+    writer.close()
+    return last
+
+
+@torch.no_grad()
+def evaluate_offline(net: Networks, data: OfflineDataset, index: np.ndarray, batch_size: int) -> dict[str, float]:
+    net.eval()
+    sums: dict[str, float] = {}
+    n = 0
+    for batch in data.batches(index, batch_size, None):
+        b = len(batch["agents"])
+        for k, v in offline_losses(net, batch).items():
+            sums[k] = sums.get(k, 0.0) + float(v) * b
+        n += b
+    return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m learner.offline", description=__doc__)
+    p.add_argument("--config", type=Path, default=None)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--no-train", action="store_true", help="only log the dataset")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.set)
+        from actors.dataset import log_offline_dataset  # the one place learner drives the simulator
+
+        log_offline_dataset(cfg, args.out / "dataset", progress=not args.no_progress)
+        if not args.no_train:
+            path = train_offline(cfg, args.out / "dataset", args.out, progress=not args.no_progress)
+            print(f"checkpoint: {path}")
+    except (ConfigError, DatasetError, CheckpointError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
