@@ -7,9 +7,11 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from actors.env import DrivingEnv
 from actors.policies import Policy
+from actors.predictors import Predictor
 from actors.scenarios import Scenario
 
 
@@ -25,22 +27,54 @@ class EpisodeResult:
     log_divergence: float
     """Mean distance (m) between ego and expert at the same step."""
     decision_ms: list[float] = field(default_factory=list)
+    predictions: list[PredictionRecord] = field(default_factory=list, repr=False)
+    """Per step, when a predictor ran: what it predicted for the tracked agents."""
+    hindsight: dict[str, NDArray[Any]] | None = field(default=None, repr=False)
+    """The env's ground-truth futures of the tracked agents for every step."""
 
     def row(self) -> dict[str, Any]:
-        d = asdict(self)
+        d = {k: v for k, v in asdict(self).items() if k not in ("predictions", "hindsight")}
         ms = d.pop("decision_ms")
         d["decision_ms_median"] = float(np.median(ms)) if ms else None
         return d
 
 
-def run_episode(env: DrivingEnv, policy: Policy, scenario: Scenario) -> EpisodeResult:
+@dataclass
+class PredictionRecord:
+    ids: NDArray[np.int64]  # (A,)
+    local: NDArray[np.float32]  # (A, M, T_f, 2) in each agent's frame
+    world: NDArray[np.float32]  # (A, M, T_f, 2)
+    logits: NDArray[np.float32]  # (A, M) log-probabilities
+
+
+def run_episode(
+    env: DrivingEnv, policy: Policy, scenario: Scenario, predictor: Predictor | None = None
+) -> EpisodeResult:
+    """One episode; a predictor, if given, runs before the policy each step (info["prediction"]).
+
+    Decision time covers prediction and planning.
+    """
     obs, info = env.reset(options={"scenario": scenario})
     policy.reset(env)
+    if predictor is not None:
+        predictor.reset(env)
     total, dists, ms = 0.0, [], []
+    records: list[PredictionRecord] = []
     while True:
         t0 = time.perf_counter()
+        if predictor is not None:
+            pred = predictor.predict(obs, info["scene"])
+            info["prediction"] = pred
         action = policy.select_action(obs, info)
         ms.append((time.perf_counter() - t0) * 1e3)
+        if predictor is not None:
+            with np.errstate(divide="ignore"):
+                logits = np.log(pred.probs)
+            records.append(
+                PredictionRecord(
+                    pred.ids, pred.local().astype(np.float32), pred.traj.astype(np.float32), logits.astype(np.float32)
+                )
+            )
         obs, reward, terminated, truncated, info = env.step(action)
         total += reward
         dists.append(info["r_expert"])
@@ -57,4 +91,6 @@ def run_episode(env: DrivingEnv, policy: Policy, scenario: Scenario) -> EpisodeR
         reward=total,
         log_divergence=float(np.mean(dists)),
         decision_ms=ms,
+        predictions=records,
+        hindsight=info["hindsight"] if predictor is not None else None,
     )

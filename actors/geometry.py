@@ -52,7 +52,7 @@ class ReferencePath:
     ego agree to floating point. Beyond the last point the path continues straight.
     """
 
-    def __init__(self, points: Array, speed_limits: Array | None = None) -> None:
+    def __init__(self, points: Array, speed_limits: Array | None = None, lateral_bounds: Array | None = None) -> None:
         pts = np.asarray(points, dtype=np.float64)
         keep = np.r_[True, np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6]
         pts = pts[keep]
@@ -65,8 +65,16 @@ class ReferencePath:
         self.seg_heading = np.arctan2(self.seg_dir[:, 1], self.seg_dir[:, 0])
         self.s_points = np.r_[0.0, np.cumsum(self.seg_len)]
         self.length = float(self.s_points[-1])
+        self._interior = self.s_points[1:-1]
+        # curvature per segment from the heading change at its start vertex (0 on the first)
+        turn = wrap_angle(np.diff(self.seg_heading))
+        self.seg_curvature = np.r_[0.0, turn / (0.5 * (self.seg_len[:-1] + self.seg_len[1:]))]
         limits = np.full(len(pts), np.inf) if speed_limits is None else np.asarray(speed_limits)[keep]
         self.speed_limits = limits.astype(np.float64)
+        # drivable lateral range (l_min, l_max) per point: where the road ends beside the route
+        bounds = np.tile([-np.inf, np.inf], (len(keep), 1)) if lateral_bounds is None else np.asarray(lateral_bounds)
+        self.l_min = bounds[keep, 0].astype(np.float64)
+        self.l_max = bounds[keep, 1].astype(np.float64)
 
     def __eq__(self, other: object) -> bool:
         return values_equal(self, other)
@@ -74,8 +82,21 @@ class ReferencePath:
     __hash__ = None  # type: ignore[assignment]
 
     def _segment(self, s: ArrayLike) -> NDArray[np.intp]:
-        idx = np.searchsorted(self.s_points, s, side="right") - 1
-        return np.clip(idx, 0, len(self.seg_len) - 1)
+        # searching the interior breakpoints maps s < 0 to segment 0 and s > length to the last one
+        return np.searchsorted(self._interior, s, side="right")
+
+    def frame(self, s: Array, l: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
+        """x, y, path heading, curvature, speed limit and whether l is off the road, at (s, l).
+
+        One segment lookup serves all of them: this is the planner's hot path.
+        """
+        i = self._segment(s)
+        d = self.seg_dir[i]
+        off = s - self.s_points[i]
+        x = self.points[i, 0] + d[..., 0] * off - d[..., 1] * l
+        y = self.points[i, 1] + d[..., 1] * off + d[..., 0] * l
+        offroad = (l < self.l_min[i]) | (l > self.l_max[i])
+        return x, y, self.seg_heading[i], self.seg_curvature[i], self.speed_limits[i], offroad
 
     def position(self, s: ArrayLike, l: ArrayLike = 0.0) -> Array:
         """Cartesian (..., 2) of Frenet coordinates."""
@@ -89,6 +110,9 @@ class ReferencePath:
     def heading(self, s: ArrayLike) -> Array:
         """Path tangent heading at arc length s."""
         return self.seg_heading[self._segment(np.asarray(s, dtype=np.float64))]
+
+    def curvature(self, s: ArrayLike) -> Array:
+        return self.seg_curvature[self._segment(np.asarray(s, dtype=np.float64))]
 
     def speed_limit(self, s: ArrayLike) -> Array:
         return self.speed_limits[self._segment(np.asarray(s, dtype=np.float64))]

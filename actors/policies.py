@@ -87,7 +87,14 @@ class ConstantPolicy:
         return self.action.copy()
 
 
+def _mcts(cfg: Config) -> Policy:
+    from actors.planner.agent import MCTSPolicy  # the planner imports the env; keep this module light
+
+    return MCTSPolicy(cfg.planner, cfg.scenario.dt)
+
+
 POLICIES: dict[str, Callable[[Config], Policy]] = {
+    "mcts": _mcts,
     "idm": lambda cfg: IDMPolicy(),
     "expert": lambda cfg: ExpertPolicy(),
     "constant": lambda cfg: ConstantPolicy(),

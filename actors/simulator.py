@@ -115,6 +115,7 @@ class Simulator:
         net = self.env.road.network
         pieces: list[NDArray[np.float64]] = []
         limits: list[NDArray[np.float64]] = []
+        bounds: list[NDArray[np.float64]] = []
         starts: dict[tuple[str, str, int], float] = {}
         s = 0.0
         for index in route:
@@ -125,11 +126,27 @@ class Simulator:
             s += length
             pieces.append(pts if not pieces else pts[1:])
             limits.append(np.full(len(pieces[-1]), float(lane.speed_limit or 30.0)))
+            bounds.append(np.tile(self._lateral_bounds(index), (len(pieces[-1]), 1)))
         pts = np.concatenate(pieces)
         lim = np.concatenate(limits)
+        bnd = np.concatenate(bounds)
         d = pts[-1] - pts[-2]
         pts = np.vstack([pts, pts[-1] + d / np.linalg.norm(d) * PATH_EXTENSION_M])
-        return ReferencePath(pts, np.r_[lim, lim[-1]]), starts
+        return ReferencePath(pts, np.r_[lim, lim[-1]], np.vstack([bnd, bnd[-1]])), starts
+
+    def _lateral_bounds(self, index: tuple[str, str, int]) -> NDArray[np.float64]:
+        """(l_min, l_max) of the road beside a route lane: its parallel lanes' offsets +- half width."""
+        a, b, i = index
+        lanes = self.env.road.network.graph[a][b]
+        ref = lanes[i]
+        mid = ref.position(0.5 * float(min(ref.length, 100.0)), 0.0)
+        offsets = []
+        for lane in lanes:
+            s_other, _ = lane.local_coordinates(mid)
+            _, lat = ref.local_coordinates(lane.position(s_other, 0.0))
+            offsets.append((lat - lane.width / 2.0, lat + lane.width / 2.0))
+        o = np.array(offsets)
+        return np.array([o[:, 0].min(), o[:, 1].max()])
 
     def _goal(self, rule: str, starts: dict[tuple[str, str, int], float], s0: float) -> float:
         kind, _, arg = rule.partition(":")

@@ -128,6 +128,8 @@ class PlannerConfig:
     """Weight of squared jerk."""
     w_lateral_acceleration: float = bounded(0.1, 0.0, None)
     """Weight of squared lateral acceleration."""
+    w_offroad: float = bounded(100.0, 0.0, None)
+    """Weight of the fraction of steps whose centre is outside the road's lateral bounds."""
     w_route: float = bounded(1.0, 0.0, None)
     """Weight of squared lateral deviation from the route."""
     w_speed: float = bounded(0.5, 0.0, None)
@@ -323,6 +325,11 @@ def config_from_dict(data: dict[str, Any], src: str = "<dict>") -> Config:
         raise ConfigError(
             f"{src}: 'planner.horizon' ({planner.horizon}) must be a multiple of "
             f"'planner.option_length' ({planner.option_length})"
+        )
+    if result.observation.future_steps < planner.horizon:
+        raise ConfigError(
+            f"{src}: 'observation.future_steps' ({result.observation.future_steps}) must cover "
+            f"'planner.horizon' ({planner.horizon}): the planner reads predictions that far"
         )
     if result.observation.num_tracked >= result.observation.num_agents:
         raise ConfigError(f"{src}: 'observation.num_tracked' must be below 'observation.num_agents'")

@@ -15,31 +15,68 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from actors.env import DrivingEnv
 from actors.episode import EpisodeResult, run_episode
 from actors.expert import ExpertCache, admitted_scenarios
 from actors.policies import POLICIES, make_policy
+from actors.predictors import ConstantVelocityPredictor, ModelPredictor, OraclePredictor, Predictor
 from actors.scenarios import load_suite
 from common.config import Config, ConfigError, load_config
-from learner.metrics import PREDICTION_KEYS, task_metrics
+from learner.checkpoint import CheckpointError, load_checkpoint
+from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
+from learner.models.networks import Networks
+
+PREDICTORS = ("oracle", "cv", "checkpoint")
 
 
-def evaluate(cfg: Config, policy_name: str, suite_name: str, episodes: int, progress: bool = True) -> dict[str, Any]:
+def make_predictor(name: str | None, cfg: Config, checkpoint: Path | None) -> Predictor | None:
+    if name is None:
+        return None
+    if name == "oracle":
+        return OraclePredictor(cfg.observation.future_steps, cfg.scenario.dt)
+    if name == "cv":
+        return ConstantVelocityPredictor(cfg.observation.future_steps, cfg.scenario.dt)
+    if name == "checkpoint":
+        if checkpoint is None:
+            raise ConfigError("--predictor checkpoint needs --checkpoint PATH")
+        net = Networks(cfg)
+        net.load_state_dict(load_checkpoint(checkpoint, expect=cfg).model)
+        return ModelPredictor(net)
+    raise ConfigError(f"unknown predictor '{name}' (known: {', '.join(PREDICTORS)})")
+
+
+def evaluate(
+    cfg: Config,
+    policy_name: str,
+    suite_name: str,
+    episodes: int,
+    progress: bool = True,
+    predictor_name: str | None = None,
+    checkpoint: Path | None = None,
+) -> dict[str, Any]:
     suite = load_suite(suite_name)
     policy = make_policy(policy_name, cfg)
+    predictor = make_predictor(predictor_name, cfg, checkpoint)
+    if policy_name == "mcts" and predictor is None:
+        raise ConfigError("--policy mcts needs --predictor (oracle, cv or checkpoint)")
     cache = ExpertCache(cfg.scenario)
     env = DrivingEnv(cfg, suite, expert_cache=cache)
     scenarios = admitted_scenarios(suite, episodes, cache)
     results: list[EpisodeResult] = []
     bar = tqdm(scenarios, desc=f"{policy_name} on {suite.name}", unit="ep", disable=not progress)
     for scenario in bar:
-        results.append(run_episode(env, policy, scenario))
+        results.append(run_episode(env, policy, scenario, predictor))
         bar.set_postfix(success=f"{sum(r.success for r in results) / len(results):.2f}")
     report: dict[str, Any] = {"policy": policy_name, "suite": suite.name}
     report.update(task_metrics(results))
     report.update({k: None for k in PREDICTION_KEYS})
+    if predictor is not None:
+        report["predictor"] = predictor_name
+        found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
+        report.update({k: (None if np.isnan(v) else v) for k, v in found.items()})
     report["scenarios"] = [r.row() for r in results]
     return report
 
@@ -71,6 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", type=Path, default=None, help="YAML config (default: built-in defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     p.add_argument("--policy", required=True, help=f"one of: {', '.join(sorted(POLICIES))}")
+    p.add_argument(
+        "--predictor",
+        choices=PREDICTORS,
+        default=None,
+        help="what the planner believes (and what prediction metrics measure)",
+    )
+    p.add_argument("--checkpoint", type=Path, default=None, help="model checkpoint for --predictor checkpoint")
     p.add_argument("--suite", default=None, help="suite name (configs/suites) or path to a suite YAML")
     p.add_argument("--episodes", type=int, default=None, help="episodes (default: evaluation.episodes)")
     p.add_argument("--out", type=Path, required=True, help="output directory for report.json / report.md")
@@ -82,12 +126,12 @@ def main(argv: list[str] | None = None) -> int:
         episodes = args.episodes or cfg.evaluation.episodes
         if episodes < 1:
             raise ConfigError(f"--episodes must be at least 1, got {episodes}")
-        report = evaluate(cfg, args.policy, suite, episodes, progress=not args.no_progress)
-    except ConfigError as exc:
+        report = evaluate(cfg, args.policy, suite, episodes, not args.no_progress, args.predictor, args.checkpoint)
+    except (ConfigError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     write_report(report, args.out)
-    keys = ("success_rate", "task_time", "log_divergence", "episode_reward", "decision_ms_median")
+    keys = ("success_rate", "task_time", "log_divergence", "episode_reward", "decision_ms_median", *PREDICTION_KEYS)
     print(json.dumps({k: report[k] for k in ("policy", "suite", "episodes", *keys)}))
     return 0
 

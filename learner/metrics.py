@@ -71,3 +71,49 @@ def consistency(curr: Any, prev: Any) -> torch.Tensor:
     """
     c, p = _t(curr), _t(prev)
     return ((c[..., :-1, :] - p[..., 1:, :]) ** 2).sum(-1).mean()
+
+
+class StepPrediction(Protocol):
+    ids: np.ndarray
+    local: np.ndarray
+    world: np.ndarray
+    logits: np.ndarray
+
+
+def prediction_metrics(episodes: Sequence[tuple[Sequence[StepPrediction], dict[str, np.ndarray]]]) -> dict[str, float]:
+    """Pooled minADE, consistency and score accuracy over episodes of (per-step predictions, hindsight).
+
+    minADE and score accuracy pool every (step, tracked agent) with a known future; consistency is
+    averaged over steps whose agents were also predicted at the previous step (the paper's formula,
+    agents matched by id, modes by index).
+    """
+    ade_sum, acc_sum, n_pairs = 0.0, 0.0, 0
+    cons: list[float] = []
+    for steps, truth in episodes:
+        prev: StepPrediction | None = None
+        for t, rec in enumerate(steps):
+            n = len(rec.ids)
+            if n:
+                fut = truth["futures"][t, :n]
+                valid = truth["valid"][t, :n]
+                if not np.array_equal(truth["ids"][t, :n], rec.ids):
+                    raise ValueError(f"step {t}: predicted ids {rec.ids} differ from the hindsight ids")
+                m = rec.local.shape[-2]
+                k = valid.any(-1)
+                if k.any():
+                    tf = min(m, fut.shape[-2])
+                    mean, tgt, val = rec.local[k][..., :tf, :], fut[k][:, :tf], valid[k][:, :tf]
+                    cnt = int(k.sum())
+                    ade_sum += float(min_ade(mean, tgt, val)) * cnt
+                    acc_sum += float(score_accuracy(mean, rec.logits[k], tgt, val)) * cnt
+                    n_pairs += cnt
+            if prev is not None and n:
+                common, i, j = np.intersect1d(rec.ids, prev.ids, return_indices=True)
+                if len(common):
+                    cons.append(float(consistency(rec.world[i], prev.world[j])))
+            prev = rec
+    return {
+        "minADE": ade_sum / n_pairs if n_pairs else float("nan"),
+        "score_accuracy": acc_sum / n_pairs if n_pairs else float("nan"),
+        "consistency": float(np.mean(cons)) if cons else float("nan"),
+    }

@@ -1,0 +1,1 @@
+"""Macro-action MCTS over predicted beliefs (the paper's Sec. III-C)."""

@@ -1,0 +1,87 @@
+"""The MCTS agent: plan on the current predicted beliefs, execute the first step of the best option.
+
+Receding horizon: it re-plans every step. Root priors: `uniform`; `q`, the softmax of the
+predictor's Q values (DQN guidance, paper eq. 8); `il`, from the predictor's ego trajectory:
+Pr(a) is proportional to sum_m p_m exp(-d_am^2 / (2 sigma^2)), d_am the mean distance between
+option a's rollout and ego mode m over the option's steps.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from actors.env import DrivingEnv, Scene
+from actors.planner.costs import prepare_obstacles
+from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
+from actors.planner.mcts import MCTS, EgoState, PlanResult
+from actors.predictors import Prediction
+from common.config import PlannerConfig
+
+IL_SIGMA_M = 2.0
+MAX_ACC = 3.0  # the largest option acceleration, for the reach filter
+
+
+def softmax(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    e = np.exp(x - x.max())
+    return e / e.sum()
+
+
+def il_prior(scene: Scene, pred: Prediction, cfg: PlannerConfig, dt: float) -> NDArray[np.float64]:
+    if pred.ego_traj is None or pred.ego_probs is None:
+        raise ValueError("the 'il' prior needs a predictor with an ego (imitation) head")
+    k = NUM_OPTIONS
+    seg = rollout(
+        scene.path, np.full(k, scene.s), np.full(k, scene.l), np.full(k, scene.speed), OPTIONS, cfg.option_length, dt
+    )
+    ego = np.stack([seg.x, seg.y], axis=-1)  # (K, T_o, 2)
+    target = pred.ego_traj[:, : cfg.option_length]  # (M, T_o, 2)
+    d = np.linalg.norm(ego[:, None] - target[None], axis=-1).mean(-1)  # (K, M)
+    score = (pred.ego_probs[None, :] * np.exp(-(d**2) / (2 * IL_SIGMA_M**2))).sum(-1)
+    return score / score.sum() if score.sum() > 0 else np.full(k, 1.0 / k)
+
+
+def root_prior(scene: Scene, pred: Prediction, cfg: PlannerConfig, dt: float) -> NDArray[np.float64] | None:
+    if cfg.prior == "uniform":
+        return None
+    if cfg.prior == "q":
+        if pred.q_values is None:
+            raise ValueError("planner.prior 'q' needs a predictor with a Q network (a checkpoint)")
+        return softmax(pred.q_values)
+    return il_prior(scene, pred, cfg, dt)
+
+
+class MCTSPolicy:
+    name = "mcts"
+
+    def __init__(self, cfg: PlannerConfig, dt: float) -> None:
+        self.cfg, self.dt = cfg, dt
+        self.planner = MCTS(cfg, dt)
+        self.last: PlanResult | None = None
+
+    def reset(self, env: DrivingEnv) -> None:
+        self.last = None
+
+    def plan(self, scene: Scene, pred: Prediction) -> PlanResult:
+        horizon_s = self.cfg.horizon * self.dt
+        reach = scene.speed * horizon_s + 0.5 * MAX_ACC * horizon_s**2 + 10.0
+        obstacles = prepare_obstacles(
+            pred.traj[:, :, : self.cfg.horizon],
+            pred.probs,
+            pred.sizes,
+            self.cfg,
+            scene.agents.pose[0, :2],
+            reach,
+            pred.heading,
+        )
+        ego = EgoState(scene.s, scene.l, scene.speed, scene.acceleration)
+        return self.planner.plan(scene.path, ego, obstacles, root_prior(scene, pred, self.cfg, self.dt))
+
+    def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:
+        pred: Prediction | None = info.get("prediction")
+        if pred is None:
+            raise ValueError("the MCTS policy needs a predictor (--predictor oracle|cv|checkpoint)")
+        self.last = self.plan(info["scene"], pred)
+        return OPTIONS[self.last.option].astype(np.float32)

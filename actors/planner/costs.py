@@ -1,0 +1,154 @@
+"""Node costs: collision risk against predicted beliefs, comfort, route deviation, speed.
+
+Vehicles are covered by three circles along their length, each circumscribing one third of the
+L x W rectangle, so circle overlap is implied by rectangle overlap (it never misses one; the
+property test checks this against an exact separating-axis test). Each cost is averaged over the
+node's steps, as the paper says.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from actors.planner.macro_actions import Segment
+from common.config import PlannerConfig
+
+F = NDArray[np.float64]
+CIRCLES = 3
+
+
+def circle_geometry(length: F, width: F) -> tuple[F, F]:
+    """Centre offsets along the heading (..., 3) and radius (...,) covering an L x W rectangle."""
+    third = length / CIRCLES
+    offsets = np.stack([-third, np.zeros_like(third), third], axis=-1)
+    radius = np.hypot(third / 2.0, width / 2.0)
+    return offsets, radius
+
+
+def circle_centres(x: F, y: F, heading: F, offsets: F) -> F:
+    """(...,) poses and (..., 3) offsets -> (..., 3, 2) circle centres."""
+    c, s = np.cos(heading)[..., None], np.sin(heading)[..., None]
+    return np.stack([x[..., None] + c * offsets, y[..., None] + s * offsets], axis=-1)
+
+
+@dataclass
+class Obstacles:
+    """Predicted agents x modes, per absolute future step, prepared once per decision.
+
+    centres (T, Q, 3, 2) circle centres; weight (Q,) mode probability (0 if filtered by p_th);
+    radius (Q,); Q = kept (agent, mode) pairs. Empty Q means nothing can collide.
+    """
+
+    centres: F
+    radius: F
+    weight: F
+    centre_xy: F  # (T, Q, 2) vehicle centres, for the cheap distance pre-check
+    extent: F  # (Q,) farthest circle edge from the vehicle centre
+
+    @classmethod
+    def empty(cls, horizon: int) -> Obstacles:
+        z = np.zeros(0)
+        return cls(np.zeros((horizon, 0, 3, 2)), z, z, np.zeros((horizon, 0, 2)), z)
+
+
+def mode_weights(probs: F, cfg: PlannerConfig) -> F:
+    """p * 1(p >= p_th), or only each agent's most likely mode (Table III's p_max row)."""
+    if cfg.most_likely_only:
+        keep = probs == probs.max(axis=-1, keepdims=True)
+        first = np.cumsum(keep, axis=-1) == 1  # one mode per agent even under ties
+        return np.where(keep & first, probs, 0.0)
+    return np.where(probs >= cfg.p_threshold, probs, 0.0)
+
+
+def prepare_obstacles(
+    traj: F, probs: F, sizes: F, cfg: PlannerConfig, ego_xy: F, reach_m: float, current_heading: F
+) -> Obstacles:
+    """traj (A, M, T, 2) world positions, probs (A, M), sizes (A, 2) length/width.
+
+    Agent-modes that never come within `reach_m` of the ego's position, or whose weight is zero,
+    are dropped here, so the per-node work only sees what can matter.
+    """
+    a, m, t, _ = traj.shape
+    if a == 0:
+        return Obstacles.empty(t)
+    w = mode_weights(probs, cfg)
+    near = (np.linalg.norm(traj - ego_xy, axis=-1) < reach_m).any(-1)
+    keep = (w > 0) & near
+    if not keep.any():
+        return Obstacles.empty(t)
+    ai, mi = np.nonzero(keep)
+    pts = traj[ai, mi]  # (Q, T, 2)
+    d = np.diff(pts, axis=1, prepend=pts[:, :1] - 1e-6)
+    heading = np.arctan2(d[..., 1], d[..., 0])
+    # where the agent barely moves the finite-difference heading is noise: keep its current heading
+    still = np.linalg.norm(d, axis=-1) < 1e-3
+    heading = np.where(still, current_heading[ai][:, None], heading)
+    offsets, radius = circle_geometry(sizes[ai, 0], sizes[ai, 1])
+    centres = circle_centres(pts[..., 0], pts[..., 1], heading, offsets[:, None, :])  # (Q, T, 3, 2)
+    extent = offsets.max(axis=-1) + radius
+    return Obstacles(centres.transpose(1, 0, 2, 3), radius, w[ai, mi], pts.transpose(1, 0, 2), extent)
+
+
+def collision_risk(seg: Segment, start_step: int, obs: Obstacles, ego_size: tuple[float, float]) -> F:
+    """Per rollout k: mean over its steps of sum over kept agent-modes of p * overlap. Returns (K,)."""
+    k, t = seg.s.shape
+    if obs.weight.size == 0:
+        return np.zeros(k)
+    steps = slice(start_step, start_step + t)
+    ego_off, ego_r = _ego_circles(ego_size)
+    ctr = obs.centre_xy[steps]  # (T, Q, 2)
+    reach = float(ego_off.max() + ego_r) + obs.extent  # (Q,): centres farther apart cannot overlap
+    dx = seg.x[..., None] - ctr[None, :, :, 0]
+    dy = seg.y[..., None] - ctr[None, :, :, 1]
+    close = dx * dx + dy * dy < reach * reach  # (K, T, Q)
+    if not close.any():
+        return np.zeros(k)
+    kk, tt, qq = np.nonzero(close)
+    ego_c = circle_centres(seg.x[kk, tt], seg.y[kk, tt], seg.heading[kk, tt], ego_off)  # (P, 3, 2)
+    oth_c = obs.centres[steps][tt, qq]  # (P, 3, 2)
+    d = ego_c[:, :, None, :] - oth_c[:, None, :, :]
+    gap2 = d[..., 0] ** 2 + d[..., 1] ** 2  # (P, 3, 3)
+    limit = ego_r + obs.radius[qq]
+    hit = (gap2 < (limit * limit)[:, None, None]).any(axis=(1, 2))
+    risk = np.bincount(kk[hit] * t + tt[hit], weights=obs.weight[qq[hit]], minlength=k * t)
+    return risk.reshape(k, t).sum(axis=1) / t
+
+
+_EGO_CIRCLES: dict[tuple[float, float], tuple[F, float]] = {}
+
+
+def _ego_circles(size: tuple[float, float]) -> tuple[F, float]:
+    if size not in _EGO_CIRCLES:
+        off, r = circle_geometry(np.array(size[0]), np.array(size[1]))
+        _EGO_CIRCLES[size] = (off, float(r))
+    return _EGO_CIRCLES[size]
+
+
+def node_costs(seg: Segment, acc_before: F, dt: float) -> F:
+    """(5, K): mean acceleration^2, jerk^2, lateral acceleration^2, route deviation^2, (speed - limit)^2."""
+    jerk = np.diff(seg.acc, axis=1, prepend=acc_before[:, None]) / dt
+    terms = np.stack([seg.acc, jerk, seg.v * seg.v * seg.curvature, seg.l, seg.v - seg.speed_limit])
+    return (terms * terms).mean(axis=2)
+
+
+def cost_weights(cfg: PlannerConfig) -> F:
+    return np.array([cfg.w_acceleration, cfg.w_jerk, cfg.w_lateral_acceleration, cfg.w_route, cfg.w_speed])
+
+
+def node_reward(
+    seg: Segment,
+    acc_before: F,
+    dt: float,
+    start_step: int,
+    obs: Obstacles,
+    cfg: PlannerConfig,
+    ego_size: tuple[float, float],
+    weights: F,
+) -> F:
+    """-sum_i w_i c_i for K sibling rollouts in one pass."""
+    risk = collision_risk(seg, start_step, obs, ego_size)
+    offroad = seg.offroad.mean(axis=1)
+    return -(cfg.w_collision * risk + cfg.w_offroad * offroad + weights @ node_costs(seg, acc_before, dt))

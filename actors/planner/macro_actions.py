@@ -1,0 +1,70 @@
+"""The 11 macro-actions and their exact Frenet rollouts, vectorized over siblings.
+
+a in {-4, -2, 0, 1, 3} m/s^2, lateral speed v_l in {-1, 0, 1} m/s only for a in {-2, 0, 1}. A
+rollout integrates the same model as `KinematicEgo.step` (speed clamped at zero), in closed form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from actors.geometry import ReferencePath
+
+F = NDArray[np.float64]
+
+OPTIONS = np.array(
+    [(-4, 0), (-2, -1), (-2, 0), (-2, 1), (0, -1), (0, 0), (0, 1), (1, -1), (1, 0), (1, 1), (3, 0)],
+    dtype=np.float64,
+)
+NUM_OPTIONS = len(OPTIONS)
+
+
+@dataclass
+class Segment:
+    """States of K rollouts over T_o steps (after each step), Frenet and Cartesian."""
+
+    s: F  # (K, T)
+    l: F
+    v: F
+    acc: F  # applied acceleration (0 once stopped)
+    x: F
+    y: F
+    heading: F
+    curvature: F  # of the reference path at s
+    speed_limit: F
+    offroad: NDArray[np.bool_]  # l outside the road's lateral bounds (vehicle centre)
+
+    def last(self) -> tuple[F, F, F, F]:
+        return self.s[:, -1], self.l[:, -1], self.v[:, -1], self.acc[:, -1]
+
+
+def rollout(path: ReferencePath, s0: F, l0: F, v0: F, options: F, steps: int, dt: float) -> Segment:
+    """K rollouts from states (K,) under options (K, 2) = (acceleration, lateral speed)."""
+    a = options[:, 0:1]
+    v_l = options[:, 1:2]
+    tau = _tau(steps, dt)
+    v0 = v0[:, None]
+    # braking stops at v = 0 and stays there (no reversing), like frenet_step applied step by step
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_stop = np.where(a < 0.0, v0 / -a, np.inf)
+    te = np.minimum(tau, t_stop)
+    s = s0[:, None] + te * (v0 + 0.5 * a * te)
+    v = np.maximum(0.0, v0 + a * te)
+    acc = np.where((v > 0.0) | (a > 0.0), a, 0.0)
+    l = l0[:, None] + v_l * tau
+    x, y, path_heading, kappa, limit, offroad = path.frame(s, l)
+    heading = path_heading + np.arctan2(v_l, np.maximum(v, 1.0))
+    return Segment(s, l, v, acc, x, y, heading, kappa, limit, offroad)
+
+
+_TAU: dict[tuple[int, float], F] = {}
+
+
+def _tau(steps: int, dt: float) -> F:
+    key = (steps, dt)
+    if key not in _TAU:
+        _TAU[key] = dt * np.arange(1, steps + 1, dtype=np.float64)[None, :]
+    return _TAU[key]

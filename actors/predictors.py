@@ -1,0 +1,136 @@
+"""Predictors: what the planner believes the tracked agents will do, as multi-modal trajectories.
+
+- `oracle` (privileged, for tests): each vehicle's *true* route (a hidden intention) at its current
+  speed. The true future of a reactive agent depends on what the ego will do, so no online
+  predictor, this one included, can know it exactly.
+- `cv`: constant velocity, one mode.
+- `model`: the learned offline model (f_theta + f_phi), or the online belief model (issue 5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from actors.env import DrivingEnv, Scene
+from actors.expert import privileged_futures
+from actors.geometry import to_global, to_local
+from learner.models.networks import Networks, obs_to_batch
+
+F = NDArray[np.float64]
+
+
+@dataclass
+class Prediction:
+    ids: NDArray[np.int64]  # (A,) tracked agent ids
+    traj: F  # (A, M, T_f, 2) world frame
+    probs: F  # (A, M)
+    sizes: F  # (A, 2) length, width
+    heading: F  # (A,) current headings
+    pose: F  # (A, 3) current poses (the frames of the agent-local predictions)
+    q_values: F | None = None  # (11,) Q(z^e, .) when the predictor has a Q network
+    ego_traj: F | None = None  # (M, T_f, 2) world frame, the IL head's ego prediction
+    ego_probs: F | None = None
+
+    def local(self) -> F:
+        """Predictions in each agent's frame at the current step (for metrics)."""
+        return to_local(self.traj, self.pose[:, None, None, :])
+
+
+class Predictor(Protocol):
+    name: str
+
+    def reset(self, env: DrivingEnv) -> None: ...
+
+    def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction: ...
+
+
+def tracked_rows(obs: dict[str, NDArray[Any]]) -> NDArray[np.intp]:
+    """Token indices of the tracked agents (also their rows in `Scene.agents`)."""
+    t = obs["tracked"]
+    return t[t >= 0].astype(np.intp)
+
+
+def _times(steps: int, dt: float) -> F:
+    return dt * np.arange(1, steps + 1, dtype=np.float64)
+
+
+class ConstantVelocityPredictor:
+    name = "cv"
+
+    def __init__(self, future_steps: int, dt: float) -> None:
+        self.times = _times(future_steps, dt)
+
+    def reset(self, env: DrivingEnv) -> None:
+        pass
+
+    def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
+        rows = tracked_rows(obs)
+        pose, speed = scene.agents.pose[rows], scene.agents.speed[rows]
+        local = np.zeros((len(rows), 1, len(self.times), 2))
+        local[..., 0] = speed[:, None, None] * self.times
+        traj = to_global(local, pose[:, None, None, :])
+        return Prediction(
+            scene.agents.ids[rows], traj, np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose
+        )
+
+
+class OraclePredictor:
+    """Privileged: reads true routes from the simulator."""
+
+    name = "oracle"
+    privileged = True
+
+    def __init__(self, future_steps: int, dt: float) -> None:
+        self.times = np.r_[0.0, _times(future_steps, dt)]
+        self.env: DrivingEnv | None = None
+
+    def reset(self, env: DrivingEnv) -> None:
+        self.env = env
+
+    def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
+        assert self.env is not None, "reset() first"
+        rows = tracked_rows(obs)
+        ids = scene.agents.ids[rows]
+        by_id = {v.agent_id: v for v in self.env.sim.others}
+        fut = privileged_futures([by_id[int(i)] for i in ids], self.times)[:, None, 1:]
+        pose = scene.agents.pose[rows]
+        return Prediction(ids, fut, np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose)
+
+
+class ModelPredictor:
+    """The learned offline model: decode each tracked agent's token z with f_phi (frozen)."""
+
+    name = "model"
+
+    def __init__(self, networks: Networks) -> None:
+        self.net = networks.eval().requires_grad_(False)
+
+    def reset(self, env: DrivingEnv) -> None:
+        pass
+
+    @torch.inference_mode()
+    def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
+        rows = tracked_rows(obs)
+        z, _ = self.net.encode(obs_to_batch([obs]))
+        agents = self.net.decoder(z[0, rows])
+        ego = self.net.ego_head(z[0, 0])
+        q = self.net.q.q1(z[0, 0])
+        pose = scene.agents.pose[rows]
+        traj = to_global(agents.mean.double().numpy(), pose[:, None, None, :])
+        ego_traj = to_global(ego.mean.double().numpy(), scene.agents.pose[0])
+        return Prediction(
+            scene.agents.ids[rows],
+            traj,
+            agents.probs.double().numpy(),
+            scene.agents.size[rows],
+            pose[:, 2],
+            pose,
+            q_values=q.double().numpy(),
+            ego_traj=ego_traj,
+            ego_probs=ego.probs.double().numpy(),
+        )
