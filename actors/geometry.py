@@ -75,6 +75,12 @@ class ReferencePath:
         bounds = np.tile([-np.inf, np.inf], (len(keep), 1)) if lateral_bounds is None else np.asarray(lateral_bounds)
         self.l_min = bounds[keep, 0].astype(np.float64)
         self.l_max = bounds[keep, 1].astype(np.float64)
+        n = len(self.seg_len)
+        # one row per segment with everything `frame` reads, so the hot path does one gather
+        self._table = np.column_stack(
+            [self.points[:-1], self.seg_dir, self.s_points[:-1], self.seg_heading, self.seg_curvature]
+            + [self.speed_limits[:n], self.l_min[:n], self.l_max[:n]]
+        )
 
     def __eq__(self, other: object) -> bool:
         return values_equal(self, other)
@@ -85,18 +91,17 @@ class ReferencePath:
         # searching the interior breakpoints maps s < 0 to segment 0 and s > length to the last one
         return np.searchsorted(self._interior, s, side="right")
 
-    def frame(self, s: Array, l: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
+    def frame(self, s: Array, l: Array) -> tuple[Array, Array, Array, Array, Array, NDArray[np.bool_]]:
         """x, y, path heading, curvature, speed limit and whether l is off the road, at (s, l).
 
         One segment lookup serves all of them: this is the planner's hot path.
         """
-        i = self._segment(s)
-        d = self.seg_dir[i]
-        off = s - self.s_points[i]
-        x = self.points[i, 0] + d[..., 0] * off - d[..., 1] * l
-        y = self.points[i, 1] + d[..., 1] * off + d[..., 0] * l
-        offroad = (l < self.l_min[i]) | (l > self.l_max[i])
-        return x, y, self.seg_heading[i], self.seg_curvature[i], self.speed_limits[i], offroad
+        row = self._table[self._segment(s)]
+        px, py, dx, dy, s0, heading, kappa, limit, lo, hi = np.moveaxis(row, -1, 0)
+        off = s - s0
+        x = px + dx * off - dy * l
+        y = py + dy * off + dx * l
+        return x, y, heading, kappa, limit, (l < lo) | (l > hi)
 
     def position(self, s: ArrayLike, l: ArrayLike = 0.0) -> Array:
         """Cartesian (..., 2) of Frenet coordinates."""

@@ -120,19 +120,20 @@ class PlannerConfig:
     """Use only each agent's most likely mode in collision risk (Table III's p_max row)."""
     prior: Literal["uniform", "q", "il"] = "q"
     """Root prior: uniform, softmax of Q values, or imitation-learning prior."""
-    w_collision: float = bounded(100.0, 0.0, None)
-    """Weight of collision risk."""
-    w_acceleration: float = bounded(0.1, 0.0, None)
+    w_collision: float = bounded(500.0, 0.0, None)
+    """Weight of collision risk. The weights are balanced so that a sure collision in a node costs more
+    than standing still for a whole horizon (w_speed * limit^2 per node)."""
+    w_acceleration: float = bounded(0.2, 0.0, None)
     """Weight of squared acceleration."""
-    w_jerk: float = bounded(0.01, 0.0, None)
+    w_jerk: float = bounded(0.02, 0.0, None)
     """Weight of squared jerk."""
-    w_lateral_acceleration: float = bounded(0.1, 0.0, None)
+    w_lateral_acceleration: float = bounded(0.2, 0.0, None)
     """Weight of squared lateral acceleration."""
-    w_offroad: float = bounded(100.0, 0.0, None)
+    w_offroad: float = bounded(200.0, 0.0, None)
     """Weight of the fraction of steps whose centre is outside the road's lateral bounds."""
-    w_route: float = bounded(1.0, 0.0, None)
+    w_route: float = bounded(0.5, 0.0, None)
     """Weight of squared lateral deviation from the route."""
-    w_speed: float = bounded(0.5, 0.0, None)
+    w_speed: float = bounded(0.1, 0.0, None)
     """Weight of squared difference between speed and speed limit."""
 
 

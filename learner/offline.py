@@ -77,7 +77,7 @@ def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True)
             opt.step()
             step += 1
             for k, v in losses.items():
-                writer.add_scalar(f"train/{k}", float(v), step)
+                writer.add_scalar(f"train/{k}", float(v.detach()), step)
             bar.set_postfix(loss=f"{float(losses['loss']):.3f}", ade=f"{float(losses['minADE']):.2f}")
         sched.step()
         val = evaluate_offline(net, data, val_idx, t.offline_batch_size)

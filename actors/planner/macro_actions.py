@@ -20,6 +20,12 @@ OPTIONS = np.array(
     dtype=np.float64,
 )
 NUM_OPTIONS = len(OPTIONS)
+_A = OPTIONS[:, 0:1]
+_VL = OPTIONS[:, 1:2]
+# time to standstill = v0 * _STOP_RATE + _NO_STOP (braking options stop, the others never do)
+_STOP_RATE = np.where(_A < 0, 1.0 / np.where(_A < 0, -_A, 1.0), 0.0)
+_NO_STOP = np.where(_A < 0, 0.0, 1e9)
+_ACCELERATES = _A > 0
 
 
 @dataclass
@@ -43,17 +49,19 @@ class Segment:
 
 def rollout(path: ReferencePath, s0: F, l0: F, v0: F, options: F, steps: int, dt: float) -> Segment:
     """K rollouts from states (K,) under options (K, 2) = (acceleration, lateral speed)."""
-    a = options[:, 0:1]
-    v_l = options[:, 1:2]
     tau = _tau(steps, dt)
     v0 = v0[:, None]
+    if options is OPTIONS:
+        a, v_l, rate, no_stop, accelerates = _A, _VL, _STOP_RATE, _NO_STOP, _ACCELERATES
+    else:
+        a, v_l = options[:, 0:1], options[:, 1:2]
+        rate = np.where(a < 0, 1.0 / np.where(a < 0, -a, 1.0), 0.0)
+        no_stop, accelerates = np.where(a < 0, 0.0, 1e9), a > 0
     # braking stops at v = 0 and stays there (no reversing), like frenet_step applied step by step
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_stop = np.where(a < 0.0, v0 / -a, np.inf)
-    te = np.minimum(tau, t_stop)
+    te = np.minimum(tau, v0 * rate + no_stop)
     s = s0[:, None] + te * (v0 + 0.5 * a * te)
     v = np.maximum(0.0, v0 + a * te)
-    acc = np.where((v > 0.0) | (a > 0.0), a, 0.0)
+    acc = a * ((v > 0.0) | accelerates)
     l = l0[:, None] + v_l * tau
     x, y, path_heading, kappa, limit, offroad = path.frame(s, l)
     heading = path_heading + np.arctan2(v_l, np.maximum(v, 1.0))

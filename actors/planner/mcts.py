@@ -139,7 +139,8 @@ class MCTS:
         kids = slice(first, first + NUM_OPTIONS)
         visits = self.visits[kids].copy()
         values = np.where(visits > 0, self.value_sum[kids] / np.maximum(visits, 1), self.reward[kids])
-        best = int(np.lexsort((values, visits))[-1])
+        # most visits, then higher mean return, then the lower option index
+        best = int(np.lexsort((-np.arange(NUM_OPTIONS), values, visits))[-1])
         sequence, node = [best], first + best
         while self.children[node] >= 0:
             c = self.children[node]

@@ -1,0 +1,209 @@
+"""Networks, GMM loss, checkpoints (issue: prediction)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+
+from common.config import Config, load_config
+from learner.checkpoint import FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from learner.losses import gmm_loss, positive_mode
+from learner.models.decoder import GMMOutput
+from learner.models.encoder import naive_attention
+from learner.models.networks import Networks, relative_poses_torch
+from tests.conftest import ROOT
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def cfg() -> Config:
+    return load_config(ROOT / "configs" / "smoke.yaml")
+
+
+def make_batch(cfg: Config, b: int = 2, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    o = cfg.observation
+    poses = torch.randn(b, o.num_agents + o.num_polylines, 3, generator=g) * torch.tensor([20.0, 20.0, 1.0])
+    return {
+        "agents": torch.randn(b, o.num_agents, o.history_steps, 8, generator=g),
+        "agents_mask": torch.ones(b, o.num_agents, o.history_steps, dtype=torch.bool),
+        "polylines": torch.randn(b, o.num_polylines, o.waypoints, 6, generator=g),
+        "polylines_mask": torch.ones(b, o.num_polylines, o.waypoints, dtype=torch.bool),
+        "rel_pose": relative_poses_torch(poses),
+    }
+
+
+def test_output_shapes(cfg: Config) -> None:
+    net = Networks(cfg)
+    batch = make_batch(cfg)
+    z, mask = net.encode(batch)
+    o, m = cfg.observation, cfg.model
+    assert z.shape == (2, o.num_agents + o.num_polylines, m.hidden_dim) and mask.all()
+    others, ego, _ = net.predict_offline(batch)
+    assert others.mean.shape == (2, o.num_agents - 1, m.modes, o.future_steps, 2)
+    assert ego.mean.shape == (2, 1, m.modes, o.future_steps, 2)
+    assert (others.sigma > 0).all()
+    torch.testing.assert_close(others.probs.sum(-1), torch.ones(2, o.num_agents - 1))
+    assert net.q.q1(z[:, 0]).shape == (2, m.num_actions)
+
+
+def test_fast_attention_equals_the_direct_formula(cfg: Config) -> None:
+    layer = Networks(cfg).encoder.layers[0]
+    x = torch.randn(2, 7, cfg.model.hidden_dim)
+    e = torch.randn(2, 7, 7, cfg.model.hidden_dim)
+    mask = torch.tensor([[1, 1, 1, 0, 1, 0, 1], [1, 0, 1, 1, 1, 1, 1]], dtype=torch.bool)
+    torch.testing.assert_close(layer.attend(x, e, mask), naive_attention(layer, x, e, mask), atol=1e-5, rtol=1e-5)
+
+
+def test_a_masked_token_changes_nothing(cfg: Config) -> None:
+    net = Networks(cfg).eval()
+    batch = make_batch(cfg)
+    batch["agents_mask"][:, 3] = False  # agent 3 absent
+    batch["polylines_mask"][:, 5] = False  # polyline 5 absent
+    z, mask = net.encode(batch)
+    poked = {k: v.clone() for k, v in batch.items()}
+    poked["agents"][:, 3] = 99.0
+    poked["polylines"][:, 5] = -99.0
+    na = cfg.observation.num_agents
+    poked["rel_pose"][:, 3, :] = 7.0
+    poked["rel_pose"][:, :, na + 5] = 7.0
+    z2, _ = net.encode(poked)
+    torch.testing.assert_close(z2, z)
+    assert not z[:, 3].any() and not z[:, na + 5].any()
+
+
+def test_agents_are_permutation_equivariant(cfg: Config) -> None:
+    net = Networks(cfg).eval()
+    batch = make_batch(cfg)
+    na = cfg.observation.num_agents
+    perm = torch.arange(na + cfg.observation.num_polylines)
+    perm[1:na] = torch.flip(perm[1:na], [0])  # reverse the non-ego agents
+    shuffled = dict(batch)
+    shuffled["agents"] = batch["agents"][:, perm[:na]]
+    shuffled["agents_mask"] = batch["agents_mask"][:, perm[:na]]
+    shuffled["rel_pose"] = batch["rel_pose"][:, perm][:, :, perm]
+    z, _ = net.encode(batch)
+    z2, _ = net.encode(shuffled)
+    torch.testing.assert_close(z2, z[:, perm], atol=1e-5, rtol=1e-5)
+
+
+def test_the_gmm_loss_picks_the_closest_mode() -> None:
+    target = torch.zeros(1, 4, 2)
+    mean = torch.stack([torch.full((4, 2), 3.0), torch.full((4, 2), 0.1), torch.full((4, 2), -2.0)])[None]
+    valid = torch.ones(1, 4, dtype=torch.bool)
+    assert positive_mode(mean, target, valid).item() == 1
+    pred = GMMOutput(mean, torch.ones_like(mean), torch.zeros(1, 3))
+    loss, best = gmm_loss(pred, target, valid)
+    assert best.item() == 1
+    # the paper's formula on mode 1: per step log 1 + log 1 + 0.5 (0.1^2 + 0.1^2), minus log(1/3)
+    assert loss.item() == pytest.approx(0.5 * 0.02 + torch.log(torch.tensor(3.0)).item(), rel=1e-5)
+    # steps marked invalid are ignored, including for the choice of mode
+    valid2 = torch.tensor([[True, False, False, False]])
+    mean2 = mean.clone()
+    mean2[0, 2, 1:] = 100.0
+    mean2[0, 2, 0] = 0.0
+    assert positive_mode(mean2, target, valid2).item() == 2
+
+
+def test_the_loss_decreases_on_a_tiny_overfit_batch(cfg: Config) -> None:
+    torch.manual_seed(0)
+    net = Networks(cfg)
+    batch = make_batch(cfg, b=4)
+    o = cfg.observation
+    target = torch.cumsum(torch.rand(4, o.num_agents, o.future_steps, 2), dim=2)
+    valid = torch.ones(4, o.num_agents, o.future_steps, dtype=torch.bool)
+    opt = torch.optim.AdamW([*net.encoder.parameters(), *net.decoder.parameters()], lr=3e-3)
+    losses = []
+    for _ in range(60):
+        others, _, _ = net.predict_offline(batch)
+        loss, _ = gmm_loss(others, target[:, 1:], valid[:, 1:])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0]
+
+
+def test_belief_update_with_and_without_ego(cfg: Config) -> None:
+    net = Networks(cfg)
+    d, n, t = cfg.model.hidden_dim, 3, cfg.model.ego_plan_steps
+    z, b = torch.randn(2, n, d), torch.randn(2, n, d)
+    plan = torch.randn(2, n, t, 3)
+    assert net.belief(z, b, plan).shape == (2, n, d)
+    with pytest.raises(ValueError, match="uses the ego plan"):
+        net.belief(z, b, None)
+    no_ego = Networks(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, belief_ego_input=False)))
+    torch.testing.assert_close(no_ego.belief(z, b, plan), no_ego.belief(z, b, None))
+
+
+def test_target_networks_follow_by_polyak_averaging(cfg: Config) -> None:
+    q = Networks(cfg).q
+    before = [p.clone() for p in q.q1_target.parameters()]
+    with torch.no_grad():
+        for p in q.q1.parameters():
+            p.add_(1.0)
+    q.soft_update(0.25)
+    for b, t, online in zip(before, q.q1_target.parameters(), q.q1.parameters(), strict=True):
+        torch.testing.assert_close(t, 0.75 * b + 0.25 * online)
+    assert not any(p.requires_grad for p in q.q1_target.parameters())
+
+
+# ---- checkpoints ------------------------------------------------------------------------------------
+
+
+def test_checkpoint_round_trip(cfg: Config, tmp_path: Path) -> None:
+    net = Networks(cfg)
+    opt = torch.optim.Adam(net.parameters())
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, Checkpoint(cfg, net.state_dict(), opt.state_dict(), {"epoch": 3}), steps=42)
+    ck = load_checkpoint(path, expect=cfg)
+    assert ck.config == cfg and ck.state["epoch"] == 3 and ck.metadata["steps"] == 42
+    assert "git_commit" in ck.metadata and "time" in ck.metadata
+    restored = Networks(cfg)
+    restored.load_state_dict(ck.model)
+    for a, b in zip(net.state_dict().values(), restored.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_a_checkpoint_for_another_model_size_says_which_tensor(cfg: Config, tmp_path: Path) -> None:
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, Checkpoint(cfg, Networks(cfg).state_dict()))
+    other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, modes=cfg.model.modes + 1))
+    with pytest.raises(CheckpointError, match=r"'decoder\.traj\.\d\.weight' has shape .* in the checkpoint but"):
+        load_checkpoint(path, expect=other)
+
+
+def test_a_checkpoint_of_another_format_version_is_refused(cfg: Config, tmp_path: Path) -> None:
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, Checkpoint(cfg, Networks(cfg).state_dict()))
+    raw = torch.load(path, weights_only=True)
+    raw["format_version"] = FORMAT_VERSION + 1
+    torch.save(raw, path)
+    with pytest.raises(CheckpointError, match=f"format version {FORMAT_VERSION + 1}, this code reads version"):
+        load_checkpoint(path)
+
+
+def test_a_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
+    path = tmp_path / "c.pt"
+    path.write_bytes(b"\x00garbage" * 100)
+    with pytest.raises(CheckpointError, match="unreadable or corrupt|refused to load"):
+        load_checkpoint(path)
+
+
+class Boom:
+    def __reduce__(self) -> tuple[object, tuple[str]]:
+        return (exec, ("open(__import__('os').environ['BOOM_FILE'], 'w').write('ran')",))
+
+
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    marker = tmp_path / "ran.txt"
+    monkeypatch.setenv("BOOM_FILE", str(marker))
+    path = tmp_path / "evil.pt"
+    torch.save({"format_version": FORMAT_VERSION, "payload": Boom()}, path)
+    with pytest.raises(CheckpointError, match="refused to load"):
+        load_checkpoint(path)
+    assert not marker.exists()

@@ -1,0 +1,92 @@
+"""Offline dataset (shards, reuse, corruption) and offline training, end to end on the smoke config."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from actors.dataset import log_offline_dataset
+from common.config import Config
+from learner.checkpoint import load_checkpoint
+from learner.dataset import DatasetError, OfflineDataset
+from learner.offline import main as offline_main
+from tests.conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def dataset(smoke_cfg: Config, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("data")
+    log_offline_dataset(smoke_cfg, out, progress=False)
+    return out
+
+
+def test_the_manifest_describes_the_shards(dataset: Path, smoke_cfg: Config) -> None:
+    meta = json.loads((dataset / "manifest.json").read_text())
+    o = smoke_cfg.observation
+    assert meta["fields"]["agents"]["shape"] == [o.num_agents, o.history_steps, 8]
+    assert meta["fields"]["futures"] == {"shape": [o.num_agents, o.future_steps, 2], "dtype": "float32"}
+    assert meta["samples"] == sum(s["samples"] for s in meta["shards"]) > 0
+    data = OfflineDataset(dataset)
+    assert len(data) == meta["samples"]
+    batch = data.batch(data.split(0.25, 0)[0][:3])
+    assert batch["rel_pose"].shape == (3, o.num_agents + o.num_polylines, o.num_agents + o.num_polylines, 3)
+    # the ego's own future is known in hindsight wherever the episode continues
+    assert batch["futures_valid"][:, 0].any()
+
+
+def test_a_rerun_reuses_existing_shards(dataset: Path, smoke_cfg: Config) -> None:
+    shard = dataset / "shard_00000.npz"
+    stamp = shard.stat().st_mtime_ns
+    log_offline_dataset(smoke_cfg, dataset, progress=False)
+    assert shard.stat().st_mtime_ns == stamp
+
+
+def test_the_split_is_by_episode(dataset: Path) -> None:
+    data = OfflineDataset(dataset)
+    train, val = data.split(0.25, seed=0)
+    assert len(train) and len(val)
+    assert not set(data.data["episode"][train]) & set(data.data["episode"][val])
+
+
+def test_a_corrupt_shard_is_named(dataset: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for f in dataset.iterdir():
+        (copy / f.name).write_bytes(f.read_bytes())
+    shard = copy / "shard_00000.npz"
+    raw = bytearray(shard.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    shard.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match=r"shard .*shard_00000\.npz is corrupt"):
+        OfflineDataset(copy)
+    shard.unlink()
+    with pytest.raises(DatasetError, match="is missing"):
+        OfflineDataset(copy)
+    with pytest.raises(DatasetError, match="not a dataset directory"):
+        OfflineDataset(tmp_path)
+
+
+def test_a_dataset_of_another_config_is_not_mixed_in(dataset: Path, smoke_cfg: Config) -> None:
+    import dataclasses
+
+    other = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, offline_stride=2))
+    with pytest.raises(ValueError, match="another config"):
+        log_offline_dataset(other, dataset, progress=False)
+
+
+def test_offline_cli_trains_and_checkpoints(smoke_cfg: Config, tmp_path: Path) -> None:
+    args = [
+        "--config",
+        str(ROOT / "configs" / "smoke.yaml"),
+        "--set",
+        f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}",
+    ]
+    assert offline_main([*args, "--set", "training.offline_epochs=2", "--out", str(tmp_path), "--no-progress"]) == 0
+    last = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert last.state["epoch"] == 1 and (tmp_path / "checkpoints" / "epoch_002.pt").is_file()
+    assert any((tmp_path / "tb").iterdir())
+    # resuming a finished run trains nothing more and keeps the last checkpoint
+    assert offline_main([*args, "--set", "training.offline_epochs=2", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt").state["step"] == last.state["step"]

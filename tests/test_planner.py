@@ -1,0 +1,232 @@
+"""The macro-action MCTS planner: rollouts, costs, overlap guarantee, search behaviour, reference equality."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from actors.geometry import ReferencePath
+from actors.planner.costs import (
+    CIRCLES,
+    circle_centres,
+    circle_geometry,
+    collision_risk,
+    mode_weights,
+    prepare_obstacles,
+)
+from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
+from actors.planner.mcts import MCTS, EgoState
+from actors.vehicles import frenet_step
+from common.config import PlannerConfig
+from tests.planner_reference import reference_plan
+
+CFG = PlannerConfig(prior="uniform")
+DT = 0.1
+STRAIGHT = ReferencePath(np.array([[0.0, 0.0], [1000.0, 0.0]]), np.array([15.0, 15.0]), np.array([[-6.0, 6.0]] * 2))
+
+
+def test_the_eleven_options() -> None:
+    assert NUM_OPTIONS == 11
+    pairs = {tuple(o) for o in OPTIONS}
+    expected = {(a, 0.0) for a in (-4, -2, 0, 1, 3)} | {(a, v) for a in (-2, 0, 1) for v in (-1, 1)}
+    assert pairs == expected
+
+
+def test_rollout_matches_the_simulated_ego_step_by_step() -> None:
+    k = NUM_OPTIONS
+    seg = rollout(STRAIGHT, np.full(k, 10.0), np.full(k, 0.5), np.full(k, 3.0), OPTIONS, 40, DT)
+    for j, (a, v_l) in enumerate(OPTIONS):
+        s, v = 10.0, 3.0
+        for t in range(40):
+            s, v, _ = frenet_step(s, v, a, DT)
+            assert seg.s[j, t] == pytest.approx(s, abs=1e-9)
+            assert seg.v[j, t] == pytest.approx(v, abs=1e-9)
+        assert seg.l[j, -1] == pytest.approx(0.5 + v_l * 4.0)
+    assert (seg.v >= 0).all()
+    assert (np.diff(seg.s, axis=1) >= -1e-12).all()  # never reverses
+
+
+@pytest.mark.parametrize("length", [1, 5, 10, 20, 40])
+def test_every_paper_option_length_plans(length: int) -> None:
+    cfg = dataclasses.replace(CFG, option_length=length, iterations=30)
+    result = MCTS(cfg, DT).plan(
+        STRAIGHT, EgoState(0.0, 0.0, 8.0, 0.0), prepare_obstacles(*_no_agents(80), cfg, np.zeros(2), 100.0, np.zeros(0))
+    )
+    assert 0 <= result.option < NUM_OPTIONS and result.iterations == 30
+    assert len(result.sequence) <= 80 // length
+    assert result.ego_plan.shape == (length, 3)
+
+
+def _no_agents(t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.zeros((0, 6, t, 2)), np.zeros((0, 6)), np.zeros((0, 2))
+
+
+# ---- overlap: the covering circles never miss an overlap of the true rectangles -----------------
+
+
+def _corners(x: float, y: float, h: float, length: float, width: float) -> np.ndarray:
+    c, s = np.cos(h), np.sin(h)
+    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [length / 2, width / 2]
+    return local @ np.array([[c, s], [-s, c]]) + [x, y]
+
+
+def _rectangles_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Separating axis theorem on two convex quadrilaterals."""
+    for poly in (a, b):
+        for i in range(4):
+            edge = poly[(i + 1) % 4] - poly[i]
+            axis = np.array([-edge[1], edge[0]])
+            pa, pb = a @ axis, b @ axis
+            if pa.max() < pb.min() or pb.max() < pa.min():
+                return False
+    return True
+
+
+def _circles_overlap(p: tuple[float, ...], q: tuple[float, ...]) -> bool:
+    (x1, y1, h1, l1, w1), (x2, y2, h2, l2, w2) = p, q
+    o1, r1 = circle_geometry(np.array(l1), np.array(w1))
+    o2, r2 = circle_geometry(np.array(l2), np.array(w2))
+    c1 = circle_centres(np.array(x1), np.array(y1), np.array(h1), o1)
+    c2 = circle_centres(np.array(x2), np.array(y2), np.array(h2), o2)
+    d = np.linalg.norm(c1[:, None, :] - c2[None, :, :], axis=-1)
+    return bool((d < r1 + r2).any())
+
+
+pose = st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(-np.pi, np.pi), st.floats(2.0, 7.0), st.floats(1.0, 3.0))
+
+
+@settings(max_examples=400, deadline=None)
+@given(pose, pose)
+def test_circles_never_miss_a_rectangle_overlap(p: tuple[float, ...], q: tuple[float, ...]) -> None:
+    if _rectangles_overlap(_corners(*p), _corners(*q)):
+        assert _circles_overlap(p, q)
+
+
+def test_circles_cover_the_rectangle() -> None:
+    offsets, radius = circle_geometry(np.array(5.0), np.array(2.0))
+    assert len(offsets) == CIRCLES
+    corners = _corners(0, 0, 0, 5.0, 2.0)
+    centres = circle_centres(np.array(0.0), np.array(0.0), np.array(0.0), offsets)
+    for c in corners:
+        assert (np.linalg.norm(centres - c, axis=1) <= radius + 1e-9).any()
+
+
+# ---- probability threshold -----------------------------------------------------------------------
+
+
+def test_p_threshold_filters_modes() -> None:
+    probs = np.array([[0.5, 0.4, 0.1], [0.2, 0.2, 0.6]])
+    np.testing.assert_allclose(
+        mode_weights(probs, dataclasses.replace(CFG, p_threshold=0.15)), [[0.5, 0.4, 0], [0.2, 0.2, 0.6]]
+    )
+    np.testing.assert_allclose(mode_weights(probs, dataclasses.replace(CFG, p_threshold=0.0)), probs)
+    ml = mode_weights(probs, dataclasses.replace(CFG, most_likely_only=True))
+    np.testing.assert_allclose(ml, [[0.5, 0, 0], [0, 0, 0.6]])
+    tie = mode_weights(np.array([[0.5, 0.5]]), dataclasses.replace(CFG, most_likely_only=True))
+    assert (tie > 0).sum() == 1
+
+
+def test_only_kept_modes_add_risk() -> None:
+    # mode 0 (p = 0.9) stays far away; mode 1 (p = 0.1) parks on the ego's path
+    t = 20
+    traj = np.zeros((1, 2, t, 2))
+    traj[0, 0, :, 1] = 50.0
+    traj[0, 1, :, 0] = 8.0
+    probs = np.array([[0.9, 0.1]])
+    seg = rollout(STRAIGHT, np.zeros(1), np.zeros(1), np.full(1, 5.0), OPTIONS[5:6], t, DT)
+    risks = {}
+    for p_th in (0.0, 0.15):
+        cfg = dataclasses.replace(CFG, p_threshold=p_th)
+        obs = prepare_obstacles(traj, probs, np.array([[5.0, 2.0]]), cfg, np.zeros(2), 100.0, np.zeros(1))
+        risks[p_th] = float(collision_risk(seg, 0, obs, (5.0, 2.0))[0])
+    assert risks[0.15] == 0.0
+    assert 0.0 < risks[0.0] <= 0.1
+
+
+# ---- search behaviour ----------------------------------------------------------------------------
+
+
+def _static_obstacle(x: float, t: int = 80) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    traj = np.zeros((1, 1, t, 2))
+    traj[..., 0] = x
+    return traj, np.ones((1, 1)), np.array([[5.0, 2.0]])
+
+
+SINGLE_LANE = ReferencePath(np.array([[0.0, 0.0], [1000.0, 0.0]]), np.array([15.0, 15.0]), np.array([[-2.0, 2.0]] * 2))
+
+
+def test_a_certain_collision_ahead_makes_it_brake() -> None:
+    traj, probs, sizes = _static_obstacle(30.0)
+    obs = prepare_obstacles(traj, probs, sizes, CFG, np.zeros(2), 200.0, np.zeros(1))
+    result = MCTS(CFG, DT).plan(SINGLE_LANE, EgoState(0.0, 0.0, 12.0, 0.0), obs)
+    assert OPTIONS[result.option][0] < 0
+    # and on a wide road it may swerve instead, but it never keeps its speed straight into it
+    wide = MCTS(CFG, DT).plan(STRAIGHT, EgoState(0.0, 0.0, 12.0, 0.0), obs)
+    a, v_l = OPTIONS[wide.option]
+    assert a < 0 or v_l != 0
+
+
+def test_a_free_road_approaches_the_speed_limit() -> None:
+    planner = MCTS(CFG, DT)
+    s, l, v, a = 0.0, 0.0, 4.0, 0.0
+    obs = prepare_obstacles(*_no_agents(80), CFG, np.zeros(2), 100.0, np.zeros(0))
+    first = None
+    for _ in range(120):
+        option = planner.plan(STRAIGHT, EgoState(s, l, v, a), obs).option
+        a, v_l = OPTIONS[option]
+        first = first if first is not None else a
+        s, v, _ = frenet_step(s, v, a, DT)
+        l += v_l * DT
+    assert first > 0
+    assert v == pytest.approx(15.0, abs=2.0)
+    assert abs(l) < 1.0
+
+
+def test_the_prior_shifts_visit_counts() -> None:
+    obs = prepare_obstacles(*_no_agents(80), CFG, np.zeros(2), 100.0, np.zeros(0))
+    ego = EgoState(0.0, 0.0, 10.0, 0.0)
+    uniform = MCTS(CFG, DT).plan(STRAIGHT, ego, obs)
+    favour = 2  # (-2, 0): a plausible but not the best option on a free road
+    prior = np.full(NUM_OPTIONS, 0.02)
+    prior[favour] = 1 - 0.02 * (NUM_OPTIONS - 1)
+    biased = MCTS(CFG, DT).plan(STRAIGHT, ego, obs, prior)
+    assert biased.visits[favour] > uniform.visits[favour]
+    assert biased.visits.sum() == uniform.visits.sum() == CFG.iterations
+
+
+def test_an_exhausted_time_budget_stops_early() -> None:
+    cfg = dataclasses.replace(CFG, iterations=10_000, time_budget_ms=5.0)
+    cfg = dataclasses.replace(cfg)
+    obs = prepare_obstacles(*_no_agents(80), cfg, np.zeros(2), 100.0, np.zeros(0))
+    result = MCTS(cfg, DT).plan(STRAIGHT, EgoState(0.0, 0.0, 10.0, 0.0), obs)
+    assert 1 <= result.iterations < 10_000
+
+
+def random_scene(seed: int, agents: int = 4, modes: int = 3, t: int = 80) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    start = rng.uniform([-10, -8], [40, 8], size=(agents, 2))
+    heading = rng.uniform(-np.pi, np.pi, agents)
+    speed = rng.uniform(0, 8, (agents, modes))
+    turn = rng.uniform(-0.3, 0.3, (agents, modes))
+    time = DT * np.arange(1, t + 1)
+    h = heading[:, None, None] + turn[..., None] * time
+    step = speed[..., None] * DT
+    traj = start[:, None, None, :] + np.cumsum(np.stack([np.cos(h), np.sin(h)], -1) * step[..., None], axis=2)
+    probs = rng.dirichlet(np.ones(modes), size=agents)
+    return traj, probs, np.tile([5.0, 2.0], (agents, 1)), heading
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_vectorized_search_equals_the_plain_python_reference(seed: int) -> None:
+    cfg = dataclasses.replace(CFG, iterations=40, p_threshold=0.0)
+    traj, probs, sizes, heading = random_scene(seed)
+    obs = prepare_obstacles(traj, probs, sizes, cfg, np.zeros(2), 200.0, heading)
+    ego = EgoState(0.0, 0.2, 6.0, 0.5)
+    fast = MCTS(cfg, DT).plan(STRAIGHT, ego, obs)
+    option, visits = reference_plan(STRAIGHT, ego, obs, cfg, DT)
+    assert fast.option == option
+    np.testing.assert_array_equal(fast.visits, visits)
