@@ -7,6 +7,7 @@ per-node work is written with Python loops over options, steps, agent-modes and 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -73,7 +74,9 @@ def reference_plan(path: ReferencePath, ego: EgoState, obs: Obstacles, cfg: Plan
     g = cfg.gamma ** (cfg.option_length * dt)
     prior = [1.0 / k_opts] * k_opts if prior is None else list(prior)
     uniform = [1.0 / k_opts] * k_opts
-    nodes = [{"state": (ego.s, ego.l, ego.v, ego.acc), "r": 0.0, "n": 0, "w": 0.0, "kids": None, "d": 0}]
+    nodes: list[dict[str, Any]] = [
+        {"state": (ego.s, ego.l, ego.v, ego.acc), "r": 0.0, "n": 0, "w": 0.0, "kids": None, "d": 0}
+    ]
 
     def expand(i):
         node = nodes[i]
@@ -89,7 +92,7 @@ def reference_plan(path: ReferencePath, ego: EgoState, obs: Obstacles, cfg: Plan
         while True:
             kids = nodes[node]["kids"]
             p = prior if node == 0 else uniform
-            best, best_score = None, -math.inf
+            best, best_score = -1, -math.inf
             for j, c in enumerate(kids):
                 ch = nodes[c]
                 q = ch["w"] / ch["n"] if ch["n"] > 0 else ch["r"]
