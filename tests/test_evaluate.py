@@ -61,7 +61,7 @@ def test_expert_scores_perfectly_on_its_own_suite(smoke_cfg: Config, tmp_path: P
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["--policy", "magic"], "unknown policy 'magic' (known: constant, expert, idm)"),
+        (["--policy", "magic"], "unknown policy 'magic' (known: constant, expert, idm, mcts)"),
         (["--policy", "idm", "--suite", "nosuch"], "no such suite"),
         (["--policy", "idm", "--set", "planner.gamma=2"], "'planner.gamma' = 2.0 is outside"),
     ],
@@ -72,3 +72,40 @@ def test_bad_arguments_are_clear_errors(
     assert run(smoke_cfg, *args, "--out", str(tmp_path)) == 2
     assert needle in capsys.readouterr().err
     assert not (tmp_path / "report.json").exists()
+
+
+@pytest.mark.parametrize("predictor", ["oracle", "cv"])
+def test_mcts_reports_prediction_metrics(smoke_cfg: Config, tmp_path: Path, predictor: str) -> None:
+    args = ["--policy", "mcts", "--predictor", predictor, "--set", "planner.prior=uniform", "--episodes", "2"]
+    assert run(smoke_cfg, *args, "--out", str(tmp_path)) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["predictor"] == predictor
+    assert report["minADE"] >= 0 and report["consistency"] >= 0 and report["score_accuracy"] == 1.0  # one mode
+
+
+def test_mcts_with_a_checkpoint_predictor(smoke_cfg: Config, tmp_path: Path) -> None:
+    from learner.checkpoint import Checkpoint, save_checkpoint
+    from learner.models.networks import Networks
+
+    ckpt = tmp_path / "model.pt"
+    save_checkpoint(ckpt, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict()))
+    args = ["--policy", "mcts", "--predictor", "checkpoint", "--checkpoint", str(ckpt), "--episodes", "1"]
+    assert run(smoke_cfg, *args, "--out", str(tmp_path / "out")) == 0  # prior 'q' from the checkpoint
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert 0.0 <= report["score_accuracy"] <= 1.0 and report["minADE"] > 0
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--policy", "mcts"], "--policy mcts needs --predictor"),
+        (["--policy", "mcts", "--predictor", "cv"], "planner.prior 'q' needs a predictor with a Q network"),
+        (["--policy", "mcts", "--predictor", "checkpoint"], "--predictor checkpoint needs --checkpoint"),
+        (["--policy", "mcts", "--predictor", "checkpoint", "--checkpoint", "/nonexistent.pt"], "no such checkpoint"),
+    ],
+)
+def test_mcts_argument_errors(
+    smoke_cfg: Config, tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], needle: str
+) -> None:
+    assert run(smoke_cfg, *args, "--episodes", "1", "--out", str(tmp_path)) == 2
+    assert needle in capsys.readouterr().err

@@ -1,0 +1,72 @@
+"""Prediction latency per decision at batch 1 on one thread: encoder + belief update + decoder.
+
+    python benchmarks/model.py [--config configs/paper.yaml] [--decisions 200]
+
+Uses the paper's sizes by default (D = 256, 3 layers, 16 agents x 20 steps, 50 polylines x 20
+points, M = 6, T_f = 80, N = 8 tracked agents) in `torch.inference_mode`. Each decision encodes one
+observation, updates the 8 tracked beliefs with the ego plan, and decodes them plus the ego token.
+Last line: one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common.config import load_config
+from learner.models.networks import InferenceSettings, Networks, relative_poses_torch
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--config", type=Path, default=Path("configs/paper.yaml"))
+    p.add_argument("--decisions", type=int, default=200)
+    args = p.parse_args()
+    cfg = load_config(args.config)
+    InferenceSettings(threads=1).apply()
+    net = Networks(cfg).eval()
+    o, m = cfg.observation, cfg.model
+    g = torch.Generator().manual_seed(0)
+    batch = {
+        "agents": torch.randn(1, o.num_agents, o.history_steps, 8, generator=g),
+        "agents_mask": torch.ones(1, o.num_agents, o.history_steps, dtype=torch.bool),
+        "polylines": torch.randn(1, o.num_polylines, o.waypoints, 6, generator=g),
+        "polylines_mask": torch.ones(1, o.num_polylines, o.waypoints, dtype=torch.bool),
+        "rel_pose": relative_poses_torch(torch.randn(1, o.num_agents + o.num_polylines, 3, generator=g) * 20),
+    }
+    tracked = torch.arange(1, o.num_tracked + 1)
+    belief = torch.randn(o.num_tracked, m.hidden_dim, generator=g)
+    plan = torch.randn(o.num_tracked, m.ego_plan_steps, 3, generator=g)
+    parts: dict[str, list[float]] = {"encoder": [], "belief": [], "decoder": [], "total": []}
+    with torch.inference_mode():
+        for i in range(args.decisions + 10):
+            t0 = time.perf_counter()
+            z, _ = net.encode(batch)
+            t1 = time.perf_counter()
+            b = net.belief(z[0, tracked], belief, plan)
+            t2 = time.perf_counter()
+            net.decoder(b)
+            net.ego_head(z[0, 0])
+            net.q.q1(z[0, 0])
+            t3 = time.perf_counter()
+            if i >= 10:  # warm-up excluded
+                for k, v in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t3 - t0), strict=True):
+                    parts[k].append(v * 1e3)
+    for k, v in parts.items():
+        print(f"{k:8s} median {np.median(v):6.2f} ms  p95 {np.percentile(v, 95):6.2f} ms")
+    total = parts["total"]
+    params = sum(p.numel() for p in net.parameters())
+    print(
+        json.dumps(
+            {"median_ms": float(np.median(total)), "p95_ms": float(np.percentile(total, 95)), "parameters": params}
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
