@@ -127,9 +127,12 @@ def _ego_circles(size: tuple[float, float]) -> tuple[F, float]:
     return _EGO_CIRCLES[size]
 
 
-def node_costs(seg: Segment, acc_before: F, dt: float) -> F:
+def node_costs(seg: Segment, acc_before: F | float, dt: float) -> F:
     """(5, K): mean acceleration^2, jerk^2, lateral acceleration^2, route deviation^2, (speed - limit)^2."""
-    jerk = np.diff(seg.acc, axis=1, prepend=acc_before[:, None]) / dt
+    jerk = np.empty_like(seg.acc)
+    jerk[:, 0] = seg.acc[:, 0] - acc_before
+    np.subtract(seg.acc[:, 1:], seg.acc[:, :-1], out=jerk[:, 1:])
+    jerk /= dt
     terms = np.stack([seg.acc, jerk, seg.v * seg.v * seg.curvature, seg.l, seg.v - seg.speed_limit])
     return (terms * terms).mean(axis=2)
 
@@ -140,7 +143,7 @@ def cost_weights(cfg: PlannerConfig) -> F:
 
 def node_reward(
     seg: Segment,
-    acc_before: F,
+    acc_before: F | float,
     dt: float,
     start_step: int,
     obs: Obstacles,

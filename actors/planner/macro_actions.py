@@ -47,10 +47,14 @@ class Segment:
         return self.s[:, -1], self.l[:, -1], self.v[:, -1], self.acc[:, -1]
 
 
-def rollout(path: ReferencePath, s0: F, l0: F, v0: F, options: F, steps: int, dt: float) -> Segment:
-    """K rollouts from states (K,) under options (K, 2) = (acceleration, lateral speed)."""
+def rollout(
+    path: ReferencePath, s0: F | float, l0: F | float, v0: F | float, options: F, steps: int, dt: float
+) -> Segment:
+    """K rollouts under options (K, 2) = (acceleration, lateral speed), from one state (floats) or
+    from K states ((K,) arrays)."""
     tau = _tau(steps, dt)
-    v0 = v0[:, None]
+    if isinstance(s0, np.ndarray):
+        s0, l0, v0 = s0[:, None], np.asarray(l0)[:, None], np.asarray(v0)[:, None]
     if options is OPTIONS:
         a, v_l, rate, no_stop, accelerates = _A, _VL, _STOP_RATE, _NO_STOP, _ACCELERATES
     else:
@@ -59,10 +63,10 @@ def rollout(path: ReferencePath, s0: F, l0: F, v0: F, options: F, steps: int, dt
         no_stop, accelerates = np.where(a < 0, 0.0, 1e9), a > 0
     # braking stops at v = 0 and stays there (no reversing), like frenet_step applied step by step
     te = np.minimum(tau, v0 * rate + no_stop)
-    s = s0[:, None] + te * (v0 + 0.5 * a * te)
+    s = s0 + te * (v0 + 0.5 * a * te)
     v = np.maximum(0.0, v0 + a * te)
     acc = a * ((v > 0.0) | accelerates)
-    l = l0[:, None] + v_l * tau
+    l = l0 + v_l * tau
     x, y, path_heading, kappa, limit, offroad = path.frame(s, l)
     heading = path_heading + np.arctan2(v_l, np.maximum(v, 1.0))
     return Segment(s, l, v, acc, x, y, heading, kappa, limit, offroad)

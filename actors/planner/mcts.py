@@ -61,19 +61,24 @@ class MCTS:
         self.weights = cost_weights(cfg)
         cap = 1 + (cfg.iterations + 1) * NUM_OPTIONS
         self._alloc(cap)
+        # 1 / sqrt(n + 1) by visit count, so selection gathers instead of dividing
+        self._inv_sqrt = 1.0 / np.sqrt(np.arange(cfg.iterations + 2, dtype=np.float64) + 1.0)
 
     def _alloc(self, cap: int) -> None:
         self.state = np.zeros((cap, 4))  # s, l, v, acc at the end of the node's option
         self.reward = np.zeros(cap)
-        self.visits = np.zeros(cap)
+        self.visits = np.zeros(cap, dtype=np.int64)
         self.value_sum = np.zeros(cap)
+        self.q = np.zeros(cap)  # mean return; the immediate reward until first visited
         self.children = np.full(cap, -1, dtype=np.int64)  # first child index; siblings contiguous
         self.node_depth = np.zeros(cap, dtype=np.int64)
 
     def plan(self, path: ReferencePath, ego: EgoState, obstacles: Obstacles, root_prior: F | None = None) -> PlanResult:
         cfg = self.cfg
         prior = np.full(NUM_OPTIONS, 1.0 / NUM_OPTIONS) if root_prior is None else np.asarray(root_prior, float)
-        uniform = np.full(NUM_OPTIONS, 1.0 / NUM_OPTIONS)
+        cp_root = prior * cfg.c_p
+        cp_below = np.full(NUM_OPTIONS, cfg.c_p / NUM_OPTIONS)
+        visits, q, inv_sqrt = self.visits, self.q, self._inv_sqrt
         self.n = 1
         self.state[0] = (ego.s, ego.l, ego.v, ego.acc)
         self.reward[0] = 0.0
@@ -92,13 +97,11 @@ class MCTS:
             while True:
                 first = self.children[node]
                 kids = slice(first, first + NUM_OPTIONS)
-                n_k = self.visits[kids]
-                q = np.where(n_k > 0, self.value_sum[kids] / np.maximum(n_k, 1), self.reward[kids])
-                p = prior if node == 0 else uniform
-                explore = p * cfg.c_p * np.sqrt(2.0 * math.log(max(self.visits[node], 1.0)) / (n_k + 1.0))
-                node = first + int(np.argmax(q + explore))
+                scale = math.sqrt(2.0 * math.log(max(visits[node], 1)))
+                score = q[kids] + (cp_root if node == 0 else cp_below) * scale * inv_sqrt[visits[kids]]
+                node = first + int(score.argmax())
                 trail.append(node)
-                if self.visits[node] == 0 or self.node_depth[node] == self.depth:
+                if visits[node] == 0 or self.node_depth[node] == self.depth:
                     break
             if self.node_depth[node] < self.depth:
                 self._expand(node, path, obstacles)
@@ -108,8 +111,10 @@ class MCTS:
                 ret = float(self.reward[node])
             # G_node = r_node + discount * G_next, accumulated from the leaf up (the root's reward is 0)
             for j in range(len(trail) - 1, -1, -1):
-                self.visits[trail[j]] += 1
-                self.value_sum[trail[j]] += ret
+                i = trail[j]
+                visits[i] += 1
+                self.value_sum[i] += ret
+                q[i] = self.value_sum[i] / visits[i]
                 if j:
                     ret = self.reward[trail[j - 1]] + self.discount * ret
         return self._result(path, prior, it)
@@ -121,12 +126,13 @@ class MCTS:
         if first + k > len(self.reward):
             raise RuntimeError("tree capacity exceeded")
         s, l, v, a = self.state[node]
-        seg = rollout(path, np.full(k, s), np.full(k, l), np.full(k, v), OPTIONS, cfg.option_length, self.dt)
+        seg = rollout(path, s, l, v, OPTIONS, cfg.option_length, self.dt)
         start = int(self.node_depth[node]) * cfg.option_length
-        r = node_reward(seg, np.full(k, a), self.dt, start, obstacles, cfg, EGO_SIZE, self.weights)
+        r = node_reward(seg, a, self.dt, start, obstacles, cfg, EGO_SIZE, self.weights)
         idx = slice(first, first + k)
         self.state[idx, 0], self.state[idx, 1], self.state[idx, 2], self.state[idx, 3] = seg.last()
         self.reward[idx] = r
+        self.q[idx] = r
         self.visits[idx] = 0
         self.value_sum[idx] = 0
         self.children[idx] = -1
@@ -137,8 +143,8 @@ class MCTS:
     def _result(self, path: ReferencePath, prior: F, iterations: int) -> PlanResult:
         first = self.children[0]
         kids = slice(first, first + NUM_OPTIONS)
-        visits = self.visits[kids].copy()
-        values = np.where(visits > 0, self.value_sum[kids] / np.maximum(visits, 1), self.reward[kids])
+        visits = self.visits[kids].astype(np.float64)
+        values = self.q[kids].copy()
         # most visits, then higher mean return, then the lower option index
         best = int(np.lexsort((-np.arange(NUM_OPTIONS), values, visits))[-1])
         sequence, node = [best], first + best
