@@ -52,11 +52,14 @@ def test_output_shapes(cfg: Config) -> None:
 
 
 def test_fast_attention_equals_the_direct_formula(cfg: Config) -> None:
-    layer = Networks(cfg).encoder.layers[0]
+    encoder = Networks(cfg).encoder
+    layer, pe_out = encoder.layers[0], encoder.pe[2]
     x = torch.randn(2, 7, cfg.model.hidden_dim)
-    e = torch.randn(2, 7, 7, cfg.model.hidden_dim)
+    g = torch.relu(torch.randn(2, 7, 7, pe_out.in_features))
+    e = pe_out(g)  # what the direct formula uses: the full T x T x D pair encodings
     mask = torch.tensor([[1, 1, 1, 0, 1, 0, 1], [1, 0, 1, 1, 1, 1, 1]], dtype=torch.bool)
-    torch.testing.assert_close(layer.attend(x, e, mask), naive_attention(layer, x, e, mask), atol=1e-5, rtol=1e-5)
+    fast = layer.attend(x, g, pe_out, mask)
+    torch.testing.assert_close(fast, naive_attention(layer, x, e, mask), atol=1e-5, rtol=1e-5)
 
 
 def test_a_masked_token_changes_nothing(cfg: Config) -> None:

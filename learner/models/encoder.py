@@ -1,10 +1,11 @@
 """Scene encoder f_theta: agent GRU, polyline MLP + max-pool, query-centric attention layers.
 
 Attention follows the paper: Q^i = h^i, K^ij = V^ij = h^j + e^ij with e^ij = PE(dx, dy, dheading)
-of token j in token i's frame. Computing W_k (h_j + e_ij) for every pair costs O(T^2 D^2); since
-projections are linear, q_i . W_k (h_j + e_ij) = q_i . k_j + (W_k^T q_i) . e_ij and
-sum_j a_ij W_v (h_j + e_ij) = sum_j a_ij v_j + W_v sum_j a_ij e_ij, which is exact and O(T^2 D).
-`naive_attention` keeps the direct form for the tests.
+of token j in token i's frame. Computing W_k (h_j + e_ij) for every pair costs O(T^2 D^2). Two
+exact rewrites make it cheap: projections are linear, so q_i . W_k (h_j + e_ij) = q_i . k_j +
+(W_k^T q_i) . e_ij and sum_j a_ij W_v (h_j + e_ij) = sum_j a_ij v_j + W_v sum_j a_ij e_ij; and PE
+ends in a linear layer, e_ij = W_2 g_ij + b_2 with g_ij only P = 64 wide, so e is never built and
+every pair term costs O(T^2 P). `naive_attention` keeps the direct form for the tests.
 """
 
 from __future__ import annotations
@@ -47,8 +48,8 @@ class QueryCentricAttention(nn.Module):
         self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
         self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
 
-    def attend(self, x: Tensor, e: Tensor, key_mask: Tensor) -> Tensor:
-        """x (B, T, D) tokens, e (B, T, T, D) pair encodings, key_mask (B, T) valid tokens."""
+    def attend(self, x: Tensor, g: Tensor, pe_out: nn.Linear, key_mask: Tensor) -> Tensor:
+        """x (B, T, D) tokens; pair encodings e = pe_out(g) with g (B, T, T, P); key_mask (B, T)."""
         b, t, d = x.shape
         q = self.q(x).view(b, t, self.h, self.dh).transpose(1, 2)  # (B, H, T, dh)
         k = self.k(x).view(b, t, self.h, self.dh).transpose(1, 2)
@@ -56,18 +57,23 @@ class QueryCentricAttention(nn.Module):
         wk = self.k.weight.view(self.h, self.dh, d)  # per-head rows of W_k
         wv = self.v.weight.view(self.h, self.dh, d)
         u = torch.einsum("bhid,hde->bhie", q, wk)  # W_k^T q_i, (B, H, T, D)
-        # k's bias is inside k_j; W_k e_ij has no bias because e enters only through the weight
-        logits = q @ k.transpose(-1, -2) + torch.einsum("bhie,bije->bhij", u, e)
+        # u . e_ij = (W_2^T u) . g_ij + u . b_2; k's bias is already inside k_j
+        logits = (
+            q @ k.transpose(-1, -2)
+            + torch.einsum("bhip,bijp->bhij", u @ pe_out.weight, g)
+            + (u @ pe_out.bias)[..., None]
+        )
         logits = logits / math.sqrt(self.dh)
         logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
         a = torch.softmax(logits, dim=-1)
         a = torch.nan_to_num(a)  # a query with no valid key (padding) attends to nothing
-        ae = torch.einsum("bhij,bije->bhie", a, e)  # sum_j a_ij e_ij, (B, H, T, D)
+        # sum_j a_ij e_ij = W_2 sum_j a_ij g_ij + b_2 sum_j a_ij
+        ae = pe_out(torch.einsum("bhij,bijp->bhip", a, g)) - pe_out.bias * (1.0 - a.sum(-1, keepdim=True))
         out = a @ v + torch.einsum("bhie,hde->bhid", ae, wv)
         return self.o(out.transpose(1, 2).reshape(b, t, d))
 
-    def forward(self, x: Tensor, e: Tensor, key_mask: Tensor) -> Tensor:
-        x = x + self.attend(self.norm1(x), e, key_mask)
+    def forward(self, x: Tensor, g: Tensor, pe_out: nn.Linear, key_mask: Tensor) -> Tensor:
+        x = x + self.attend(self.norm1(x), g, pe_out, key_mask)
         x = x + self.ffn(self.norm2(x))
         return x * key_mask[..., None]
 
@@ -129,7 +135,10 @@ class SceneEncoder(nn.Module):
         h = torch.cat([self.encode_agents(agents, amask), self.encode_polylines(polylines, pmask)], dim=1)
         token_mask = torch.cat([amask[..., -1], pmask.any(-1)], dim=1)  # agents: present now
         h = h * token_mask[..., None]
-        e = self.pe(pose_features(rel_pose))
+        # PE = Linear -> ReLU -> Linear; only its hidden features g are built (see module doc)
+        g = self.pe[1](self.pe[0](pose_features(rel_pose)))
+        pe_out = self.pe[2]
+        assert isinstance(pe_out, nn.Linear)
         for layer in self.layers:
-            h = layer(h, e, token_mask)
+            h = layer(h, g, pe_out, token_mask)
         return self.norm(h) * token_mask[..., None], token_mask
