@@ -90,6 +90,10 @@ def reference_plan(path: ReferencePath, ego: EgoState, obs: Obstacles, cfg: Plan
     for _ in range(cfg.iterations):
         node, trail = 0, [0]
         while True:
+            if nodes[node]["kids"] is None:
+                if nodes[node]["n"] == 0 or nodes[node]["d"] == depth_max:
+                    break
+                expand(node)
             kids = nodes[node]["kids"]
             p = prior if node == 0 else uniform
             best, best_score = -1, -math.inf
@@ -101,13 +105,9 @@ def reference_plan(path: ReferencePath, ego: EgoState, obs: Obstacles, cfg: Plan
                     best, best_score = c, score
             node = best
             trail.append(node)
-            if nodes[node]["n"] == 0 or nodes[node]["d"] == depth_max:
+            if nodes[node]["n"] == 0:
                 break
-        if nodes[node]["d"] < depth_max:
-            expand(node)
-            ret = nodes[node]["r"] + g * max(nodes[c]["r"] for c in nodes[node]["kids"])
-        else:
-            ret = nodes[node]["r"]
+        ret = nodes[node]["r"]
         for j in range(len(trail) - 1, -1, -1):
             nodes[trail[j]]["n"] += 1
             nodes[trail[j]]["w"] += ret

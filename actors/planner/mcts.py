@@ -2,11 +2,11 @@
 
 Selection: argmax_a Q~(s, a) + Pr(a) C_p sqrt(2 log N_p / (n_a + 1)). Expanding a node rolls out
 all 11 options at once and scores them against every kept agent x mode x step in one numpy pass
-(`costs.node_reward`). A newly reached node is evaluated as its own reward plus the discounted best
-immediate reward of its children (one-step greedy lookahead from the expansion just made); the
-deepest level (depth T_d) contributes only its own reward. Backup discounts by gamma^(T_o dt) per
-level. Unvisited children are valued by their immediate reward. The chosen option is the root's
-most visited child (ties: higher mean return).
+(`costs.node_reward`), so every child has its immediate reward (its evaluation) from the start and
+an unvisited child's Q~ is that reward. A leaf is expanded when selection reaches it a second time
+(below depth T_d), and selection continues into one of its new children; the newly reached node's
+return is its own reward. Backup discounts by gamma^(T_o dt) per level. The chosen option is the
+root's most visited child (ties: higher mean return, then lower index).
 """
 
 from __future__ import annotations
@@ -95,20 +95,20 @@ class MCTS:
             it += 1
             node, trail = 0, [0]
             while True:
+                if self.children[node] < 0:
+                    # a leaf: expanded on its second visit (below the horizon), else evaluated
+                    if visits[node] == 0 or self.node_depth[node] == self.depth:
+                        break
+                    self._expand(node, path, obstacles)
                 first = self.children[node]
                 kids = slice(first, first + NUM_OPTIONS)
                 scale = math.sqrt(2.0 * math.log(max(visits[node], 1)))
                 score = q[kids] + (cp_root if node == 0 else cp_below) * scale * inv_sqrt[visits[kids]]
                 node = first + int(score.argmax())
                 trail.append(node)
-                if visits[node] == 0 or self.node_depth[node] == self.depth:
+                if visits[node] == 0:
                     break
-            if self.node_depth[node] < self.depth:
-                self._expand(node, path, obstacles)
-                first = self.children[node]
-                ret = self.reward[node] + self.discount * float(self.reward[first : first + NUM_OPTIONS].max())
-            else:
-                ret = float(self.reward[node])
+            ret = float(self.reward[node])
             # G_node = r_node + discount * G_next, accumulated from the leaf up (the root's reward is 0)
             for j in range(len(trail) - 1, -1, -1):
                 i = trail[j]
