@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from actors.env import DrivingEnv, Scene
 from actors.expert import privileged_futures
 from actors.geometry import to_global, to_local
-from learner.models.networks import Networks, obs_to_batch
+from learner.models.networks import Networks, current_speed, obs_to_batch
 
 F = NDArray[np.float64]
 
@@ -116,9 +116,11 @@ class ModelPredictor:
     @torch.inference_mode()
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
         rows = tracked_rows(obs)
-        z, _ = self.net.encode(obs_to_batch([obs]))
-        agents = self.net.decoder(z[0, rows])
-        ego = self.net.ego_head(z[0, 0])
+        batch = obs_to_batch([obs])
+        z, _ = self.net.encode(batch)
+        speed = current_speed(batch["agents"])[0]
+        agents = self.net.decoder(z[0, rows], speed[rows])
+        ego = self.net.ego_head(z[0, 0], speed[0])
         q = self.net.q.q1(z[0, 0])
         pose = scene.agents.pose[rows]
         traj = to_global(agents.mean.double().numpy(), pose[:, None, None, :])

@@ -50,13 +50,14 @@ def main() -> None:
             t1 = time.perf_counter()
             b = net.belief(z[0, tracked], belief, plan)
             t2 = time.perf_counter()
-            net.decoder(b)
-            net.ego_head(z[0, 0])
+            speed = batch["agents"][0, :, -1, 4]
+            net.decoder(b, speed[tracked])
+            net.ego_head(z[0, 0], speed[0])
             net.q.q1(z[0, 0])
             t3 = time.perf_counter()
             if i >= 10:  # warm-up excluded
-                for k, v in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t3 - t0), strict=True):
-                    parts[k].append(v * 1e3)
+                for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t3 - t0), strict=True):
+                    parts[name].append(dt * 1e3)
     for k, v in parts.items():
         print(f"{k:8s} median {np.median(v):6.2f} ms  p95 {np.percentile(v, 95):6.2f} ms")
     total = parts["total"]

@@ -11,6 +11,8 @@ from torch.nn import functional as F
 from learner.models.encoder import mlp
 
 MIN_SIGMA = 0.05  # metres; keeps the Gaussian log-likelihood finite
+RESIDUAL_SCALE = 5.0  # metres per unit of network output
+SIGMA_SCALE = 2.0  # metres per unit of the softplus output
 
 
 @dataclass
@@ -25,13 +27,25 @@ class GMMOutput:
 
 
 class GMMDecoder(nn.Module):
-    def __init__(self, hidden_dim: int, modes: int, future_steps: int) -> None:
+    """Modes are residuals on a constant-velocity anchor: the agent driving straight ahead at its
+    current speed, in its own frame. Without the anchor an 8 s horizon means regressing positions
+    of up to ~200 m from scratch; with it the network learns turns, braking and yielding."""
+
+    times: Tensor
+
+    def __init__(self, hidden_dim: int, modes: int, future_steps: int, dt: float) -> None:
         super().__init__()
         self.m, self.t = modes, future_steps
         self.traj = mlp([hidden_dim, 2 * hidden_dim, modes * future_steps * 4])
         self.score = mlp([hidden_dim, hidden_dim, modes])
+        self.register_buffer("times", dt * torch.arange(1, future_steps + 1, dtype=torch.float32), persistent=False)
 
-    def forward(self, latent: Tensor) -> GMMOutput:
+    def forward(self, latent: Tensor, speed: Tensor) -> GMMOutput:
+        """latent (..., D), speed (...,) m/s along the agent's heading."""
         out = self.traj(latent).view(*latent.shape[:-1], self.m, self.t, 4)
-        sigma = F.softplus(out[..., 2:]) + MIN_SIGMA
-        return GMMOutput(out[..., :2], sigma, self.score(latent))
+        anchor = torch.stack(
+            [speed[..., None] * self.times, torch.zeros_like(speed)[..., None].expand(*speed.shape, self.t)], -1
+        )
+        mean = anchor[..., None, :, :] + RESIDUAL_SCALE * out[..., :2]
+        sigma = SIGMA_SCALE * F.softplus(out[..., 2:]) + MIN_SIGMA
+        return GMMOutput(mean, sigma, self.score(latent))

@@ -16,6 +16,7 @@ from learner.models.encoder import SceneEncoder
 from learner.models.qnet import TwinQ
 
 OBS_KEYS = ("agents", "agents_mask", "polylines", "polylines_mask", "rel_pose")
+AGENT_VX = 4  # index of vx in the agent features (actors.observation.AGENT_FEATURES)
 
 
 class Networks(nn.Module):
@@ -25,8 +26,8 @@ class Networks(nn.Module):
         super().__init__()
         m, o = cfg.model, cfg.observation
         self.encoder = SceneEncoder(m)
-        self.decoder = GMMDecoder(m.hidden_dim, m.modes, o.future_steps)
-        self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps)
+        self.decoder = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
+        self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
         self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps, use_ego=m.belief_ego_input)
         self.q = TwinQ(m.hidden_dim, m.num_actions)
 
@@ -37,7 +38,13 @@ class Networks(nn.Module):
         """The offline model: decode every agent token (others via f_phi, the ego via the IL head)."""
         z, mask = self.encode(batch)
         na = batch["agents"].shape[1]
-        return self.decoder(z[:, 1:na]), self.ego_head(z[:, :1]), mask[:, :na]
+        speed = current_speed(batch["agents"])
+        return self.decoder(z[:, 1:na], speed[:, 1:]), self.ego_head(z[:, :1], speed[:, :1]), mask[:, :na]
+
+
+def current_speed(agents: Tensor) -> Tensor:
+    """Speed along its own heading at the current step (feature vx of the last history step)."""
+    return agents[..., -1, AGENT_VX]
 
 
 @dataclass
