@@ -96,8 +96,6 @@ class ModelConfig:
     """Q-network outputs: one value per macro-action."""
     ego_plan_steps: int = bounded(20, 1, 400)
     """T_o of the belief update's ego input: planned steps relative to each agent."""
-    belief_ego_input: bool = True
-    """Belief update uses the ego's planned trajectory (the "w/ ego" variant); False drops it."""
 
 
 @dataclass(frozen=True)

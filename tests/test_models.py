@@ -136,11 +136,11 @@ def test_belief_update_with_and_without_ego(cfg: Config) -> None:
     d, n, t = cfg.model.hidden_dim, 3, cfg.model.ego_plan_steps
     z, b = torch.randn(2, n, d), torch.randn(2, n, d)
     plan = torch.randn(2, n, t, 3)
-    assert net.belief(z, b, plan).shape == (2, n, d)
-    with pytest.raises(ValueError, match="uses the ego plan"):
-        net.belief(z, b, None)
-    no_ego = Networks(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, belief_ego_input=False)))
-    torch.testing.assert_close(no_ego.belief(z, b, plan), no_ego.belief(z, b, None))
+    with_ego = net.belief(z, b, plan)
+    assert with_ego.shape == (2, n, d)
+    without = net.belief(z, b, None)
+    torch.testing.assert_close(without, net.belief.cell(z.reshape(-1, d), b.reshape(-1, d)).view(2, n, d))
+    assert not torch.allclose(with_ego, without)
 
 
 def test_target_networks_follow_by_polyak_averaging(cfg: Config) -> None:

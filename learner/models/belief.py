@@ -1,8 +1,9 @@
 """Belief update f_rho: b_t = GRUCell(z_t + gate * ego_feature, b_{t-1}), b_0 = z_0.
 
 The ego feature encodes the ego's planned short-term trajectory expressed in the tracked agent's
-frame (T_o x 3); the gate (a second MLP) lets agents the ego cannot influence ignore it. The
-variant without ego input uses z_t alone.
+frame (T_o x 3); the gate (a second MLP) lets agents the ego cannot influence ignore it. Without
+an ego plan (the "online update" variant without ego) the input is z_t alone; the parameters are
+the same either way, so one checkpoint format serves every variant.
 """
 
 from __future__ import annotations
@@ -14,20 +15,17 @@ from learner.models.encoder import POSE_SCALE, mlp
 
 
 class BeliefUpdate(nn.Module):
-    def __init__(self, hidden_dim: int, plan_steps: int, use_ego: bool = True) -> None:
+    def __init__(self, hidden_dim: int, plan_steps: int) -> None:
         super().__init__()
-        self.use_ego = use_ego
         self.plan_steps = plan_steps
         self.ego_mlp = mlp([plan_steps * 4, hidden_dim, hidden_dim])
         self.gate = nn.Sequential(mlp([2 * hidden_dim, hidden_dim, 1]), nn.Sigmoid())
         self.cell = nn.GRUCell(hidden_dim, hidden_dim)
 
     def forward(self, z: Tensor, belief: Tensor, ego_plan: Tensor | None = None) -> Tensor:
-        """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame."""
+        """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame, or None."""
         x = z
-        if self.use_ego:
-            if ego_plan is None:
-                raise ValueError("this belief update uses the ego plan; pass ego_plan")
+        if ego_plan is not None:
             f = torch.cat(
                 [ego_plan[..., :2] / POSE_SCALE, torch.cos(ego_plan[..., 2:]), torch.sin(ego_plan[..., 2:])],
                 -1,

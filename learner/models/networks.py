@@ -28,7 +28,7 @@ class Networks(nn.Module):
         self.encoder = SceneEncoder(m)
         self.decoder = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
         self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
-        self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps, use_ego=m.belief_ego_input)
+        self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps)
         self.q = TwinQ(m.hidden_dim, m.num_actions)
 
     def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:

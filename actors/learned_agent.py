@@ -1,0 +1,145 @@
+"""The learned agent of Algorithm 1: encode, update beliefs, decode, prior from Q, plan (or explore).
+
+It is a predictor and a policy at once, so the evaluation harness runs it like any other pair, and
+the online actor wraps it to emit transitions and prediction buffers. Weights are frozen here;
+`update` swaps in a newer version from the learner (and ignores older or equal ones).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from actors.env import DrivingEnv, Scene
+from actors.geometry import to_global, to_local, wrap_angle
+from actors.planner.agent import MCTSPolicy
+from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
+from actors.predictors import Prediction, tracked_rows
+from common.config import Config
+from common.variants import Variant
+from learner.models.networks import Networks, current_speed, obs_to_batch
+
+
+class BeliefTracker:
+    """Latent beliefs by agent id for one episode: b_0 = z_0, then f_rho; vanished agents keep theirs."""
+
+    def __init__(self) -> None:
+        self.beliefs: dict[int, torch.Tensor] = {}
+
+    def reset(self) -> None:
+        self.beliefs.clear()
+
+    def update(self, net: Networks, ids: NDArray[np.int64], z: torch.Tensor, plan: torch.Tensor | None) -> torch.Tensor:
+        known = [k for k, i in enumerate(ids) if int(i) in self.beliefs]
+        b = z.clone()
+        if known:
+            prev = torch.stack([self.beliefs[int(ids[k])] for k in known])
+            b[known] = net.belief(z[known], prev, None if plan is None else plan[known])
+        for k, i in enumerate(ids):
+            self.beliefs[int(i)] = b[k]
+        return b
+
+
+def plan_in_agent_frames(plan_world: NDArray[np.float64], poses: NDArray[np.float64]) -> NDArray[np.float32]:
+    """The ego's planned (T_o, 3) world trajectory seen from each agent's current pose: (N, T_o, 3)."""
+    xy = to_local(plan_world[None, :, :2], poses[:, None, :])
+    h = wrap_angle(plan_world[None, :, 2] - poses[:, None, 2])
+    return np.concatenate([xy, h[..., None]], axis=-1).astype(np.float32)
+
+
+class LearnedAgent:
+    name = "learned"
+
+    def __init__(self, cfg: Config, variant: Variant, networks: Networks, seed: int = 0) -> None:
+        self.cfg, self.variant = cfg, variant
+        self.net = networks.eval().requires_grad_(False)
+        self.planner = MCTSPolicy(dataclasses.replace(cfg.planner, prior=variant.prior), cfg.scenario.dt)
+        self.tracker = BeliefTracker()
+        self.rng = np.random.default_rng(seed)
+        self.epsilon = 0.0
+        self.version = 0
+        self._prev_plan: NDArray[np.float64] | None = None
+        self.last: dict[str, Any] = {}
+
+    # ---- Acme-style interface ----------------------------------------------------------------
+    def update(self, weights: dict[str, torch.Tensor], version: int) -> bool:
+        """Load newer weights; returns whether anything changed."""
+        if version <= self.version:
+            return False
+        self.net.load_state_dict(weights)
+        self.version = version
+        return True
+
+    def reset(self, env: DrivingEnv) -> None:
+        self.tracker.reset()
+        self._prev_plan = None
+        self.last = {}
+
+    @torch.inference_mode()
+    def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
+        rows = tracked_rows(obs)
+        batch = obs_to_batch([obs])
+        z, _ = self.net.encode(batch)
+        speed = current_speed(batch["agents"])[0]
+        poses = scene.agents.pose[rows]
+        ids = scene.agents.ids[rows]
+        t_o = self.cfg.model.ego_plan_steps
+        if self._prev_plan is None:
+            plan = np.zeros((len(rows), t_o, 3), dtype=np.float32)
+        else:
+            plan = plan_in_agent_frames(self._prev_plan, poses)
+        z_tr = z[0, rows]
+        if self.variant.belief == "offline":
+            latent = z_tr
+        else:
+            ego_input = torch.from_numpy(plan) if self.variant.belief == "online_ego" else None
+            latent = self.tracker.update(self.net, ids, z_tr, ego_input)
+        agents = self.net.decoder(latent, speed[rows])
+        ego = self.net.ego_head(z[0, 0], speed[0])
+        q = self.net.q.q1(z[0, 0])
+        self.last = {
+            "z_ego": z[0, 0].numpy().copy(),
+            "z": z_tr.numpy().copy(),
+            "ids": ids.copy(),
+            "plan": plan,
+            "speed": speed[rows].numpy().copy(),
+            "q": q.double().numpy(),
+        }
+        return Prediction(
+            ids,
+            to_global(agents.mean.double().numpy(), poses[:, None, None, :]),
+            agents.probs.double().numpy(),
+            scene.agents.size[rows],
+            poses[:, 2],
+            poses,
+            q_values=q.double().numpy(),
+            ego_traj=to_global(ego.mean.double().numpy(), scene.agents.pose[0]),
+            ego_probs=ego.probs.double().numpy(),
+        )
+
+    def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:
+        """Epsilon-greedy: a random option with probability epsilon, else MCTS (or argmax Q)."""
+        scene: Scene = info["scene"]
+        pred: Prediction = info["prediction"]
+        if self.rng.random() < self.epsilon:
+            option = int(self.rng.integers(NUM_OPTIONS))
+        elif not self.variant.search:
+            option = int(np.argmax(self.last["q"]))
+        else:
+            option = self.planner.plan(scene, pred).option
+        self.last["option"] = option
+        seg = rollout(
+            scene.path,
+            scene.s,
+            scene.l,
+            scene.speed,
+            OPTIONS[option : option + 1],
+            self.cfg.model.ego_plan_steps,
+            scene.dt,
+        )
+        self._prev_plan = np.stack([seg.x[0], seg.y[0], seg.heading[0]], axis=-1)
+        return OPTIONS[option].astype(np.float32)

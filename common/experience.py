@@ -1,0 +1,55 @@
+"""What actors send and the learner consumes: columnar transition chunks and episode prediction buffers.
+
+Plain numpy containers, so the same objects run in one process, over Ray, and through the wire
+codec. Transitions hold the frozen encoder's ego token z^e (f_theta never changes online, so a
+stored latent is exactly what the current encoder would give).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass
+class Transitions:
+    """A chunk of transitions, one array per field (row i = transition i)."""
+
+    z: NDArray[np.float32]  # (n, D) ego token at t
+    action: NDArray[np.int64]  # (n,) option index
+    reward: NDArray[np.float32]  # (n,)
+    z_next: NDArray[np.float32]  # (n, D)
+    done: NDArray[np.bool_]  # (n,) terminal (not time-limit truncation)
+    version: NDArray[np.int64]  # (n,) weight version that acted
+
+    def __len__(self) -> int:
+        return len(self.action)
+
+    @classmethod
+    def concat(cls, parts: list[Transitions]) -> Transitions:
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+
+
+@dataclass
+class EpisodeBuffer:
+    """One episode's prediction buffer: per step the tracked agents' latents, filled in hindsight.
+
+    z (T, N, D) latent observations of the tracked agents; ids (T, N), -1 for empty slots;
+    ego_plan (T, N, T_o, 3) the ego's previous planned trajectory in each agent's current frame;
+    speed (T, N) agent speed (the decoder's constant-velocity anchor); futures (T, N, T_f, 2) and
+    future_valid (T, N, T_f) the ground truth in each agent's frame, known only after the episode.
+    """
+
+    z: NDArray[np.float32]
+    ids: NDArray[np.int64]
+    ego_plan: NDArray[np.float32]
+    speed: NDArray[np.float32]
+    futures: NDArray[np.float32]
+    future_valid: NDArray[np.bool_]
+    version: int
+    scenario: str
+
+    def __len__(self) -> int:
+        return len(self.ids)

@@ -1,0 +1,217 @@
+"""The online learner of Algorithm 2: replay + clipped double Q-learning, and hindsight belief learning.
+
+f_theta stays frozen (transitions carry its ego token). The Q update is CleanRL-style: twin q1/q2,
+target y = r + gamma (1 - done) min(q1_target, q2_target)(z', a*), a* = argmax_a q1(z', a), both
+heads regressed on y, targets Polyak-averaged. The belief update re-runs f_rho over each received
+episode with the current weights and applies the GMM loss at every step whose future is known.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.nn import functional as F
+
+from common.config import Config
+from common.experience import EpisodeBuffer, Transitions
+from common.variants import Variant
+from learner.losses import gmm_loss
+from learner.models.networks import Networks
+
+
+class ReplayBuffer:
+    """A ring buffer of transitions (latent states), columnar; saved and restored whole."""
+
+    FIELDS = ("z", "action", "reward", "z_next", "done", "version")
+
+    def __init__(self, capacity: int, dim: int) -> None:
+        self.capacity = capacity
+        self.z = np.zeros((capacity, dim), np.float32)
+        self.z_next = np.zeros((capacity, dim), np.float32)
+        self.action = np.zeros(capacity, np.int64)
+        self.reward = np.zeros(capacity, np.float32)
+        self.done = np.zeros(capacity, np.bool_)
+        self.version = np.zeros(capacity, np.int64)
+        self.ptr = 0
+        self.size = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, t: Transitions) -> None:
+        n = len(t)
+        if n > self.capacity:
+            t = Transitions(*(getattr(t, f)[-self.capacity :] for f in self.FIELDS))
+            n = self.capacity
+        idx = (self.ptr + np.arange(n)) % self.capacity
+        for f in self.FIELDS:
+            getattr(self, f)[idx] = getattr(t, f)
+        self.ptr = int((self.ptr + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, Tensor]:
+        idx = rng.integers(self.size, size=batch)
+        return {f: torch.from_numpy(getattr(self, f)[idx]) for f in self.FIELDS}
+
+    def state_dict(self) -> dict[str, Any]:
+        arrays = {f: torch.from_numpy(getattr(self, f)[: self.size].copy()) for f in self.FIELDS}
+        return {"arrays": arrays, "ptr": self.ptr, "size": self.size, "capacity": self.capacity}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state["capacity"] != self.capacity:
+            raise ValueError(f"replay capacity {state['capacity']} in the checkpoint, {self.capacity} in the config")
+        for f in self.FIELDS:
+            getattr(self, f)[: state["size"]] = state["arrays"][f].numpy()
+        self.ptr, self.size = int(state["ptr"]), int(state["size"])
+
+
+def clipped_double_q_target(
+    q1_next: Tensor, q1_target_next: Tensor, q2_target_next: Tensor, reward: Tensor, done: Tensor, gamma: float
+) -> Tensor:
+    """y = r + gamma (1 - done) min(Q1', Q2')(s', argmax_a Q1(s', a))."""
+    a_star = q1_next.argmax(dim=-1, keepdim=True)
+    next_q = torch.min(q1_target_next.gather(-1, a_star), q2_target_next.gather(-1, a_star)).squeeze(-1)
+    return reward + gamma * (1.0 - done.float()) * next_q
+
+
+@dataclass
+class LearnerCounters:
+    updates: int = 0
+    belief_updates: int = 0
+    version: int = 0
+    transitions: int = 0
+    episodes: int = 0
+
+
+class Learner:
+    def __init__(self, cfg: Config, variant: Variant, networks: Networks, seed: int = 0) -> None:
+        t = cfg.training
+        self.cfg, self.variant, self.net = cfg, variant, networks
+        self.net.encoder.requires_grad_(False)  # f_theta is frozen online
+        self.replay = ReplayBuffer(t.replay_capacity, cfg.model.hidden_dim)
+        q_params = [*networks.q.q1.parameters(), *networks.q.q2.parameters()]
+        self.q_opt = torch.optim.Adam(q_params, lr=t.lr)
+        self.q_sched = torch.optim.lr_scheduler.StepLR(self.q_opt, t.lr_decay_steps, gamma=t.lr_decay)
+        b_params = [*networks.belief.parameters(), *networks.decoder.parameters()]
+        self.b_opt = torch.optim.Adam(b_params, lr=t.lr)
+        self.b_sched = torch.optim.lr_scheduler.StepLR(self.b_opt, t.lr_decay_steps, gamma=t.lr_decay)
+        self.rng = np.random.default_rng(seed)
+        self.counters = LearnerCounters()
+        self._pending = 0.0  # update-to-data credit
+
+    # ---- ingest ------------------------------------------------------------------------------
+    def add_transitions(self, t: Transitions) -> None:
+        self.replay.add(t)
+        self.counters.transitions += len(t)
+        self._pending += len(t) * self.cfg.training.update_to_data
+
+    # ---- learning ----------------------------------------------------------------------------
+    def step(self) -> dict[str, float]:
+        """Run the Q updates the update-to-data ratio allows; returns the last update's metrics."""
+        out: dict[str, float] = {}
+        if not self.variant.train_q:
+            self._pending = 0.0
+            return out
+        while self._pending >= 1.0 and len(self.replay) >= self.cfg.training.batch_size:
+            self._pending -= 1.0
+            out = self.q_update(self.replay.sample(self.cfg.training.batch_size, self.rng))
+        return out
+
+    def q_update(self, batch: dict[str, Tensor]) -> dict[str, float]:
+        q = self.net.q
+        with torch.no_grad():
+            y = clipped_double_q_target(
+                q.q1(batch["z_next"]),
+                q.q1_target(batch["z_next"]),
+                q.q2_target(batch["z_next"]),
+                batch["reward"],
+                batch["done"],
+                self.cfg.training.gamma,
+            )
+        a = batch["action"][:, None]
+        q1 = q.q1(batch["z"]).gather(-1, a).squeeze(-1)
+        q2 = q.q2(batch["z"]).gather(-1, a).squeeze(-1)
+        loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        self.q_opt.zero_grad()
+        loss.backward()
+        self.q_opt.step()
+        self.q_sched.step()
+        q.soft_update(self.cfg.training.target_tau)
+        self.counters.updates += 1
+        return {"q_loss": float(loss.detach()), "q_mean": float(q1.detach().mean())}
+
+    def belief_loss(self, ep: EpisodeBuffer) -> Tensor:
+        """Re-run the belief recurrence over an episode with current weights; mean GMM loss in hindsight."""
+        ids = torch.from_numpy(ep.ids)
+        valid_slot = ids >= 0
+        uniq, rows = torch.unique(torch.where(valid_slot, ids, -1), return_inverse=True)
+        d = ep.z.shape[-1]
+        beliefs = torch.zeros(len(uniq), d)
+        seen = torch.zeros(len(uniq), dtype=torch.bool)
+        use_ego = self.variant.belief == "online_ego"
+        losses = []
+        z_all, plan_all = torch.from_numpy(ep.z), torch.from_numpy(ep.ego_plan)
+        for t in range(len(ep)):
+            slots = torch.nonzero(valid_slot[t]).squeeze(-1)
+            if len(slots) == 0:
+                continue
+            r = rows[t, slots]
+            z = z_all[t, slots]
+            prev = beliefs[r]
+            updated = self.net.belief(z, prev, plan_all[t, slots] if use_ego else None)
+            b = torch.where(seen[r][:, None], updated, z)
+            beliefs = beliefs.index_put((r,), b)
+            seen = seen.index_put((r,), torch.ones_like(r, dtype=torch.bool))
+            fv = torch.from_numpy(ep.future_valid[t][slots.numpy()])
+            if fv.any():
+                pred = self.net.decoder(b, torch.from_numpy(ep.speed[t][slots.numpy()]))
+                loss, _ = gmm_loss(pred, torch.from_numpy(ep.futures[t][slots.numpy()]), fv)
+                losses.append(loss)
+        return torch.stack(losses).mean() if losses else torch.zeros(())
+
+    def add_episode(self, ep: EpisodeBuffer) -> dict[str, float]:
+        self.counters.episodes += 1
+        if not self.variant.train_belief:
+            return {}
+        loss = self.belief_loss(ep)
+        if not loss.requires_grad:
+            return {}
+        self.b_opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_([*self.net.belief.parameters(), *self.net.decoder.parameters()], 5.0)
+        self.b_opt.step()
+        self.b_sched.step()
+        self.counters.belief_updates += 1
+        return {"gmm_loss": float(loss.detach())}
+
+    # ---- weights and state -------------------------------------------------------------------
+    def publish(self) -> tuple[dict[str, Tensor], int]:
+        """A new weight version: (a copy of the current state_dict, its sequence number)."""
+        self.counters.version += 1
+        return {k: v.detach().clone() for k, v in self.net.state_dict().items()}, self.counters.version
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "q_opt": self.q_opt.state_dict(),
+            "q_sched": self.q_sched.state_dict(),
+            "b_opt": self.b_opt.state_dict(),
+            "b_sched": self.b_sched.state_dict(),
+            "replay": self.replay.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "counters": vars(self.counters).copy(),
+            "pending": self._pending,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.q_opt.load_state_dict(state["q_opt"])
+        self.q_sched.load_state_dict(state["q_sched"])
+        self.b_opt.load_state_dict(state["b_opt"])
+        self.b_sched.load_state_dict(state["b_sched"])
+        self.replay.load_state_dict(state["replay"])
+        self.rng.bit_generator.state = state["rng"]
+        self.counters = LearnerCounters(**state["counters"])
+        self._pending = float(state["pending"])

@@ -1,0 +1,166 @@
+"""Online learning in one process (Algorithm 2): Q targets, hindsight belief learning, beliefs, resume."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from actors.learned_agent import BeliefTracker
+from actors.online_actor import OnlineActor
+from actors.scenarios import Scenario
+from common.config import Config
+from common.experience import EpisodeBuffer, Transitions
+from common.variants import VARIANTS, get_variant
+from distributed.launch import main as launch_main
+from distributed.local import LocalRunner, epsilon_at
+from learner.models.networks import Networks
+from learner.online import Learner, ReplayBuffer, clipped_double_q_target
+from tests.conftest import ROOT
+
+
+def test_clipped_double_q_target_is_the_formula() -> None:
+    q1_next = torch.tensor([[1.0, 3.0, 2.0], [0.0, -1.0, 5.0]])  # argmax: 1, 2
+    q1_t = torch.tensor([[9.0, 4.0, 9.0], [9.0, 9.0, 7.0]])
+    q2_t = torch.tensor([[0.0, 6.0, 0.0], [0.0, 0.0, 2.0]])
+    reward = torch.tensor([1.0, -1.0])
+    done = torch.tensor([False, True])
+    y = clipped_double_q_target(q1_next, q1_t, q2_t, reward, done, gamma=0.9)
+    # row 0: min(4, 6) = 4 -> 1 + 0.9 * 4; row 1 is terminal -> -1
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 4.0, -1.0]))
+
+
+def test_replay_buffer_round_trip_and_wraparound() -> None:
+    buf = ReplayBuffer(capacity=5, dim=2)
+    for k in range(3):
+        n = 3
+        buf.add(
+            Transitions(
+                np.full((n, 2), k, np.float32),
+                np.arange(n) + 10 * k,
+                np.ones(n, np.float32),
+                np.zeros((n, 2), np.float32),
+                np.zeros(n, bool),
+                np.full(n, k),
+            )
+        )
+    assert len(buf) == 5 and buf.ptr == 4
+    restored = ReplayBuffer(capacity=5, dim=2)
+    restored.load_state_dict(buf.state_dict())
+    for f in ReplayBuffer.FIELDS:
+        np.testing.assert_array_equal(getattr(restored, f), getattr(buf, f))
+    assert sorted(buf.action.tolist()) == [2, 10, 11, 12, 20, 21, 22][2:]  # the oldest two were overwritten
+    with pytest.raises(ValueError, match="capacity"):
+        ReplayBuffer(capacity=6, dim=2).load_state_dict(buf.state_dict())
+
+
+def test_a_vanished_agent_keeps_its_belief(smoke_cfg: Config) -> None:
+    tracker = BeliefTracker()
+    d = smoke_cfg.model.hidden_dim
+    z0 = torch.randn(2, d)
+    net_no_ego = Networks(smoke_cfg)
+    first = tracker.update(net_no_ego, np.array([3, 5]), z0, None)
+    torch.testing.assert_close(first, z0)  # b_0 = z_0
+    for _ in range(3):  # agent 5 is unseen for three steps
+        tracker.update(net_no_ego, np.array([3]), torch.randn(1, d), None)
+    assert torch.equal(tracker.beliefs[5], first[1])
+    z_back = torch.randn(1, d)
+    back = tracker.update(net_no_ego, np.array([5]), z_back, None)
+    torch.testing.assert_close(back[0], net_no_ego.belief(z_back, first[1:2], None)[0])
+
+
+@pytest.fixture(scope="module")
+def episode(smoke_cfg: Config) -> EpisodeBuffer:
+    actor = OnlineActor(smoke_cfg, get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg), seed=0, suite="test")
+    seen: list[Transitions] = []
+    stats, buf = actor.run_episode(Scenario("intersection", 900000), 0.3, seen.append)
+    assert len(seen) == stats.steps == len(buf) and stats.steps > 5
+    assert all(t.version[0] == 0 for t in seen)
+    assert (buf.ids >= 0).any() and buf.future_valid.any()
+    return buf
+
+
+def test_hindsight_belief_learning_lowers_the_loss(smoke_cfg: Config, episode: EpisodeBuffer) -> None:
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, lr=1e-3))
+    learner = Learner(cfg, get_variant("mcts-dqn-online-ego"), Networks(cfg))
+    before = float(learner.belief_loss(episode).detach())
+    for _ in range(20):
+        learner.add_episode(episode)
+    after = float(learner.belief_loss(episode).detach())
+    assert after < 0.7 * before
+    assert learner.counters.belief_updates == 20
+    # f_theta stays frozen
+    assert not any(p.requires_grad for p in learner.net.encoder.parameters())
+
+
+def test_a_variant_without_belief_learning_leaves_the_decoder_alone(smoke_cfg: Config, episode: EpisodeBuffer) -> None:
+    learner = Learner(smoke_cfg, get_variant("mcts-dqn-offline"), Networks(smoke_cfg))
+    before = copy.deepcopy(learner.net.decoder.state_dict())
+    assert learner.add_episode(episode) == {}
+    for k, v in learner.net.decoder.state_dict().items():
+        assert torch.equal(v, before[k])
+
+
+def test_epsilon_decays_to_its_end_by_mid_training(smoke_cfg: Config) -> None:
+    t = smoke_cfg.training
+    assert epsilon_at(smoke_cfg, 0) == pytest.approx(t.epsilon_start)
+    assert epsilon_at(smoke_cfg, int(t.online_steps * t.epsilon_decay_fraction)) == pytest.approx(t.epsilon_end)
+    assert epsilon_at(smoke_cfg, t.online_steps) == pytest.approx(t.epsilon_end)
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_every_variant_runs_in_local_mode(smoke_cfg: Config, tmp_path: Path, variant: str) -> None:
+    runner = LocalRunner(smoke_cfg, get_variant(variant), tmp_path, progress=False)
+    path = runner.run(max_episodes=1)
+    assert path.is_file() and runner.progress.episodes == 1 and runner.progress.env_steps > 0
+    v = get_variant(variant)
+    assert (runner.learner.counters.updates > 0) == (
+        v.train_q and len(runner.learner.replay) >= smoke_cfg.training.batch_size
+    )
+    assert runner.learner.counters.belief_updates == int(v.train_belief)
+    assert runner.actor.version == (2 if (v.train_q or v.train_belief) else 1)
+
+
+def _runner(cfg: Config, out: Path) -> LocalRunner:
+    return LocalRunner(cfg, get_variant("mcts-dqn-online-ego"), out, progress=False)
+
+
+def test_resume_continues_exactly(smoke_cfg: Config, tmp_path: Path) -> None:
+    cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, online_steps=10_000))
+    straight = _runner(cfg, tmp_path / "a")
+    straight.run(max_episodes=3)
+    first = _runner(cfg, tmp_path / "b")
+    path = first.run(max_episodes=2)
+    resumed = _runner(cfg, tmp_path / "b")
+    resumed.restore(path)
+    resumed.run(max_episodes=1)
+    a, b = straight.learner, resumed.learner
+    assert len(a.replay) == len(b.replay) and a.counters == b.counters
+    for f in ReplayBuffer.FIELDS:
+        np.testing.assert_array_equal(getattr(a.replay, f), getattr(b.replay, f))
+    for (k, v), w in zip(a.net.state_dict().items(), b.net.state_dict().values(), strict=True):
+        torch.testing.assert_close(v, w, msg=k)
+
+
+def test_launch_cli_local_and_resume(smoke_cfg: Config, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    base = [
+        "--config",
+        str(ROOT / "configs" / "smoke.yaml"),
+        "--set",
+        f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}",
+    ]
+    assert launch_main([*base, "--local", "--out", str(out), "--episodes", "1", "--no-progress"]) == 0
+    assert launch_main(["--local", "--resume", str(out), "--episodes", "1", "--no-progress"]) == 0
+    assert '"episodes": 2' in capsys.readouterr().out
+    assert launch_main([*base, "--local", "--out", str(out), "--no-progress"]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert launch_main(["--local", "--resume", str(tmp_path), "--no-progress"]) == 2
+    assert "is not a run directory" in capsys.readouterr().err
+    assert launch_main([*base, "--local", "--variant", "magic", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown variant 'magic'" in capsys.readouterr().err
