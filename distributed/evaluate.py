@@ -21,15 +21,23 @@ from tqdm import tqdm
 from actors.env import DrivingEnv
 from actors.episode import EpisodeResult, run_episode
 from actors.expert import ExpertCache, admitted_scenarios
-from actors.policies import POLICIES, make_policy
+from actors.learned_agent import LearnedAgent
+from actors.policies import POLICIES, Policy, make_policy
 from actors.predictors import ConstantVelocityPredictor, ModelPredictor, OraclePredictor, Predictor
 from actors.scenarios import load_suite
 from common.config import Config, ConfigError, load_config
+from common.variants import VARIANTS, get_variant
 from learner.checkpoint import CheckpointError, load_checkpoint
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
 from learner.models.networks import Networks
 
 PREDICTORS = ("oracle", "cv", "checkpoint")
+
+
+def load_networks(cfg: Config, checkpoint: Path) -> Networks:
+    net = Networks(cfg)
+    net.load_state_dict(load_checkpoint(checkpoint, expect=cfg).model)
+    return net
 
 
 def make_predictor(name: str | None, cfg: Config, checkpoint: Path | None) -> Predictor | None:
@@ -42,9 +50,7 @@ def make_predictor(name: str | None, cfg: Config, checkpoint: Path | None) -> Pr
     if name == "checkpoint":
         if checkpoint is None:
             raise ConfigError("--predictor checkpoint needs --checkpoint PATH")
-        net = Networks(cfg)
-        net.load_state_dict(load_checkpoint(checkpoint, expect=cfg).model)
-        return ModelPredictor(net)
+        return ModelPredictor(load_networks(cfg, checkpoint))
     raise ConfigError(f"unknown predictor '{name}' (known: {', '.join(PREDICTORS)})")
 
 
@@ -58,8 +64,25 @@ def evaluate(
     checkpoint: Path | None = None,
 ) -> dict[str, Any]:
     suite = load_suite(suite_name)
-    policy = make_policy(policy_name, cfg)
-    predictor = make_predictor(predictor_name, cfg, checkpoint)
+    policy: Policy
+    predictor: Predictor | None
+    if policy_name in VARIANTS:
+        # a learned variant predicts (beliefs) and acts with one set of weights
+        if checkpoint is None:
+            raise ConfigError(f"--policy {policy_name} needs --checkpoint PATH")
+        if predictor_name is not None:
+            raise ConfigError(f"--policy {policy_name} predicts with its own networks; drop --predictor")
+        agent = LearnedAgent(cfg, get_variant(policy_name), load_networks(cfg, checkpoint))
+        policy, predictor = agent, agent
+        # the DQN agent only reads Q off the encoder: it predicts no trajectories (the paper's "--")
+        predictor_name = (
+            None
+            if not VARIANTS[policy_name].search
+            else ("belief" if VARIANTS[policy_name].belief != "offline" else "model")
+        )
+    else:
+        policy = make_policy(policy_name, cfg)
+        predictor = make_predictor(predictor_name, cfg, checkpoint)
     if policy_name == "mcts" and predictor is None:
         raise ConfigError("--policy mcts needs --predictor (oracle, cv or checkpoint)")
     cache = ExpertCache(cfg.scenario)
@@ -73,7 +96,7 @@ def evaluate(
     report: dict[str, Any] = {"policy": policy_name, "suite": suite.name}
     report.update(task_metrics(results))
     report.update({k: None for k in PREDICTION_KEYS})
-    if predictor is not None:
+    if predictor is not None and predictor_name is not None:
         report["predictor"] = predictor_name
         found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
         report.update({k: (None if np.isnan(v) else v) for k, v in found.items()})
@@ -107,7 +130,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m distributed.evaluate", description=__doc__)
     p.add_argument("--config", type=Path, default=None, help="YAML config (default: built-in defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
-    p.add_argument("--policy", required=True, help=f"one of: {', '.join(sorted(POLICIES))}")
+    p.add_argument(
+        "--policy",
+        required=True,
+        help=f"one of: {', '.join(sorted(POLICIES))}, or a learned variant: {', '.join(VARIANTS)}",
+    )
     p.add_argument(
         "--predictor",
         choices=PREDICTORS,

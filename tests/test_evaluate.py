@@ -109,3 +109,19 @@ def test_mcts_argument_errors(
 ) -> None:
     assert run(smoke_cfg, *args, "--episodes", "1", "--out", str(tmp_path)) == 2
     assert needle in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("variant", ["dqn", "mcts-dqn-online-ego", "mcts-il-offline"])
+def test_learned_variants_run_in_the_harness(smoke_cfg: Config, tmp_path: Path, variant: str) -> None:
+    from learner.checkpoint import Checkpoint, save_checkpoint
+    from learner.models.networks import Networks
+
+    ckpt = tmp_path / "model.pt"
+    save_checkpoint(ckpt, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict()))
+    assert (
+        run(smoke_cfg, "--policy", variant, "--checkpoint", str(ckpt), "--episodes", "1", "--out", str(tmp_path / "o"))
+        == 0
+    )
+    report = json.loads((tmp_path / "o" / "report.json").read_text())
+    assert report["policy"] == variant
+    assert (report["minADE"] is None) == (variant == "dqn")
