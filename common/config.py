@@ -152,7 +152,8 @@ class TrainingConfig:
     offline_batch_size: int = bounded(256, 1, 65_536)
     """Offline batch size."""
     online_scenarios: int = bounded(2_000, 1, 10_000_000)
-    """Pool of admitted `online` suite scenarios that online training draws from (the paper: 2,000)."""
+    """Online training draws from the first this-many `online` suite candidates that the expert filter
+    admits (the paper: 2,000 scenarios)."""
     online_steps: int = bounded(20_000, 1, 100_000_000)
     """N_t: online environment steps (the paper: 300,000)."""
     lr: float = bounded(3e-4, 0.0, 1.0)

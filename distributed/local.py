@@ -20,9 +20,9 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-from actors.expert import ExpertCache, admitted_scenarios
+from actors.expert import ExpertCache
 from actors.online_actor import EpisodeStats, OnlineActor
-from actors.scenarios import Scenario, load_suite
+from actors.scenarios import Scenario, Suite, load_suite
 from common.config import Config
 from common.experience import Transitions
 from common.variants import Variant
@@ -39,6 +39,26 @@ def epsilon_at(cfg: Config, env_steps: int) -> float:
     horizon = max(1.0, t.epsilon_decay_fraction * t.online_steps)
     frac = min(1.0, env_steps / horizon)
     return t.epsilon_start + frac * (t.epsilon_end - t.epsilon_start)
+
+
+class ScenarioPool:
+    """The first `size` candidates of a suite, drawn uniformly; the expert filter runs on demand.
+
+    Checking admission lazily (cached on disk) keeps start-up instant instead of running the
+    expert on the whole pool first.
+    """
+
+    MAX_DRAWS = 1000
+
+    def __init__(self, suite: Suite, size: int, cache: ExpertCache) -> None:
+        self.suite, self.size, self.cache = suite, min(size, suite.size), cache
+
+    def draw(self, rng: np.random.Generator) -> Scenario:
+        for _ in range(self.MAX_DRAWS):
+            candidate = self.suite.candidate(int(rng.integers(self.size)))
+            if self.cache.admits(candidate):
+                return candidate
+        raise RuntimeError(f"no admissible scenario among the first {self.size} of suite '{self.suite.name}'")
 
 
 @dataclass
@@ -79,8 +99,7 @@ class LocalRunner:
         self.learner = Learner(cfg, variant, networks, seed=cfg.seed)
         self.actor = OnlineActor(cfg, variant, copy.deepcopy(networks), seed=cfg.seed + 1)
         self.actor.update(*self.learner.publish())
-        cache = ExpertCache(cfg.scenario)
-        self.scenarios: list[Scenario] = admitted_scenarios(load_suite("online"), cfg.training.online_scenarios, cache)
+        self.pool = ScenarioPool(load_suite("online"), cfg.training.online_scenarios, ExpertCache(cfg.scenario))
         self.rng = np.random.default_rng(cfg.seed + 2)
         self.progress = Progress()
         self.writer: SummaryWriter | None = None
@@ -126,7 +145,7 @@ class LocalRunner:
             self._last_q = metrics
 
     def run_episode(self) -> tuple[EpisodeStats, dict[str, float]]:
-        scenario = self.scenarios[int(self.rng.integers(len(self.scenarios)))]
+        scenario = self.pool.draw(self.rng)
         eps = epsilon_at(self.cfg, self.progress.env_steps)
         stats, buffer = self.actor.run_episode(scenario, eps, self._on_transition)
         metrics = dict(self.learner.add_episode(buffer))

@@ -210,3 +210,21 @@ def test_a_checkpoint_that_would_run_code_is_refused(tmp_path: Path, monkeypatch
     with pytest.raises(CheckpointError, match="refused to load"):
         load_checkpoint(path)
     assert not marker.exists()
+
+
+def test_export_keeps_the_weights_and_halves_the_size(cfg: Config, tmp_path: Path) -> None:
+    from learner.export import export
+
+    net = Networks(cfg)
+    src = tmp_path / "full.pt"
+    save_checkpoint(
+        src, Checkpoint(cfg, net.state_dict(), torch.optim.Adam(net.parameters()).state_dict(), {"epoch": 1})
+    )
+    dst = tmp_path / "small.pt"
+    export(src, dst, half=True)
+    assert dst.stat().st_size < 0.6 * src.stat().st_size
+    restored = Networks(cfg)
+    restored.load_state_dict(load_checkpoint(dst, expect=cfg).model)  # float16 is loaded into float32
+    for a, b in zip(net.state_dict().values(), restored.state_dict().values(), strict=True):
+        torch.testing.assert_close(b, a, atol=2e-3, rtol=2e-3)
+        assert b.dtype == a.dtype
