@@ -17,9 +17,15 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The main job on the embedded default: evaluate the IDM baseline on the test suite.
+# The main job on the embedded default: a short online training of the full method (one process,
+# starting from the shipped offline model), then evaluation of its checkpoint on the test suite.
+# It starts afresh each time: runs/make-run is replaced.
+RUN_DIR := runs/make-run
+RUN_STEPS := 3000
 run: $(STAMP)
-	$(PY) -m distributed.evaluate --config configs/default.yaml --policy idm --suite test --episodes 20 --out runs/make-run
+	rm -rf $(RUN_DIR)
+	$(PY) -m distributed.launch --config configs/default.yaml --set training.online_steps=$(RUN_STEPS) --local --out $(RUN_DIR)
+	$(PY) -m distributed.evaluate --config configs/default.yaml --policy mcts-dqn-online-ego --checkpoint $(RUN_DIR)/checkpoints/last.pt --suite test --episodes 20 --out $(RUN_DIR)/eval
 
 test: $(STAMP)
 	$(PY) -m pytest -q
