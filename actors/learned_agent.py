@@ -15,10 +15,10 @@ import torch
 from numpy.typing import NDArray
 
 from actors.env import DrivingEnv, Scene
-from actors.geometry import to_global, to_local, wrap_angle
+from actors.geometry import to_local, wrap_angle
 from actors.planner.agent import MCTSPolicy
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
-from actors.predictors import Prediction, tracked_rows
+from actors.predictors import Prediction, decode_prediction, tracked_rows
 from common.config import Config
 from common.variants import Variant
 from learner.models.networks import Networks, current_speed, obs_to_batch
@@ -98,28 +98,17 @@ class LearnedAgent:
         else:
             ego_input = torch.from_numpy(plan) if self.variant.belief == "online_ego" else None
             latent = self.tracker.update(self.net, ids, z_tr, ego_input)
-        agents = self.net.decoder(latent, speed[rows])
-        ego = self.net.ego_head(z[0, 0], speed[0])
-        q = self.net.q.q1(z[0, 0])
+        pred = decode_prediction(self.net, z[0], latent, speed, rows, scene)
+        assert pred.q_values is not None
         self.last = {
             "z_ego": z[0, 0].numpy().copy(),
             "z": z_tr.numpy().copy(),
             "ids": ids.copy(),
             "plan": plan,
             "speed": speed[rows].numpy().copy(),
-            "q": q.double().numpy(),
+            "q": pred.q_values,
         }
-        return Prediction(
-            ids,
-            to_global(agents.mean.double().numpy(), poses[:, None, None, :]),
-            agents.probs.double().numpy(),
-            scene.agents.size[rows],
-            poses[:, 2],
-            poses,
-            q_values=q.double().numpy(),
-            ego_traj=to_global(ego.mean.double().numpy(), scene.agents.pose[0]),
-            ego_probs=ego.probs.double().numpy(),
-        )
+        return pred
 
     def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:
         """Epsilon-greedy: a random option with probability epsilon, else MCTS (or argmax Q)."""

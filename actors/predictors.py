@@ -102,6 +102,30 @@ class OraclePredictor:
         return Prediction(ids, fut, np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose)
 
 
+def decode_prediction(
+    net: Networks, z: torch.Tensor, latent: torch.Tensor, speed: torch.Tensor, rows: NDArray[np.intp], scene: Scene
+) -> Prediction:
+    """Decode tracked agents' latents (z or beliefs) and the ego token into a world-frame Prediction.
+
+    z (T, D) token encodings of one observation; latent (N, D) for the tracked rows; speed (T,).
+    """
+    agents = net.decoder(latent, speed[rows])
+    ego = net.ego_head(z[0], speed[0])
+    q = net.q.q1(z[0])
+    pose = scene.agents.pose[rows]
+    return Prediction(
+        scene.agents.ids[rows],
+        to_global(agents.mean.double().numpy(), pose[:, None, None, :]),
+        agents.probs.double().numpy(),
+        scene.agents.size[rows],
+        pose[:, 2],
+        pose,
+        q_values=q.double().numpy(),
+        ego_traj=to_global(ego.mean.double().numpy(), scene.agents.pose[0]),
+        ego_probs=ego.probs.double().numpy(),
+    )
+
+
 class ModelPredictor:
     """The learned offline model: decode each tracked agent's token z with f_phi (frozen)."""
 
@@ -118,21 +142,4 @@ class ModelPredictor:
         rows = tracked_rows(obs)
         batch = obs_to_batch([obs])
         z, _ = self.net.encode(batch)
-        speed = current_speed(batch["agents"])[0]
-        agents = self.net.decoder(z[0, rows], speed[rows])
-        ego = self.net.ego_head(z[0, 0], speed[0])
-        q = self.net.q.q1(z[0, 0])
-        pose = scene.agents.pose[rows]
-        traj = to_global(agents.mean.double().numpy(), pose[:, None, None, :])
-        ego_traj = to_global(ego.mean.double().numpy(), scene.agents.pose[0])
-        return Prediction(
-            scene.agents.ids[rows],
-            traj,
-            agents.probs.double().numpy(),
-            scene.agents.size[rows],
-            pose[:, 2],
-            pose,
-            q_values=q.double().numpy(),
-            ego_traj=ego_traj,
-            ego_probs=ego.probs.double().numpy(),
-        )
+        return decode_prediction(self.net, z[0], z[0, rows], current_speed(batch["agents"])[0], rows, scene)

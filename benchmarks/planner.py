@@ -28,7 +28,7 @@ from actors.geometry import ReferencePath  # noqa: E402
 from actors.planner.costs import prepare_obstacles  # noqa: E402
 from actors.planner.mcts import MCTS, EgoState  # noqa: E402
 from common.config import PlannerConfig  # noqa: E402
-from tests.planner_reference import reference_plan  # noqa: E402
+from tests.planner_reference import fanned_trajectories, reference_plan  # noqa: E402
 
 DT = 0.1
 PAPER = PlannerConfig(option_length=20, horizon=80, iterations=100, p_threshold=0.15, prior="uniform")
@@ -52,10 +52,7 @@ def scene(seed: int, agents: int = 8, modes: int = 6, t: int = 80) -> tuple[np.n
     heading = rng.uniform(-np.pi, np.pi, agents)
     speed = rng.uniform(0, 10, (agents, modes))
     turn = np.linspace(-0.4, 0.4, modes)[None, :] + rng.normal(0, 0.05, (agents, modes))
-    time_ = DT * np.arange(1, t + 1)
-    h = heading[:, None, None] + turn[..., None] * time_
-    step = speed[..., None] * DT
-    traj = start[:, None, None, :] + np.cumsum(np.stack([np.cos(h), np.sin(h)], -1) * step[..., None], axis=2)
+    traj = fanned_trajectories(start, heading, speed, turn, t, DT)
     probs = rng.dirichlet(np.ones(modes), size=agents)
     return traj, probs, np.tile([5.0, 2.0], (agents, 1)), heading
 

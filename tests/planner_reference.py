@@ -118,3 +118,13 @@ def reference_plan(path: ReferencePath, ego: EgoState, obs: Obstacles, cfg: Plan
     values = [nodes[c]["w"] / nodes[c]["n"] if nodes[c]["n"] else nodes[c]["r"] for c in kids]
     best = max(range(k_opts), key=lambda j: (visits[j], values[j], -j))
     return best, np.array(visits, dtype=float)
+
+
+def fanned_trajectories(
+    start: np.ndarray, heading: np.ndarray, speed: np.ndarray, turn: np.ndarray, steps: int, dt: float
+) -> np.ndarray:
+    """(A, M, steps, 2) trajectories: agent a, mode m drives at speed[a, m] with turn rate turn[a, m]."""
+    time = dt * np.arange(1, steps + 1)
+    h = heading[:, None, None] + turn[..., None] * time
+    step = speed[..., None] * dt
+    return start[:, None, None, :] + np.cumsum(np.stack([np.cos(h), np.sin(h)], -1) * step[..., None], axis=2)

@@ -22,7 +22,7 @@ from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
 from actors.planner.mcts import MCTS, EgoState
 from actors.vehicles import frenet_step
 from common.config import PlannerConfig
-from tests.planner_reference import reference_plan
+from tests.planner_reference import fanned_trajectories, reference_plan
 
 CFG = PlannerConfig(prior="uniform")
 DT = 0.1
@@ -212,10 +212,7 @@ def random_scene(seed: int, agents: int = 4, modes: int = 3, t: int = 80) -> tup
     heading = rng.uniform(-np.pi, np.pi, agents)
     speed = rng.uniform(0, 8, (agents, modes))
     turn = rng.uniform(-0.3, 0.3, (agents, modes))
-    time = DT * np.arange(1, t + 1)
-    h = heading[:, None, None] + turn[..., None] * time
-    step = speed[..., None] * DT
-    traj = start[:, None, None, :] + np.cumsum(np.stack([np.cos(h), np.sin(h)], -1) * step[..., None], axis=2)
+    traj = fanned_trajectories(start, heading, speed, turn, t, DT)
     probs = rng.dirichlet(np.ones(modes), size=agents)
     return traj, probs, np.tile([5.0, 2.0], (agents, 1)), heading
 
