@@ -1,0 +1,166 @@
+"""The wire format between actors and the learner: msgpack, columnar, versioned, validated.
+
+A message is a msgpack map {"v": SCHEMA_VERSION, "kind": KIND, "body": {...}}; numpy arrays travel
+as {"dtype", "shape", "data"} (one array per field per chunk, never one map per transition).
+Decoding checks sizes before allocating (message bytes, array bytes, nesting), then the schema of
+the kind (field names, dtypes, shapes that agree), and only then builds the object, so a bad
+message is rejected whole with a `CodecError` and nothing half-built escapes. Never pickle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from common.experience import EpisodeBuffer, Transitions
+
+SCHEMA_VERSION = 1
+# the only dtypes on the wire (little-endian); anything else is rejected before numpy parses it
+WIRE_DTYPES = {"<f4": np.float32, "<f8": np.float64, "<i8": np.int64, "<i4": np.int32, "|b1": np.bool_, "|u1": np.uint8}
+
+
+class CodecError(ValueError):
+    """A message was malformed, of another schema version, or over a size limit."""
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_message_bytes: int = 64 * 2**20
+    max_array_bytes: int = 32 * 2**20
+    max_rows: int = 1_000_000
+
+
+# field -> (dtype, trailing shape; None = any length, "D" etc. = must agree across fields)
+TRANSITION_SCHEMA: dict[str, tuple[str, tuple[Any, ...]]] = {
+    "z": ("float32", ("D",)),
+    "action": ("int64", ()),
+    "reward": ("float32", ()),
+    "z_next": ("float32", ("D",)),
+    "done": ("bool", ()),
+    "version": ("int64", ()),
+}
+EPISODE_SCHEMA: dict[str, tuple[str, tuple[Any, ...]]] = {
+    "z": ("float32", ("N", "D")),
+    "ids": ("int64", ("N",)),
+    "ego_plan": ("float32", ("N", "To", 3)),
+    "speed": ("float32", ("N",)),
+    "futures": ("float32", ("N", "Tf", 2)),
+    "future_valid": ("bool", ("N", "Tf")),
+}
+
+
+def _pack_array(a: np.ndarray) -> dict[str, Any]:
+    a = np.ascontiguousarray(a)
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def _unpack_array(obj: Any, name: str, limits: Limits) -> np.ndarray:
+    if not isinstance(obj, dict) or set(obj) != {"dtype", "shape", "data"}:
+        raise CodecError(f"field '{name}' is not an array")
+    if obj["dtype"] not in WIRE_DTYPES:
+        raise CodecError(f"field '{name}': dtype {obj['dtype']!r} is not allowed on the wire")
+    dtype = np.dtype(WIRE_DTYPES[obj["dtype"]])
+    shape = obj["shape"]
+    if not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape) or len(shape) > 8:
+        raise CodecError(f"field '{name}': bad shape {shape!r}")
+    n = int(np.prod(shape, dtype=np.int64)) if shape else 1
+    if n * dtype.itemsize > limits.max_array_bytes:
+        raise CodecError(f"field '{name}': {n * dtype.itemsize} bytes is over the array limit")
+    data = obj["data"]
+    if not isinstance(data, bytes) or len(data) != n * dtype.itemsize:
+        raise CodecError(f"field '{name}': {len(data) if isinstance(data, bytes) else '?'} bytes for shape {shape}")
+    return np.frombuffer(data, dtype=dtype).reshape(shape)
+
+
+def _check(
+    arrays: dict[str, np.ndarray], schema: dict[str, tuple[str, tuple[Any, ...]]], kind: str, limits: Limits
+) -> int:
+    if set(arrays) != set(schema):
+        raise CodecError(f"{kind}: fields {sorted(arrays)} differ from {sorted(schema)}")
+    rows: set[int] = set()
+    dims: dict[str, int] = {}
+    for name, (dtype, trailing) in schema.items():
+        a = arrays[name]
+        if a.dtype != np.dtype(dtype):
+            raise CodecError(f"{kind}: field '{name}' is {a.dtype}, expected {dtype}")
+        if a.ndim != 1 + len(trailing):
+            raise CodecError(f"{kind}: field '{name}' has {a.ndim} dimensions, expected {1 + len(trailing)}")
+        rows.add(a.shape[0])
+        for size, want in zip(a.shape[1:], trailing, strict=True):
+            if isinstance(want, int):
+                if size != want:
+                    raise CodecError(f"{kind}: field '{name}' has size {size} where {want} is required")
+            elif dims.setdefault(want, size) != size:
+                raise CodecError(f"{kind}: field '{name}': dimension {want} is {size}, elsewhere {dims[want]}")
+    if len(rows) != 1:
+        raise CodecError(f"{kind}: fields have different lengths {sorted(rows)}")
+    (n,) = rows
+    if n > limits.max_rows:
+        raise CodecError(f"{kind}: {n} rows is over the limit")
+    return n
+
+
+def encode(message: Transitions | EpisodeBuffer | dict[str, float]) -> bytes:
+    body: dict[str, Any]
+    if isinstance(message, Transitions):
+        body = {f.name: _pack_array(getattr(message, f.name)) for f in fields(Transitions)}
+        kind = "transitions"
+    elif isinstance(message, EpisodeBuffer):
+        body = {name: _pack_array(getattr(message, name)) for name in EPISODE_SCHEMA}
+        body["meta"] = {"version": int(message.version), "scenario": str(message.scenario)}
+        kind = "episode"
+    elif isinstance(message, dict):
+        body = {str(k): float(v) for k, v in message.items()}
+        kind = "stats"
+    else:
+        raise TypeError(f"cannot encode {type(message).__name__}")
+    return msgpack.packb({"v": SCHEMA_VERSION, "kind": kind, "body": body}, use_bin_type=True)
+
+
+def decode(blob: bytes, limits: Limits = Limits()) -> Transitions | EpisodeBuffer | dict[str, float]:
+    """The message, or CodecError; nothing is returned unless every check passed."""
+    if len(blob) > limits.max_message_bytes:
+        raise CodecError(f"message of {len(blob)} bytes is over the limit of {limits.max_message_bytes}")
+    try:
+        msg = msgpack.unpackb(
+            blob,
+            raw=False,
+            max_bin_len=limits.max_array_bytes,
+            max_str_len=1 << 16,
+            max_array_len=64,
+            max_map_len=64,
+            max_ext_len=0,
+            strict_map_key=True,
+        )
+    except (msgpack.UnpackException, ValueError, TypeError) as exc:
+        raise CodecError(f"not a valid message: {exc}") from exc
+    if not isinstance(msg, dict) or set(msg) != {"v", "kind", "body"} or not isinstance(msg["body"], dict):
+        raise CodecError("not a message of this project")
+    if msg["v"] != SCHEMA_VERSION:
+        raise CodecError(f"schema version {msg['v']!r}, this code reads version {SCHEMA_VERSION}")
+    kind, body = msg["kind"], msg["body"]
+    if kind == "stats":
+        if not all(isinstance(v, float) for v in body.values()):
+            raise CodecError("stats: values must be numbers")
+        return dict(body)
+    if kind == "transitions":
+        arrays = {k: _unpack_array(v, k, limits) for k, v in body.items()}
+        _check(arrays, TRANSITION_SCHEMA, kind, limits)
+        return Transitions(**{k: a.copy() for k, a in arrays.items()})
+    if kind == "episode":
+        meta = body.pop("meta", None)
+        if (
+            not isinstance(meta, dict)
+            or not isinstance(meta.get("version"), int)
+            or not isinstance(meta.get("scenario"), str)
+        ):
+            raise CodecError("episode: missing or bad meta")
+        arrays = {k: _unpack_array(v, k, limits) for k, v in body.items()}
+        _check(arrays, EPISODE_SCHEMA, kind, limits)
+        return EpisodeBuffer(
+            **{k: a.copy() for k, a in arrays.items()}, version=meta["version"], scenario=meta["scenario"]
+        )
+    raise CodecError(f"unknown message kind {kind!r}")
