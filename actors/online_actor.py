@@ -45,38 +45,53 @@ class OnlineActor:
     def version(self) -> int:
         return self.agent.version
 
+    # ---- Acme-style actor interface ----------------------------------------------------------
+    def observe_first(self, scenario: Scenario, epsilon: float) -> None:
+        """Start an episode: reset the env and the agent, predict on the first observation."""
+        self.agent.epsilon = epsilon
+        self._obs, self._info = self.env.reset(options={"scenario": scenario})
+        self.agent.reset(self.env)
+        self._info["prediction"] = self.agent.predict(self._obs, self._info["scene"])
+        self._steps: list[dict[str, Any]] = []
+        self._scenario = str(scenario)
+        self._reward = 0.0
+
+    def select_action(self) -> np.ndarray:
+        return self.agent.select_action(self._obs, self._info)
+
+    def observe(self, action: np.ndarray) -> tuple[Transitions, bool]:
+        """Execute the action; return its transition (z^e, a, r, z^e', done, version) and whether the episode ended."""
+        record = self.agent.last
+        self._obs, reward, terminated, truncated, self._info = self.env.step(action)
+        self._steps.append(record)
+        self._info["prediction"] = self.agent.predict(self._obs, self._info["scene"])  # z^e of the next state
+        self._reward += reward
+        t = Transitions(
+            z=record["z_ego"][None],
+            action=np.array([record["option"]]),
+            reward=np.array([reward], np.float32),
+            z_next=self.agent.last["z_ego"][None],
+            done=np.array([terminated]),
+            version=np.array([self.agent.version]),
+        )
+        return t, bool(terminated or truncated)
+
+    def episode_end(self) -> tuple[EpisodeStats, EpisodeBuffer]:
+        """After the last `observe`: episode statistics and the prediction buffer, filled in hindsight."""
+        reason = self._info["reason"]
+        stats = EpisodeStats(self._scenario, len(self._steps), float(self._reward), reason == "arrived", reason)
+        return stats, self._buffer(self._steps, self._info["hindsight"], self._scenario)
+
     def run_episode(
         self, scenario: Scenario, epsilon: float, on_transition: Callable[[Transitions], Any]
     ) -> tuple[EpisodeStats, EpisodeBuffer]:
-        agent, env = self.agent, self.env
-        agent.epsilon = epsilon
-        obs, info = env.reset(options={"scenario": scenario})
-        agent.reset(env)
-        info["prediction"] = agent.predict(obs, info["scene"])
-        steps: list[dict[str, Any]] = []
-        total = 0.0
-        while True:
-            action = agent.select_action(obs, info)
-            record = agent.last
-            obs, reward, terminated, truncated, info = env.step(action)
-            total += reward
-            steps.append(record)
-            info["prediction"] = agent.predict(obs, info["scene"])  # also gives z^e of the next state
-            on_transition(
-                Transitions(
-                    z=record["z_ego"][None],
-                    action=np.array([record["option"]]),
-                    reward=np.array([reward], np.float32),
-                    z_next=agent.last["z_ego"][None],
-                    done=np.array([terminated]),
-                    version=np.array([agent.version]),
-                )
-            )
-            if terminated or truncated:
-                break
-        reason = info["reason"]
-        stats = EpisodeStats(str(scenario), len(steps), total, reason == "arrived", reason)
-        return stats, self._buffer(steps, info["hindsight"], str(scenario))
+        """observe_first, then select_action / observe until the episode ends."""
+        self.observe_first(scenario, epsilon)
+        done = False
+        while not done:
+            transition, done = self.observe(self.select_action())
+            on_transition(transition)
+        return self.episode_end()
 
     def _buffer(self, steps: list[dict[str, Any]], truth: dict[str, Any], scenario: str) -> EpisodeBuffer:
         o, m = self.cfg.observation, self.cfg.model

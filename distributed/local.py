@@ -26,7 +26,7 @@ from actors.scenarios import Scenario, Suite, load_suite
 from common.config import Config
 from common.experience import Transitions
 from common.variants import Variant
-from learner.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from learner.checkpoint import load_checkpoint
 from learner.models.networks import InferenceSettings, Networks
 from learner.online import Learner
 
@@ -111,30 +111,24 @@ class LocalRunner:
         return self.out / "checkpoints" / "last.pt"
 
     def save(self) -> Path:
-        state = {
-            "variant": self.variant.name,
-            "learner": self.learner.state_dict(),
+        extra = {
             "actor": {"rng": self.actor.agent.rng.bit_generator.state, "version": self.actor.version},
             "runner": {"rng": self.rng.bit_generator.state, "progress": self.progress.state()},
             "torch_rng": torch.get_rng_state(),
         }
-        ck = Checkpoint(self.cfg, self.learner.net.state_dict(), None, state, {"stage": "online"})
-        save_checkpoint(self.last_path, ck, steps=self.progress.env_steps)
-        return self.last_path
+        return self.learner.save(self.last_path, extra)
 
     def restore(self, path: Path) -> None:
-        ck = load_checkpoint(path, expect=self.cfg)
-        if ck.state.get("variant") != self.variant.name:
-            raise ValueError(f"{path} was written by variant '{ck.state.get('variant')}', not '{self.variant.name}'")
-        self.learner.net.load_state_dict(ck.model)
-        self.learner.load_state_dict(ck.state["learner"])
-        # the actor acted with the last published weights, which are the learner's at checkpoint time
+        state = self.learner.restore(path)
+        # checkpoints are written right after a publish, so the actor held the learner's weights
+        pulled = self.learner.get_weights(0)
+        assert pulled is not None
         self.actor.agent.version = 0
-        self.actor.update({k: v.clone() for k, v in ck.model.items()}, ck.state["actor"]["version"])
-        self.actor.agent.rng.bit_generator.state = ck.state["actor"]["rng"]
-        self.rng.bit_generator.state = ck.state["runner"]["rng"]
-        self.progress = Progress.from_state(ck.state["runner"]["progress"])
-        torch.set_rng_state(ck.state["torch_rng"])
+        self.actor.update(*pulled)
+        self.actor.agent.rng.bit_generator.state = state["actor"]["rng"]
+        self.rng.bit_generator.state = state["runner"]["rng"]
+        self.progress = Progress.from_state(state["runner"]["progress"])
+        torch.set_rng_state(state["torch_rng"])
 
     # ---- the loop ----------------------------------------------------------------------------
     def _on_transition(self, t: Transitions) -> None:
@@ -150,7 +144,10 @@ class LocalRunner:
         stats, buffer = self.actor.run_episode(scenario, eps, self._on_transition)
         metrics = dict(self.learner.add_episode(buffer))
         if self.variant.train_q or self.variant.train_belief:
-            self.actor.update(*self.learner.publish())
+            self.learner.publish()
+            pulled = self.learner.get_weights(self.actor.version)
+            if pulled is not None:
+                self.actor.update(*pulled)
         p = self.progress
         p.episodes += 1
         p.recent_success.append(float(stats.success))

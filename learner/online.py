@@ -9,6 +9,7 @@ episode with the current weights and applies the GMM loss at every step whose fu
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,7 @@ from torch.nn import functional as F
 from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
+from learner.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from learner.losses import gmm_loss
 from learner.models.networks import Networks
 
@@ -102,6 +104,7 @@ class Learner:
         self.rng = np.random.default_rng(seed)
         self.counters = LearnerCounters()
         self._pending = 0.0  # update-to-data credit
+        self._published: dict[str, Tensor] | None = None
 
     # ---- ingest ------------------------------------------------------------------------------
     def add_transitions(self, t: Transitions) -> None:
@@ -190,9 +193,36 @@ class Learner:
 
     # ---- weights and state -------------------------------------------------------------------
     def publish(self) -> tuple[dict[str, Tensor], int]:
-        """A new weight version: (a copy of the current state_dict, its sequence number)."""
+        """Snapshot the current weights as a new version: (a copy of the state_dict, its sequence number)."""
         self.counters.version += 1
-        return {k: v.detach().clone() for k, v in self.net.state_dict().items()}, self.counters.version
+        self._published = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
+        return self._published, self.counters.version
+
+    def get_weights(self, have_version: int) -> tuple[dict[str, Tensor], int] | None:
+        """The latest published weights if newer than `have_version` (actors pull only when newer)."""
+        if self.counters.version <= have_version or self._published is None:
+            return None
+        return self._published, self.counters.version
+
+    def save(self, path: Path, extra: dict[str, Any] | None = None) -> Path:
+        """Weights, optimizers, schedulers, replay, counters and RNG state (plus a caller's extra state)."""
+        state = {"learner": self.state_dict(), "variant": self.variant.name, **(extra or {})}
+        save_checkpoint(
+            path,
+            Checkpoint(self.cfg, self.net.state_dict(), None, state, {"stage": "online"}),
+            self.counters.transitions,
+        )
+        return path
+
+    def restore(self, path: Path) -> dict[str, Any]:
+        """Load what `save` wrote; returns the caller's extra state."""
+        ck = load_checkpoint(path, expect=self.cfg)
+        if ck.state.get("variant") != self.variant.name:
+            raise ValueError(f"{path} was written by variant '{ck.state.get('variant')}', not '{self.variant.name}'")
+        self.net.load_state_dict(ck.model)
+        self.load_state_dict(ck.state["learner"])
+        self._published = {k: v.clone() for k, v in ck.model.items()}
+        return ck.state
 
     def state_dict(self) -> dict[str, Any]:
         return {

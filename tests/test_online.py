@@ -164,3 +164,28 @@ def test_launch_cli_local_and_resume(smoke_cfg: Config, tmp_path: Path, capsys: 
     assert "is not a run directory" in capsys.readouterr().err
     assert launch_main([*base, "--local", "--variant", "magic", "--out", str(tmp_path / "x")]) == 2
     assert "unknown variant 'magic'" in capsys.readouterr().err
+
+
+def test_local_mode_never_imports_ray(smoke_cfg: Config, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from distributed.launch import main\n"
+        f"rc = main(['--config', {str(ROOT / 'configs' / 'smoke.yaml')!r}, '--set', 'scenario.cache_dir={smoke_cfg.scenario.cache_dir}',"
+        f" '--local', '--out', {str(tmp_path / 'r')!r}, '--episodes', '1', '--no-progress'])\n"
+        "assert rc == 0\n"
+        "print('ray' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_learner_hands_out_weights_only_when_newer(smoke_cfg: Config) -> None:
+    learner = Learner(smoke_cfg, get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg))
+    assert learner.get_weights(0) is None
+    _, v1 = learner.publish()
+    pulled = learner.get_weights(0)
+    assert pulled is not None and pulled[1] == v1 == 1
+    assert learner.get_weights(v1) is None
