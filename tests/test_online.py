@@ -170,14 +170,19 @@ def test_local_mode_never_imports_ray(smoke_cfg: Config, tmp_path: Path) -> None
     import subprocess
     import sys
 
-    code = (
-        "import sys\n"
-        "from distributed.launch import main\n"
-        f"rc = main(['--config', {str(ROOT / 'configs' / 'smoke.yaml')!r}, '--set', 'scenario.cache_dir={smoke_cfg.scenario.cache_dir}',"
-        f" '--local', '--out', {str(tmp_path / 'r')!r}, '--episodes', '1', '--no-progress'])\n"
-        "assert rc == 0\n"
-        "print('ray' in sys.modules)\n"
-    )
+    args = [
+        "--config",
+        str(ROOT / "configs" / "smoke.yaml"),
+        "--set",
+        f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}",
+        "--local",
+        "--out",
+        str(tmp_path / "r"),
+        "--episodes",
+        "1",
+        "--no-progress",
+    ]
+    code = f"import sys\nfrom distributed.launch import main\nassert main({args!r}) == 0\nprint('ray' in sys.modules)\n"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "False"
 
