@@ -29,7 +29,7 @@ from common.config import Config, ConfigError, load_config
 from common.variants import VARIANTS, get_variant
 from learner.checkpoint import CheckpointError, load_checkpoint
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
-from learner.models.networks import Networks
+from learner.models.networks import InferenceSettings, Networks
 
 PREDICTORS = ("oracle", "cv", "checkpoint")
 
@@ -147,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="output directory for report.json / report.md")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
+    InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
     try:
         cfg = load_config(args.config, args.set)
         suite = args.suite or cfg.evaluation.suite
