@@ -13,10 +13,27 @@ import json
 import sys
 from pathlib import Path
 
-from common.config import ConfigError, load_config
+from common.config import Config, ConfigError, load_config
 from common.variants import VARIANTS, get_variant
 
 DEFAULT_INIT = Path(__file__).resolve().parent.parent / "checkpoints" / "offline_default.pt"
+
+
+def default_init(cfg: Config) -> Path | None:
+    """The shipped offline model, when it was trained for this config's model and observation sizes."""
+    from learner.checkpoint import load_checkpoint
+
+    if not DEFAULT_INIT.is_file():
+        return None
+    shipped = load_checkpoint(DEFAULT_INIT).config
+    if shipped.model == cfg.model and shipped.observation == cfg.observation:
+        return DEFAULT_INIT
+    print(
+        f"note: {DEFAULT_INIT.name} was trained for other model/observation sizes; starting from random "
+        "weights (pass --init to start from a checkpoint of your own)",
+        file=sys.stderr,
+    )
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             if (args.out / "checkpoints" / "last.pt").exists():
                 raise ConfigError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
             cfg, variant, out = load_config(args.config, args.set), get_variant(args.variant), args.out
-        init = args.init if args.init is not None else (DEFAULT_INIT if DEFAULT_INIT.is_file() else None)
+        init = args.init if args.init is not None else default_init(cfg)
         from distributed.local import LocalRunner
 
         runner = LocalRunner(cfg, variant, out, init=None if args.resume else init, progress=not args.no_progress)

@@ -194,3 +194,13 @@ def test_learner_hands_out_weights_only_when_newer(smoke_cfg: Config) -> None:
     pulled = learner.get_weights(0)
     assert pulled is not None and pulled[1] == v1 == 1
     assert learner.get_weights(v1) is None
+
+
+def test_the_shipped_model_is_the_default_start_only_where_it_fits(smoke_cfg: Config) -> None:
+    from distributed.launch import DEFAULT_INIT, default_init
+    from learner.checkpoint import load_checkpoint
+
+    assert DEFAULT_INIT.is_file()
+    shipped = load_checkpoint(DEFAULT_INIT).config
+    assert default_init(shipped) == DEFAULT_INIT
+    assert default_init(smoke_cfg) is None
