@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from actors.idm import IDMParams, conflict_idm
 from actors.scenarios import Scenario, Suite
-from actors.simulator import Simulator
+from actors.simulator import Simulator, resolve_route
 from common.config import ScenarioConfig
 
 log = logging.getLogger(__name__)
@@ -78,13 +78,7 @@ def _remaining_route(v: Any) -> list[Any]:
     keys = [(a, b) for a, b, _ in route]
     start = keys.index(current[:2]) if current[:2] in keys else -1
     rest = route[start + 1 :] if start >= 0 else route
-    lanes = [v.lane]
-    lane_id = current[2]
-    for a, b, i in rest:
-        n = len(net.graph[a][b])
-        lane_id = min(i if i is not None else lane_id, n - 1)
-        lanes.append(net.get_lane((a, b, lane_id)))
-    return lanes
+    return [v.lane, *(net.get_lane(index) for index in resolve_route(net, rest, current[2]))]
 
 
 def run_expert(sim: Simulator, scenario: Scenario, max_steps: int) -> ExpertLog:

@@ -43,6 +43,15 @@ class AgentStates:
         return np.stack([np.cos(h), np.sin(h)], axis=1) * self.speed[:, None]
 
 
+def resolve_route(net: Any, route: list[Any], lane_id: int) -> list[tuple[str, str, int]]:
+    """highway-env routes leave lane ids None past the first lane: keep the previous id (clipped)."""
+    out: list[tuple[str, str, int]] = []
+    for a, b, i in route:
+        lane_id = min(i if i is not None else lane_id, len(net.graph[a][b]) - 1)
+        out.append((a, b, lane_id))
+    return out
+
+
 def _sample_lane(lane: Any, start: float, stop: float, spacing: float) -> NDArray[np.float64]:
     # straight lanes need only their ends; curved ones are sampled finely
     if type(lane).__name__ == "StraightLane":
@@ -93,12 +102,7 @@ class Simulator:
     def _plan_route(self, vehicle: Any) -> list[tuple[str, str, int]]:
         net = self.env.road.network
         route = list(vehicle.route or [vehicle.lane_index])
-        resolved: list[tuple[str, str, int]] = []
-        lane_id = route[0][2] or 0
-        for a, b, i in route:
-            n = len(net.graph[a][b])
-            lane_id = min(i if i is not None else lane_id, n - 1)
-            resolved.append((a, b, lane_id))
+        resolved = resolve_route(net, route, route[0][2] or 0)
         if vehicle.route:
             return resolved
         # no planned route (merge, highway): follow the lane graph to its end
