@@ -14,3 +14,14 @@ def smoke_cfg(tmp_path_factory: pytest.TempPathFactory) -> Config:
     """The smoke config with its expert cache in a per-session temporary folder."""
     cache = tmp_path_factory.mktemp("cache")
     return load_config(ROOT / "configs" / "smoke.yaml", [f"scenario.cache_dir={cache}"])
+
+
+@pytest.fixture(scope="session")
+def smoke_args(smoke_cfg: Config) -> list[str]:
+    """Command-line arguments that select the smoke config with the session's expert cache."""
+    return [
+        "--config",
+        str(ROOT / "configs" / "smoke.yaml"),
+        "--set",
+        f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}",
+    ]

@@ -9,7 +9,6 @@ import pytest
 
 from common.config import Config
 from distributed.evaluate import main
-from tests.conftest import ROOT
 
 REPORT_KEYS = {
     "policy",
@@ -28,18 +27,12 @@ REPORT_KEYS = {
 }
 
 
-def run(smoke_cfg: Config, *args: str) -> int:
-    base = [
-        "--config",
-        str(ROOT / "configs" / "smoke.yaml"),
-        "--set",
-        f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}",
-    ]
-    return main([*base, "--no-progress", *args])
+def run(smoke_args: list[str], *args: str) -> int:
+    return main([*smoke_args, "--no-progress", *args])
 
 
-def test_idm_report(smoke_cfg: Config, tmp_path: Path) -> None:
-    assert run(smoke_cfg, "--policy", "idm", "--suite", "test", "--episodes", "3", "--out", str(tmp_path)) == 0
+def test_idm_report(smoke_args: list[str], tmp_path: Path) -> None:
+    assert run(smoke_args, "--policy", "idm", "--suite", "test", "--episodes", "3", "--out", str(tmp_path)) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     assert set(report) == REPORT_KEYS
     assert report["policy"] == "idm" and report["episodes"] == 3 and len(report["scenarios"]) == 3
@@ -52,8 +45,8 @@ def test_idm_report(smoke_cfg: Config, tmp_path: Path) -> None:
     assert "success_rate" in md and rows[0]["scenario"] in md
 
 
-def test_expert_scores_perfectly_on_its_own_suite(smoke_cfg: Config, tmp_path: Path) -> None:
-    assert run(smoke_cfg, "--policy", "expert", "--episodes", "2", "--out", str(tmp_path)) == 0
+def test_expert_scores_perfectly_on_its_own_suite(smoke_args: list[str], tmp_path: Path) -> None:
+    assert run(smoke_args, "--policy", "expert", "--episodes", "2", "--out", str(tmp_path)) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["success_rate"] == 1.0 and report["log_divergence"] < 1e-6
 
@@ -67,30 +60,30 @@ def test_expert_scores_perfectly_on_its_own_suite(smoke_cfg: Config, tmp_path: P
     ],
 )
 def test_bad_arguments_are_clear_errors(
-    smoke_cfg: Config, tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], needle: str
+    smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], needle: str
 ) -> None:
-    assert run(smoke_cfg, *args, "--out", str(tmp_path)) == 2
+    assert run(smoke_args, *args, "--out", str(tmp_path)) == 2
     assert needle in capsys.readouterr().err
     assert not (tmp_path / "report.json").exists()
 
 
 @pytest.mark.parametrize("predictor", ["oracle", "cv"])
-def test_mcts_reports_prediction_metrics(smoke_cfg: Config, tmp_path: Path, predictor: str) -> None:
+def test_mcts_reports_prediction_metrics(smoke_args: list[str], tmp_path: Path, predictor: str) -> None:
     args = ["--policy", "mcts", "--predictor", predictor, "--set", "planner.prior=uniform", "--episodes", "2"]
-    assert run(smoke_cfg, *args, "--out", str(tmp_path)) == 0
+    assert run(smoke_args, *args, "--out", str(tmp_path)) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["predictor"] == predictor
     assert report["minADE"] >= 0 and report["consistency"] >= 0 and report["score_accuracy"] == 1.0  # one mode
 
 
-def test_mcts_with_a_checkpoint_predictor(smoke_cfg: Config, tmp_path: Path) -> None:
+def test_mcts_with_a_checkpoint_predictor(smoke_cfg: Config, smoke_args: list[str], tmp_path: Path) -> None:
     from learner.checkpoint import Checkpoint, save_checkpoint
     from learner.models.networks import Networks
 
     ckpt = tmp_path / "model.pt"
     save_checkpoint(ckpt, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict()))
     args = ["--policy", "mcts", "--predictor", "checkpoint", "--checkpoint", str(ckpt), "--episodes", "1"]
-    assert run(smoke_cfg, *args, "--out", str(tmp_path / "out")) == 0  # prior 'q' from the checkpoint
+    assert run(smoke_args, *args, "--out", str(tmp_path / "out")) == 0  # prior 'q' from the checkpoint
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert 0.0 <= report["score_accuracy"] <= 1.0 and report["minADE"] > 0
 
@@ -105,21 +98,23 @@ def test_mcts_with_a_checkpoint_predictor(smoke_cfg: Config, tmp_path: Path) -> 
     ],
 )
 def test_mcts_argument_errors(
-    smoke_cfg: Config, tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], needle: str
+    smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], needle: str
 ) -> None:
-    assert run(smoke_cfg, *args, "--episodes", "1", "--out", str(tmp_path)) == 2
+    assert run(smoke_args, *args, "--episodes", "1", "--out", str(tmp_path)) == 2
     assert needle in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("variant", ["dqn", "mcts-dqn-online-ego", "mcts-il-offline"])
-def test_learned_variants_run_in_the_harness(smoke_cfg: Config, tmp_path: Path, variant: str) -> None:
+def test_learned_variants_run_in_the_harness(
+    smoke_cfg: Config, smoke_args: list[str], tmp_path: Path, variant: str
+) -> None:
     from learner.checkpoint import Checkpoint, save_checkpoint
     from learner.models.networks import Networks
 
     ckpt = tmp_path / "model.pt"
     save_checkpoint(ckpt, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict()))
     assert (
-        run(smoke_cfg, "--policy", variant, "--checkpoint", str(ckpt), "--episodes", "1", "--out", str(tmp_path / "o"))
+        run(smoke_args, "--policy", variant, "--checkpoint", str(ckpt), "--episodes", "1", "--out", str(tmp_path / "o"))
         == 0
     )
     report = json.loads((tmp_path / "o" / "report.json").read_text())

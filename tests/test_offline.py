@@ -12,7 +12,6 @@ from common.config import Config
 from learner.checkpoint import load_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
 from learner.offline import main as offline_main
-from tests.conftest import ROOT
 
 
 @pytest.fixture(scope="module")
@@ -76,13 +75,8 @@ def test_a_dataset_of_another_config_is_not_mixed_in(dataset: Path, smoke_cfg: C
         log_offline_dataset(other, dataset, progress=False)
 
 
-def test_offline_cli_trains_and_checkpoints(smoke_cfg: Config, tmp_path: Path) -> None:
-    args = [
-        "--config",
-        str(ROOT / "configs" / "smoke.yaml"),
-        "--set",
-        f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}",
-    ]
+def test_offline_cli_trains_and_checkpoints(smoke_args: list[str], tmp_path: Path) -> None:
+    args = smoke_args
     assert offline_main([*args, "--set", "training.offline_epochs=2", "--out", str(tmp_path), "--no-progress"]) == 0
     last = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
     assert last.state["epoch"] == 1 and (tmp_path / "checkpoints" / "epoch_002.pt").is_file()

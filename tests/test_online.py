@@ -147,14 +147,9 @@ def test_resume_continues_exactly(smoke_cfg: Config, tmp_path: Path) -> None:
         torch.testing.assert_close(v, w, msg=k)
 
 
-def test_launch_cli_local_and_resume(smoke_cfg: Config, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_launch_cli_local_and_resume(smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "run"
-    base = [
-        "--config",
-        str(ROOT / "configs" / "smoke.yaml"),
-        "--set",
-        f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}",
-    ]
+    base = smoke_args
     assert launch_main([*base, "--local", "--out", str(out), "--episodes", "1", "--no-progress"]) == 0
     assert launch_main(["--local", "--resume", str(out), "--episodes", "1", "--no-progress"]) == 0
     assert '"episodes": 2' in capsys.readouterr().out
@@ -166,15 +161,12 @@ def test_launch_cli_local_and_resume(smoke_cfg: Config, tmp_path: Path, capsys: 
     assert "unknown variant 'magic'" in capsys.readouterr().err
 
 
-def test_local_mode_never_imports_ray(smoke_cfg: Config, tmp_path: Path) -> None:
+def test_local_mode_never_imports_ray(smoke_args: list[str], tmp_path: Path) -> None:
     import subprocess
     import sys
 
     args = [
-        "--config",
-        str(ROOT / "configs" / "smoke.yaml"),
-        "--set",
-        f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}",
+        *smoke_args,
         "--local",
         "--out",
         str(tmp_path / "r"),
