@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from actors.env import DrivingEnv, Scene
 from actors.geometry import to_local, wrap_angle
 from actors.planner.agent import MCTSPolicy
-from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
+from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
 from actors.predictors import Prediction, decode_prediction, tracked_rows
 from common.config import Config
 from common.variants import Variant
@@ -121,14 +121,7 @@ class LearnedAgent:
         else:
             option = self.planner.plan(scene, pred).option
         self.last["option"] = option
-        seg = rollout(
-            scene.path,
-            scene.s,
-            scene.l,
-            scene.speed,
-            OPTIONS[option : option + 1],
-            self.cfg.model.ego_plan_steps,
-            scene.dt,
+        self._prev_plan = option_trajectory(
+            scene.path, scene.s, scene.l, scene.speed, option, self.cfg.model.ego_plan_steps, scene.dt
         )
-        self._prev_plan = np.stack([seg.x[0], seg.y[0], seg.heading[0]], axis=-1)
         return OPTIONS[option].astype(np.float32)

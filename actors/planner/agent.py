@@ -33,9 +33,7 @@ def il_prior(scene: Scene, pred: Prediction, cfg: PlannerConfig, dt: float) -> N
     if pred.ego_traj is None or pred.ego_probs is None:
         raise ValueError("the 'il' prior needs a predictor with an ego (imitation) head")
     k = NUM_OPTIONS
-    seg = rollout(
-        scene.path, np.full(k, scene.s), np.full(k, scene.l), np.full(k, scene.speed), OPTIONS, cfg.option_length, dt
-    )
+    seg = rollout(scene.path, scene.s, scene.l, scene.speed, OPTIONS, cfg.option_length, dt)
     ego = np.stack([seg.x, seg.y], axis=-1)  # (K, T_o, 2)
     target = pred.ego_traj[:, : cfg.option_length]  # (M, T_o, 2)
     d = np.linalg.norm(ego[:, None] - target[None], axis=-1).mean(-1)  # (K, M)

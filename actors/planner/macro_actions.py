@@ -72,6 +72,12 @@ def rollout(
     return Segment(s, l, v, acc, x, y, heading, kappa, limit, offroad)
 
 
+def option_trajectory(path: ReferencePath, s: float, l: float, v: float, option: int, steps: int, dt: float) -> F:
+    """The ego's (steps, 3) world x, y, heading under one option: its planned short-term trajectory."""
+    seg = rollout(path, s, l, v, OPTIONS[option : option + 1], steps, dt)
+    return np.stack([seg.x[0], seg.y[0], seg.heading[0]], axis=-1)
+
+
 _TAU: dict[tuple[int, float], F] = {}
 
 

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from actors.geometry import ReferencePath
 from actors.planner.costs import Obstacles, cost_weights, node_reward
-from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
+from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory, rollout
 from common.config import PlannerConfig
 
 F = NDArray[np.float64]
@@ -157,14 +157,5 @@ class MCTS:
             sequence.append(j)
             node = c + j
         s, l, v0, _ = self.state[0]
-        seg = rollout(
-            path,
-            np.array([s]),
-            np.array([l]),
-            np.array([v0]),
-            OPTIONS[best : best + 1],
-            self.cfg.option_length,
-            self.dt,
-        )
-        plan = np.stack([seg.x[0], seg.y[0], seg.heading[0]], axis=-1)
+        plan = option_trajectory(path, float(s), float(l), float(v0), best, self.cfg.option_length, self.dt)
         return PlanResult(best, sequence, visits, values, prior, iterations, plan)
