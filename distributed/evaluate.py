@@ -72,17 +72,16 @@ def evaluate(
             raise ConfigError(f"--policy {policy_name} needs --checkpoint PATH")
         if predictor_name is not None:
             raise ConfigError(f"--policy {policy_name} predicts with its own networks; drop --predictor")
-        agent = LearnedAgent(cfg, get_variant(policy_name), load_networks(cfg, checkpoint))
+        variant = get_variant(policy_name)
+        agent = LearnedAgent(cfg, variant, load_networks(cfg, checkpoint))
         policy, predictor = agent, agent
-        # the DQN agent only reads Q off the encoder: it predicts no trajectories (the paper's "--")
-        predictor_name = (
-            None
-            if not VARIANTS[policy_name].search
-            else ("belief" if VARIANTS[policy_name].belief != "offline" else "model")
-        )
+        # what the report calls its predictions; the DQN agent only reads Q off the encoder and
+        # predicts no trajectories (the paper's "--")
+        reported = None if not variant.search else ("model" if variant.belief == "offline" else "belief")
     else:
         policy = make_policy(policy_name, cfg)
         predictor = make_predictor(predictor_name, cfg, checkpoint)
+        reported = predictor_name
     if policy_name == "mcts" and predictor is None:
         raise ConfigError("--policy mcts needs --predictor (oracle, cv or checkpoint)")
     cache = ExpertCache(cfg.scenario)
@@ -96,8 +95,8 @@ def evaluate(
     report: dict[str, Any] = {"policy": policy_name, "suite": suite.name}
     report.update(task_metrics(results))
     report.update({k: None for k in PREDICTION_KEYS})
-    if predictor is not None and predictor_name is not None:
-        report["predictor"] = predictor_name
+    if reported is not None:
+        report["predictor"] = reported
         found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
         report.update({k: (None if np.isnan(v) else v) for k, v in found.items()})
     report["scenarios"] = [r.row() for r in results]
