@@ -158,6 +158,8 @@ class Learner:
         use_ego = self.variant.belief == "online_ego"
         losses = []
         z_all, plan_all = torch.from_numpy(ep.z), torch.from_numpy(ep.ego_plan)
+        speed_all, fut_all = torch.from_numpy(ep.speed), torch.from_numpy(ep.futures)
+        valid_all = torch.from_numpy(ep.future_valid)
         for t in range(len(ep)):
             slots = torch.nonzero(valid_slot[t]).squeeze(-1)
             if len(slots) == 0:
@@ -169,10 +171,10 @@ class Learner:
             b = torch.where(seen[r][:, None], updated, z)
             beliefs = beliefs.index_put((r,), b)
             seen = seen.index_put((r,), torch.ones_like(r, dtype=torch.bool))
-            fv = torch.from_numpy(ep.future_valid[t][slots.numpy()])
+            fv = valid_all[t, slots]
             if fv.any():
-                pred = self.net.decoder(b, torch.from_numpy(ep.speed[t][slots.numpy()]))
-                loss, _ = gmm_loss(pred, torch.from_numpy(ep.futures[t][slots.numpy()]), fv)
+                pred = self.net.decoder(b, speed_all[t, slots])
+                loss, _ = gmm_loss(pred, fut_all[t, slots], fv)
                 losses.append(loss)
         return torch.stack(losses).mean() if losses else torch.zeros(())
 
