@@ -105,7 +105,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         self._tracked_ids = []
         self._t = 0
         obs = self._observe()
-        info = {"scenario": scenario, "expert_state": self.expert.state_at(0), "scene": self.scene(obs)}
+        info = {"scenario": scenario, "expert_state": self.expert.state_at(0), "scene": self.scene()}
         return obs, info
 
     def step(self, action: NDArray[np.float32]) -> tuple[dict[str, NDArray[Any]], float, bool, bool, dict[str, Any]]:
@@ -134,7 +134,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
             "r_prog": r_prog,
             "r_expert": r_expert,
             "step": self._t,
-            "scene": self.scene(obs),
+            "scene": self.scene(),
         }
         if reason is not None:
             info["hindsight"] = self.hindsight_futures()
@@ -168,13 +168,12 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         self._tracked_ids.append(ids)
         return obs
 
-    def scene(self, obs: dict[str, NDArray[Any]]) -> Scene:
+    def scene(self) -> Scene:
+        """The public scene of the latest observation (its agents, in agent-token order)."""
         ego = self.sim.ego
         states = self.builder.current
         assert states is not None
-        observed = obs["agent_ids"] >= 0
-        index = {int(i): k for k, i in enumerate(states.ids)}
-        rows = np.array([index[int(i)] for i in obs["agent_ids"][observed]])
+        rows = self.builder.picked
         seen = AgentStates(states.ids[rows], states.pose[rows], states.speed[rows], states.size[rows])
         return Scene(self.sim.path, self.sim.goal_s, ego.s, ego.l, ego.v, ego.acc, seen, self._t, self.cfg.scenario.dt)
 

@@ -83,6 +83,7 @@ class ObservationBuilder:
         self._valid = np.zeros((cap, cfg.history_steps), dtype=bool)
         self._t = -1
         self.current: AgentStates | None = None
+        self.picked = np.zeros(0, dtype=np.intp)
 
     @property
     def num_tokens(self) -> int:
@@ -131,6 +132,7 @@ class ObservationBuilder:
         order = np.argsort(dist[1:], kind="stable") + 1
         order = order[dist[order] <= cfg.radius_m][: na - 1]
         picked = np.r_[0, order]
+        self.picked = picked  # rows of `current` in agent-token order
         rows = np.array([self._rows[int(i)] for i in states.ids[picked]])
         slots = (self._t - np.arange(th - 1, -1, -1)) % th  # oldest .. current
         hist_pose = self._pose[rows][:, slots]  # (k, T_h, 3)
