@@ -146,10 +146,10 @@ class ExpertCache:
         return e.success and e.travelled_m >= self.cfg.min_expert_travel_m
 
 
-def admitted_scenarios(suite: Suite, n: int, cache: ExpertCache) -> list[Scenario]:
-    """The first n scenarios of a suite that pass the static-scenario filter."""
+def admitted_scenarios(suite: Suite, n: int, cache: ExpertCache, start: int = 0) -> list[Scenario]:
+    """The first n scenarios of a suite, from candidate `start` on, that pass the static-scenario filter."""
     out: list[Scenario] = []
-    for k in range(suite.size):
+    for k in range(start, suite.size):
         if len(out) == n:
             return out
         candidate = suite.candidate(k)

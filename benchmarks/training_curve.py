@@ -2,8 +2,10 @@
 
     python benchmarks/training_curve.py runs/NAME [--bins 5]
 
-Prints, per equal slice of the run's episodes, the mean success rate, episode reward and epsilon
-(TensorBoard scalars train/success, train/reward, train/epsilon). Last line: one JSON object.
+Prints, per equal slice of the run's episodes, the mean success rate, episode reward, epsilon and
+hindsight GMM loss of the training episodes (TensorBoard train/*), then every greedy probe on the
+fixed held-out scenarios (probes.jsonl, when training.probe_every_steps > 0). Last line: one JSON
+object {"train": [...], "probes": [...]}.
 """
 
 from __future__ import annotations
@@ -23,7 +25,9 @@ def main() -> None:
     args = p.parse_args()
     acc = EventAccumulator(str(args.run / "tb"), size_guidance={"scalars": 0})
     acc.Reload()
+    tags = acc.Tags()["scalars"]
     series = {k: acc.Scalars(f"train/{k}") for k in ("success", "reward", "epsilon")}
+    gmm = [e.value for e in acc.Scalars("train/gmm_loss")] if "train/gmm_loss" in tags else []
     n = len(series["success"])
     if n == 0:
         raise SystemExit(f"{args.run}: no train/success scalars yet")
@@ -32,12 +36,24 @@ def main() -> None:
         row = {"episodes": f"{chunk[0] + 1}-{chunk[-1] + 1}", "env_steps": int(series["success"][chunk[-1]].step)}
         for k, events in series.items():
             row[k] = float(np.mean([events[i].value for i in chunk]))
+        # one gmm_loss per belief update, i.e. per episode, in the same order
+        if len(gmm) == n:
+            row["gmm_loss"] = float(np.mean([gmm[i] for i in chunk]))
         rows.append(row)
         print(
             f"episodes {row['episodes']:>9s} (to step {row['env_steps']:6d}): success {row['success']:.2f} "
             f"reward {row['reward']:7.1f} epsilon {row['epsilon']:.2f}"
+            + (f" gmm_loss {row['gmm_loss']:6.2f}" if "gmm_loss" in row else "")
         )
-    print(json.dumps(rows))
+    probes_file = args.run / "probes.jsonl"
+    probes = [json.loads(line) for line in probes_file.read_text().splitlines()] if probes_file.is_file() else []
+    for pr in probes:
+        extra = "".join(f" {k} {pr[k]:.2f}" for k in ("minADE", "consistency") if k in pr)
+        print(
+            f"probe at step {pr['env_steps']:6d}: success {pr['success']:.2f} reward {pr['reward']:7.1f}"
+            f" task_time {pr['task_time']:.0f}{extra}"
+        )
+    print(json.dumps({"train": rows, "probes": probes}))
 
 
 if __name__ == "__main__":

@@ -178,6 +178,10 @@ class TrainingConfig:
     """Learner updates per environment step received."""
     target_tau: float = bounded(0.005, 0.0, 1.0)
     """Polyak factor of the target Q networks."""
+    probe_every_steps: int = bounded(0, 0, None)
+    """Env steps between greedy probes of the current weights on fixed held-out scenarios (0: off)."""
+    probe_episodes: int = bounded(10, 1, 10_000)
+    """Held-out `online` scenarios per probe (the candidates after the first `online_scenarios`)."""
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,8 @@ training:
   offline_batch_size: 64
   online_scenarios: 500
   online_steps: 20000
+  probe_every_steps: 4000   # greedy probe on 10 fixed held-out scenarios: the learning curve
+  probe_episodes: 10
 evaluation:
   suite: test
   episodes: 20

@@ -9,6 +9,7 @@ exactly: weights, optimizers, schedulers, replay, counters and every RNG state.
 from __future__ import annotations
 
 import copy
+import json
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ from actors.scenarios import Scenario, Suite, load_suite
 from common.config import Config
 from common.experience import Transitions
 from common.variants import Variant
+from distributed.probe import Probe
 from learner.checkpoint import load_checkpoint
 from learner.models.networks import InferenceSettings, Networks
 from learner.online import Learner
@@ -99,7 +101,9 @@ class LocalRunner:
         self.learner = Learner(cfg, variant, networks, seed=cfg.seed)
         self.actor = OnlineActor(cfg, variant, copy.deepcopy(networks), seed=cfg.seed + 1)
         self.actor.update(*self.learner.publish())
-        self.pool = ScenarioPool(load_suite("online"), cfg.training.online_scenarios, ExpertCache(cfg.scenario))
+        cache = ExpertCache(cfg.scenario)
+        self.pool = ScenarioPool(load_suite("online"), cfg.training.online_scenarios, cache)
+        self.probe = Probe(cfg, variant, self.actor.agent.net, cache) if cfg.training.probe_every_steps else None
         self.rng = np.random.default_rng(cfg.seed + 2)
         self.progress = Progress()
         self.writer: SummaryWriter | None = None
@@ -156,6 +160,17 @@ class LocalRunner:
         metrics.update(epsilon=eps, reward=stats.reward, success=float(stats.success), steps=stats.steps)
         return stats, metrics
 
+    def run_probe(self) -> dict[str, float]:
+        """Probe the actor's current weights; TensorBoard `probe/*` and one line of probes.jsonl."""
+        assert self.probe is not None and self.writer is not None
+        found = self.probe.run()
+        for k, v in found.items():
+            self.writer.add_scalar(f"probe/{k}", v, self.progress.env_steps)
+        row = {"env_steps": self.progress.env_steps, "episodes": self.progress.episodes, **found}
+        with open(self.out / "probes.jsonl", "a") as f:
+            f.write(json.dumps(row) + "\n")
+        return found
+
     def run(self, max_episodes: int | None = None) -> Path:
         """Train until training.online_steps (or max_episodes more episodes); checkpoint periodically."""
         total = self.cfg.training.online_steps
@@ -163,6 +178,8 @@ class LocalRunner:
         bar = tqdm(total=total, initial=min(self.progress.env_steps, total), unit="step", disable=not self.show)
         last_save = time.monotonic()
         done_here = 0
+        if self.probe is not None and self.progress.env_steps == 0:
+            self.run_probe()
         while self.progress.env_steps < total and (max_episodes is None or done_here < max_episodes):
             before = self.progress.env_steps
             stats, metrics = self.run_episode()
@@ -177,6 +194,8 @@ class LocalRunner:
                 reward=f"{np.mean(p.recent_reward):.1f}",
                 eps=f"{metrics['epsilon']:.2f}",
             )
+            if self.probe is not None and self.probe.due(before, p.env_steps):
+                self.run_probe()
             if time.monotonic() - last_save > self.cfg.distributed.checkpoint_every_s:
                 self.save()
                 last_save = time.monotonic()

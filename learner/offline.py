@@ -78,7 +78,7 @@ def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True)
             step += 1
             for k, v in losses.items():
                 writer.add_scalar(f"train/{k}", float(v.detach()), step)
-            bar.set_postfix(loss=f"{float(losses['loss']):.3f}", ade=f"{float(losses['minADE']):.2f}")
+            bar.set_postfix(loss=f"{losses['loss'].item():.3f}", ade=f"{losses['minADE'].item():.2f}")
         sched.step()
         val = evaluate_offline(net, data, val_idx, t.offline_batch_size)
         for name, value in val.items():

@@ -131,15 +131,26 @@ def test_the_loss_decreases_on_a_tiny_overfit_batch(cfg: Config) -> None:
     assert losses[-1] < 0.5 * losses[0]
 
 
+def test_untrained_belief_update_is_the_identity_on_the_current_observation(cfg: Config) -> None:
+    """f_rho starts as b_t = z_t, so online learning begins from the offline model's predictions."""
+    net = Networks(cfg)
+    d, n, t = cfg.model.hidden_dim, 3, cfg.model.ego_plan_steps
+    z, b, plan = torch.randn(2, n, d), torch.randn(2, n, d), torch.randn(2, n, t, 3)
+    torch.testing.assert_close(net.belief(z, b, plan), z)
+    torch.testing.assert_close(net.belief(z, b, None), z)
+
+
 def test_belief_update_with_and_without_ego(cfg: Config) -> None:
     net = Networks(cfg)
+    torch.nn.init.normal_(net.belief.out.weight, std=0.1)  # as after some online training
     d, n, t = cfg.model.hidden_dim, 3, cfg.model.ego_plan_steps
     z, b = torch.randn(2, n, d), torch.randn(2, n, d)
     plan = torch.randn(2, n, t, 3)
     with_ego = net.belief(z, b, plan)
     assert with_ego.shape == (2, n, d)
     without = net.belief(z, b, None)
-    torch.testing.assert_close(without, net.belief.cell(z.reshape(-1, d), b.reshape(-1, d)).view(2, n, d))
+    h = net.belief.cell(z.reshape(-1, d), b.reshape(-1, d))
+    torch.testing.assert_close(without, z + net.belief.out(h).view(2, n, d))
     assert not torch.allclose(with_ego, without)
 
 

@@ -1,4 +1,9 @@
-"""Belief update f_rho: b_t = GRUCell(z_t + gate * ego_feature, b_{t-1}), b_0 = z_0.
+"""Belief update f_rho: b_t = z_t + W_out GRUCell(z_t + gate * ego_feature, b_{t-1}), b_0 = z_0.
+
+The belief is a residual on the current latent observation z_t with a zero-initialised output
+layer, so an untrained f_rho gives b_t = z_t: online learning starts exactly from the offline
+model's predictions and the decoder keeps seeing inputs of the scale it was trained on (a bare
+GRU state lives in (-1, 1), while z is a LayerNorm output with a third of its entries beyond ±1).
 
 The ego feature encodes the ego's planned short-term trajectory expressed in the tracked agent's
 frame (T_o x 3); the gate (a second MLP) lets agents the ego cannot influence ignore it. Without
@@ -21,6 +26,9 @@ class BeliefUpdate(nn.Module):
         self.ego_mlp = mlp([plan_steps * 4, hidden_dim, hidden_dim])
         self.gate = nn.Sequential(mlp([2 * hidden_dim, hidden_dim, 1]), nn.Sigmoid())
         self.cell = nn.GRUCell(hidden_dim, hidden_dim)
+        self.out = nn.Linear(hidden_dim, hidden_dim)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
 
     def forward(self, z: Tensor, belief: Tensor, ego_plan: Tensor | None = None) -> Tensor:
         """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame, or None."""
@@ -33,4 +41,5 @@ class BeliefUpdate(nn.Module):
             feat = self.ego_mlp(f.flatten(-2))
             x = z + self.gate(torch.cat([z, feat], -1)) * feat
         shape = z.shape
-        return self.cell(x.reshape(-1, shape[-1]), belief.reshape(-1, shape[-1])).view(shape)
+        h = self.cell(x.reshape(-1, shape[-1]), belief.reshape(-1, shape[-1]))
+        return z + self.out(h).view(shape)

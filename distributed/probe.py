@@ -1,0 +1,45 @@
+"""Greedy probes of the current weights on fixed held-out scenarios: the learning curve.
+
+Training episodes are noisy as a curve: each one is a different scenario under exploration. A
+probe replays the same held-out scenarios (the `online` candidates after those training draws
+from) with epsilon = 0, so two probes differ only by the weights. It shares the actor's frozen
+networks and touches no RNG the training loop uses, so probing does not change training.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from actors.env import DrivingEnv
+from actors.episode import run_episode
+from actors.expert import ExpertCache, admitted_scenarios
+from actors.learned_agent import LearnedAgent
+from actors.scenarios import load_suite
+from common.config import Config
+from common.variants import Variant
+from learner.metrics import prediction_metrics, task_metrics
+from learner.models.networks import Networks
+
+
+class Probe:
+    def __init__(self, cfg: Config, variant: Variant, networks: Networks, cache: ExpertCache) -> None:
+        suite = load_suite("online")
+        t = cfg.training
+        self.every = t.probe_every_steps
+        self.agent = LearnedAgent(cfg, variant, networks)
+        self.env = DrivingEnv(cfg, suite, expert_cache=cache)
+        self.scenarios = admitted_scenarios(suite, t.probe_episodes, cache, start=t.online_scenarios)
+        self.predicts = variant.search
+
+    def due(self, steps_before: int, steps_after: int) -> bool:
+        """Whether training crossed a multiple of `probe_every_steps` (the runner also probes at step 0)."""
+        return steps_before // self.every != steps_after // self.every
+
+    def run(self) -> dict[str, float]:
+        results = [run_episode(self.env, self.agent, s, self.agent) for s in self.scenarios]
+        task = task_metrics(results)
+        out = {"success": task["success_rate"], "reward": task["episode_reward"], "task_time": task["task_time"]}
+        if self.predicts:
+            found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
+            out.update({k: v for k, v in found.items() if not np.isnan(v)})
+        return out
