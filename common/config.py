@@ -200,6 +200,18 @@ class DistributedConfig:
     """Seconds between periodic learner checkpoints."""
     max_restarts: int = bounded(5, 0, 1000)
     """Ray restarts of a rollout actor before the run gives up on it."""
+    weight_sync: Literal["episode", "step"] = "episode"
+    """When a rollout actor asks for newer weights: at episode or at step boundaries."""
+    learner_num_cpus: float = bounded(0.0, 0.0, 256.0)
+    """CPUs the learner reserves (0 lets it share with the actors on a small machine)."""
+    stats_every_s: float = bounded(2.0, 0.1, None)
+    """Seconds between the launcher's progress / TensorBoard updates."""
+    max_message_mb: float = bounded(64.0, 0.001, 4096.0)
+    """Largest wire message the learner decodes (MiB)."""
+    max_array_mb: float = bounded(32.0, 0.001, 4096.0)
+    """Largest single array in a wire message (MiB)."""
+    max_rows: int = bounded(100_000, 1, None)
+    """Most rows (transitions, or steps of an episode) in one wire message."""
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,10 @@ class Transitions:
     def __len__(self) -> int:
         return len(self.action)
 
+    def take(self, rows: NDArray[np.bool_] | NDArray[np.int64]) -> Transitions:
+        """The rows selected by a boolean mask or an index array."""
+        return Transitions(*(getattr(self, f.name)[rows] for f in fields(self)))
+
     @classmethod
     def concat(cls, parts: list[Transitions]) -> Transitions:
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))

@@ -1,7 +1,11 @@
 """The wire format between actors and the learner: msgpack, columnar, versioned, validated.
 
-A message is a msgpack map {"v": SCHEMA_VERSION, "kind": KIND, "body": {...}}; numpy arrays travel
-as {"dtype", "shape", "data"} (one array per field per chunk, never one map per transition).
+A message is a msgpack map {"v": SCHEMA_VERSION, "kind": KIND, "src": {actor, incarnation, episode},
+"body": {...}}; numpy arrays travel as {"dtype", "shape", "data"} (one array per field per chunk,
+never one map per transition). `src` says which incarnation of which rollout actor sent it, during
+which of its episodes: the learner stages an episode's transitions under it and drops the staged
+part of an actor that died. Weights travel the same way (kind "weights", tensors as arrays), so
+nothing on the wire is ever pickled.
 Decoding checks sizes before allocating (message bytes, array bytes, nesting), then the schema of
 the kind (field names, dtypes, shapes that agree), and only then builds the object, so a bad
 message is rejected whole with a `CodecError` and nothing half-built escapes. Never pickle.
@@ -17,7 +21,7 @@ import numpy as np
 
 from common.experience import EpisodeBuffer, Transitions
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 # the only dtypes on the wire (little-endian); anything else is rejected before numpy parses it
 WIRE_DTYPES = {"<f4": np.float32, "<f8": np.float64, "<i8": np.int64, "<i4": np.int32, "|b1": np.bool_, "|u1": np.uint8}
 
@@ -27,10 +31,40 @@ class CodecError(ValueError):
 
 
 @dataclass(frozen=True)
+class Source:
+    """Who sent a message: rollout actor index, its incarnation (restart count), its episode number."""
+
+    actor: int = 0
+    incarnation: int = 0
+    episode: int = 0
+
+
+@dataclass
+class Weights:
+    """A published weight version: the networks' state_dict as arrays, its sequence number, publish time."""
+
+    arrays: dict[str, np.ndarray]
+    version: int
+    published_at: float
+
+
+Payload = Transitions | EpisodeBuffer | Weights | dict[str, float]
+
+
+@dataclass(frozen=True)
+class Envelope:
+    kind: str
+    source: Source
+    payload: Payload
+
+
+@dataclass(frozen=True)
 class Limits:
     max_message_bytes: int = 64 * 2**20
     max_array_bytes: int = 32 * 2**20
     max_rows: int = 1_000_000
+    max_fields: int = 1024
+    """Entries of any one map (a weights message holds one per tensor)."""
 
 
 # field -> (dtype, trailing shape; None = any length, "D" etc. = must agree across fields)
@@ -103,7 +137,7 @@ def _check(
     return n
 
 
-def encode(message: Transitions | EpisodeBuffer | dict[str, float]) -> bytes:
+def encode(message: Payload, source: Source = Source()) -> bytes:
     body: dict[str, Any]
     if isinstance(message, Transitions):
         body = {f.name: _pack_array(getattr(message, f.name)) for f in fields(Transitions)}
@@ -112,16 +146,30 @@ def encode(message: Transitions | EpisodeBuffer | dict[str, float]) -> bytes:
         body = {name: _pack_array(getattr(message, name)) for name in EPISODE_SCHEMA}
         body["meta"] = {"version": int(message.version), "scenario": str(message.scenario)}
         kind = "episode"
+    elif isinstance(message, Weights):
+        body = {
+            "arrays": {k: _pack_array(v) for k, v in message.arrays.items()},
+            "meta": {"version": int(message.version), "published_at": float(message.published_at)},
+        }
+        kind = "weights"
     elif isinstance(message, dict):
         body = {str(k): float(v) for k, v in message.items()}
         kind = "stats"
     else:
         raise TypeError(f"cannot encode {type(message).__name__}")
-    return msgpack.packb({"v": SCHEMA_VERSION, "kind": kind, "body": body}, use_bin_type=True)
+    src = {"actor": int(source.actor), "incarnation": int(source.incarnation), "episode": int(source.episode)}
+    return msgpack.packb({"v": SCHEMA_VERSION, "kind": kind, "src": src, "body": body}, use_bin_type=True)
 
 
-def decode(blob: bytes, limits: Limits = Limits()) -> Transitions | EpisodeBuffer | dict[str, float]:
-    """The message, or CodecError; nothing is returned unless every check passed."""
+def decode(blob: bytes, limits: Limits = Limits()) -> Payload:
+    """The message's payload, or CodecError; nothing is returned unless every check passed."""
+    return decode_envelope(blob, limits).payload
+
+
+def decode_envelope(blob: bytes, limits: Limits = Limits()) -> Envelope:
+    """Kind, source and payload, or CodecError; nothing is returned unless every check passed."""
+    if not isinstance(blob, bytes):
+        raise CodecError(f"a message is bytes, not {type(blob).__name__}")
     if len(blob) > limits.max_message_bytes:
         raise CodecError(f"message of {len(blob)} bytes is over the limit of {limits.max_message_bytes}")
     try:
@@ -131,17 +179,29 @@ def decode(blob: bytes, limits: Limits = Limits()) -> Transitions | EpisodeBuffe
             max_bin_len=limits.max_array_bytes,
             max_str_len=1 << 16,
             max_array_len=64,
-            max_map_len=64,
+            max_map_len=limits.max_fields,
             max_ext_len=0,
             strict_map_key=True,
         )
     except (msgpack.UnpackException, ValueError, TypeError) as exc:
         raise CodecError(f"not a valid message: {exc}") from exc
-    if not isinstance(msg, dict) or set(msg) != {"v", "kind", "body"} or not isinstance(msg["body"], dict):
+    if not isinstance(msg, dict) or set(msg) != {"v", "kind", "src", "body"} or not isinstance(msg["body"], dict):
+        if isinstance(msg, dict) and "v" in msg and msg["v"] != SCHEMA_VERSION:
+            raise CodecError(f"schema version {msg['v']!r}, this code reads version {SCHEMA_VERSION}")
         raise CodecError("not a message of this project")
     if msg["v"] != SCHEMA_VERSION:
         raise CodecError(f"schema version {msg['v']!r}, this code reads version {SCHEMA_VERSION}")
-    kind, body = msg["kind"], msg["body"]
+    kind, body, src = msg["kind"], msg["body"], msg["src"]
+    if (
+        not isinstance(src, dict)
+        or set(src) != {"actor", "incarnation", "episode"}
+        or not all(isinstance(v, int) and 0 <= v < 2**62 for v in src.values())
+    ):
+        raise CodecError("bad source (actor, incarnation, episode)")
+    return Envelope(str(kind), Source(**src), _payload(kind, body, limits))
+
+
+def _payload(kind: Any, body: dict[Any, Any], limits: Limits) -> Payload:
     if kind == "stats":
         if not all(isinstance(v, float) for v in body.values()):
             raise CodecError("stats: values must be numbers")
@@ -163,4 +223,16 @@ def decode(blob: bytes, limits: Limits = Limits()) -> Transitions | EpisodeBuffe
         return EpisodeBuffer(
             **{k: a.copy() for k, a in arrays.items()}, version=meta["version"], scenario=meta["scenario"]
         )
+    if kind == "weights":
+        meta, packed = body.get("meta"), body.get("arrays")
+        if (
+            set(body) != {"meta", "arrays"}
+            or not isinstance(meta, dict)
+            or not isinstance(meta.get("version"), int)
+            or not isinstance(meta.get("published_at"), float)
+            or not isinstance(packed, dict)
+        ):
+            raise CodecError("weights: missing or bad meta")
+        arrays = {str(k): _unpack_array(v, str(k), limits).copy() for k, v in packed.items()}
+        return Weights(arrays, meta["version"], meta["published_at"])
     raise CodecError(f"unknown message kind {kind!r}")

@@ -1,6 +1,6 @@
 """Evaluate a policy on a suite of scenarios.
 
-    python -m distributed.evaluate --policy idm --suite test --episodes N --out DIR
+    python -m distributed.evaluate --policy idm --suite test --episodes N --out DIR [--num-actors K]
 
 
 Writes DIR/report.json (keys in DESIGN.md; prediction metrics null for policies that predict
@@ -24,7 +24,7 @@ from actors.expert import ExpertCache, admitted_scenarios
 from actors.learned_agent import LearnedAgent
 from actors.policies import POLICIES, Policy, make_policy
 from actors.predictors import ConstantVelocityPredictor, ModelPredictor, OraclePredictor, Predictor
-from actors.scenarios import load_suite
+from actors.scenarios import Scenario, load_suite
 from common.config import Config, ConfigError, load_config
 from common.variants import VARIANTS, get_variant
 from learner.checkpoint import CheckpointError, load_checkpoint
@@ -34,13 +34,13 @@ from learner.models.networks import InferenceSettings, Networks
 PREDICTORS = ("oracle", "cv", "checkpoint")
 
 
-def load_networks(cfg: Config, checkpoint: Path) -> Networks:
+def load_networks(cfg: Config, checkpoint: Path | bytes) -> Networks:
     net = Networks(cfg)
     net.load_state_dict(load_checkpoint(checkpoint, expect=cfg).model)
     return net
 
 
-def make_predictor(name: str | None, cfg: Config, checkpoint: Path | None) -> Predictor | None:
+def make_predictor(name: str | None, cfg: Config, checkpoint: Path | bytes | None) -> Predictor | None:
     if name is None:
         return None
     if name == "oracle":
@@ -54,18 +54,38 @@ def make_predictor(name: str | None, cfg: Config, checkpoint: Path | None) -> Pr
     raise ConfigError(f"unknown predictor '{name}' (known: {', '.join(PREDICTORS)})")
 
 
-def evaluate(
-    cfg: Config,
-    policy_name: str,
-    suite_name: str,
-    episodes: int,
-    progress: bool = True,
-    predictor_name: str | None = None,
-    checkpoint: Path | None = None,
-) -> dict[str, Any]:
-    suite = load_suite(suite_name)
-    policy: Policy
-    predictor: Predictor | None
+class EpisodeRunner:
+    """One environment plus the policy (and predictor) under evaluation; plays given scenarios.
+
+    Built the same way in this process and in each Ray evaluation actor, so a fan-out over K
+    actors plays exactly the episodes a local evaluation plays.
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        policy_name: str,
+        suite_name: str,
+        predictor_name: str | None = None,
+        checkpoint: Path | bytes | None = None,
+    ) -> None:
+        InferenceSettings(threads=1).apply()
+        self.policy, self.predictor, self.reported = build_policy(cfg, policy_name, predictor_name, checkpoint)
+        self.env = DrivingEnv(cfg, load_suite(suite_name), expert_cache=ExpertCache(cfg.scenario))
+
+    def run(self, scenarios: list[Scenario], progress: bool = False, desc: str = "") -> list[EpisodeResult]:
+        results: list[EpisodeResult] = []
+        bar = tqdm(scenarios, desc=desc, unit="ep", disable=not progress)
+        for scenario in bar:
+            results.append(run_episode(self.env, self.policy, scenario, self.predictor))
+            bar.set_postfix(success=f"{sum(r.success for r in results) / len(results):.2f}")
+        return results
+
+
+def build_policy(
+    cfg: Config, policy_name: str, predictor_name: str | None, checkpoint: Path | bytes | None
+) -> tuple[Policy, Predictor | None, str | None]:
+    """The policy, its predictor, and what the report calls the predictions (None: none reported)."""
     if policy_name in VARIANTS:
         # a learned variant predicts (beliefs) and acts with one set of weights
         if checkpoint is None:
@@ -74,24 +94,34 @@ def evaluate(
             raise ConfigError(f"--policy {policy_name} predicts with its own networks; drop --predictor")
         variant = get_variant(policy_name)
         agent = LearnedAgent(cfg, variant, load_networks(cfg, checkpoint))
-        policy, predictor = agent, agent
-        # what the report calls its predictions; the DQN agent only reads Q off the encoder and
-        # predicts no trajectories (the paper's "--")
-        reported = None if not variant.search else ("model" if variant.belief == "offline" else "belief")
-    else:
-        policy = make_policy(policy_name, cfg)
-        predictor = make_predictor(predictor_name, cfg, checkpoint)
-        reported = predictor_name
+        return agent, agent, build_policy_label(policy_name, predictor_name)
+    policy = make_policy(policy_name, cfg)
+    predictor = make_predictor(predictor_name, cfg, checkpoint)
     if policy_name == "mcts" and predictor is None:
         raise ConfigError("--policy mcts needs --predictor (oracle, cv or checkpoint)")
-    cache = ExpertCache(cfg.scenario)
-    env = DrivingEnv(cfg, suite, expert_cache=cache)
-    scenarios = admitted_scenarios(suite, episodes, cache)
-    results: list[EpisodeResult] = []
-    bar = tqdm(scenarios, desc=f"{policy_name} on {suite.name}", unit="ep", disable=not progress)
-    for scenario in bar:
-        results.append(run_episode(env, policy, scenario, predictor))
-        bar.set_postfix(success=f"{sum(r.success for r in results) / len(results):.2f}")
+    return policy, predictor, predictor_name
+
+
+def evaluate(
+    cfg: Config,
+    policy_name: str,
+    suite_name: str,
+    episodes: int,
+    progress: bool = True,
+    predictor_name: str | None = None,
+    checkpoint: Path | None = None,
+    num_actors: int = 0,
+) -> dict[str, Any]:
+    """The report of `episodes` admitted scenarios of a suite; `num_actors` > 0 fans out over Ray actors."""
+    suite = load_suite(suite_name)
+    scenarios = admitted_scenarios(suite, episodes, ExpertCache(cfg.scenario))
+    if num_actors > 0:
+        results, reported = _evaluate_on_ray(
+            cfg, policy_name, suite_name, scenarios, predictor_name, checkpoint, num_actors, progress
+        )
+    else:
+        runner = EpisodeRunner(cfg, policy_name, suite_name, predictor_name, checkpoint)
+        results, reported = runner.run(scenarios, progress, f"{policy_name} on {suite.name}"), runner.reported
     report: dict[str, Any] = {"policy": policy_name, "suite": suite.name}
     report.update(task_metrics(results))
     report.update({k: None for k in PREDICTION_KEYS})
@@ -101,6 +131,52 @@ def evaluate(
         report.update({k: (None if np.isnan(v) else v) for k, v in found.items()})
     report["scenarios"] = [r.row() for r in results]
     return report
+
+
+def _evaluate_on_ray(
+    cfg: Config,
+    policy_name: str,
+    suite_name: str,
+    scenarios: list[Scenario],
+    predictor_name: str | None,
+    checkpoint: Path | None,
+    num_actors: int,
+    progress: bool,
+) -> tuple[list[EpisodeResult], str | None]:
+    """Scenario k goes to actor k mod K; results come back in scenario order."""
+    import ray
+
+    # the checkpoint travels as bytes, so actors on other machines need no shared disk
+    blob = Path(checkpoint).read_bytes() if checkpoint is not None else None
+    remote = ray.remote(EpisodeRunner).options(num_cpus=cfg.distributed.actor_num_cpus, scheduling_strategy="SPREAD")
+    k = min(num_actors, len(scenarios))
+    actors: list[Any] = [remote.remote(cfg, policy_name, suite_name, predictor_name, blob) for _ in range(k)]
+    shares = [scenarios[i::k] for i in range(k)]
+    pending = {a.run.remote(share): i for i, (a, share) in enumerate(zip(actors, shares, strict=True))}
+    done: dict[int, list[EpisodeResult]] = {}
+    bar = tqdm(
+        total=len(scenarios), desc=f"{policy_name} on {suite_name} ({k} actors)", unit="ep", disable=not progress
+    )
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        i = pending.pop(ready[0])
+        done[i] = ray.get(ready[0])
+        bar.update(len(done[i]))
+    bar.close()
+    reported = build_policy_label(policy_name, predictor_name)
+    results = [done[i % k][i // k] for i in range(len(scenarios))]
+    for a in actors:
+        ray.kill(a)
+    return results, reported
+
+
+def build_policy_label(policy_name: str, predictor_name: str | None) -> str | None:
+    """What `build_policy` reports as the predictions, without building anything."""
+    if policy_name in VARIANTS:
+        variant = get_variant(policy_name)
+        # the DQN agent only reads Q off the encoder and predicts no trajectories (the paper's "--")
+        return None if not variant.search else ("model" if variant.belief == "offline" else "belief")
+    return predictor_name
 
 
 def write_report(report: dict[str, Any], out: Path) -> None:
@@ -144,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--suite", default=None, help="suite name (configs/suites) or path to a suite YAML")
     p.add_argument("--episodes", type=int, default=None, help="episodes (default: evaluation.episodes)")
     p.add_argument("--out", type=Path, required=True, help="output directory for report.json / report.md")
+    p.add_argument("--num-actors", type=int, default=0, help="fan episodes out over this many Ray actors")
+    p.add_argument("--address", default=None, help="with --num-actors: a running Ray cluster (default: start one)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
@@ -153,10 +231,23 @@ def main(argv: list[str] | None = None) -> int:
         episodes = args.episodes or cfg.evaluation.episodes
         if episodes < 1:
             raise ConfigError(f"--episodes must be at least 1, got {episodes}")
-        report = evaluate(cfg, args.policy, suite, episodes, not args.no_progress, args.predictor, args.checkpoint)
+        if args.num_actors < 0:
+            raise ConfigError(f"--num-actors must be 0 (this process) or more, got {args.num_actors}")
+        if args.num_actors > 0:
+            from distributed.cluster import connect
+
+            connect(args.address, None)
+        report = evaluate(
+            cfg, args.policy, suite, episodes, not args.no_progress, args.predictor, args.checkpoint, args.num_actors
+        )
     except (ConfigError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if args.num_actors > 0:
+            import ray
+
+            ray.shutdown()
     write_report(report, args.out)
     keys = ("success_rate", "task_time", "log_divergence", "episode_reward", "decision_ms_median", *PREDICTION_KEYS)
     print(json.dumps({k: report[k] for k in ("policy", "suite", "episodes", *keys)}))

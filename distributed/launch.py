@@ -1,7 +1,9 @@
-"""Online learning: `python -m distributed.launch --config C --local --out runs/NAME [--variant V]`.
+"""Online learning: `python -m distributed.launch --config C [--local | --address auto] --out runs/NAME`.
 
-`--local` runs actor and learner in this process without importing Ray (tests, debugging, and the
-reference for the distributed run). `--resume runs/NAME` continues a run exactly where its last
+Without `--address` it starts a private Ray on this machine; `--address auto` (or host:port) joins
+a cluster started with `ray start`; `--num-actors N` sets the rollout actors. `--local` runs actor
+and learner in this process without importing Ray (tests, debugging, and the reference for the
+distributed run). `--resume runs/NAME` continues a run exactly where its last
 checkpoint stopped, with the config and variant stored in it. `--init` names the offline model the
 networks start from (default: checkpoints/offline_default.pt when present).
 """
@@ -14,7 +16,7 @@ import sys
 from pathlib import Path
 
 from common.config import Config, ConfigError, load_config
-from common.variants import VARIANTS, get_variant
+from common.variants import VARIANTS, Variant, get_variant
 
 DEFAULT_INIT = Path(__file__).resolve().parent.parent / "checkpoints" / "offline_default.pt"
 
@@ -42,17 +44,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--variant", default="mcts-dqn-online-ego", help=f"one of: {', '.join(VARIANTS)}")
     p.add_argument("--local", action="store_true", help="one process, no Ray")
+    p.add_argument("--address", default=None, help="a running Ray cluster ('auto': the one on this machine)")
+    p.add_argument("--num-actors", type=int, default=None, help="rollout actors (default: distributed.num_actors)")
+    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the Ray started without --address")
     p.add_argument("--out", type=Path, default=None, help="run directory (checkpoints, tb)")
     p.add_argument("--resume", type=Path, default=None, help="continue the run in this directory")
     p.add_argument("--init", type=Path, default=None, help="offline checkpoint to start from")
-    p.add_argument("--episodes", type=int, default=None, help="stop after this many more episodes")
+    p.add_argument("--episodes", type=int, default=None, help="--local only: stop after this many more episodes")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     from learner.checkpoint import CheckpointError, load_checkpoint
 
     try:
-        if not args.local:
-            raise ConfigError("only --local (one process, no Ray) is available so far; the Ray launcher comes next")
+        if args.local and args.address is not None:
+            raise ConfigError("--local runs without Ray; drop --address (or --local)")
         if args.resume is not None:
             last = args.resume / "checkpoints" / "last.pt"
             if not last.is_file():
@@ -66,17 +71,65 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
             cfg, variant, out = load_config(args.config, args.set), get_variant(args.variant), args.out
         init = args.init if args.init is not None else default_init(cfg)
-        from distributed.local import LocalRunner
-
-        runner = LocalRunner(cfg, variant, out, init=None if args.resume else init, progress=not args.no_progress)
-        if args.resume is not None:
-            runner.restore(last)
-        path = runner.run(max_episodes=args.episodes)
+        if args.local:
+            return _local(cfg, variant, out, init, args, last if args.resume else None)
+        return _ray(cfg, variant, out, init, args, last if args.resume else None)
     except (ConfigError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+
+
+def _local(
+    cfg: Config, variant: Variant, out: Path, init: Path | None, args: argparse.Namespace, resume: Path | None
+) -> int:
+    from distributed.local import LocalRunner
+
+    runner = LocalRunner(cfg, variant, out, init=None if resume else init, progress=not args.no_progress)
+    if resume is not None:
+        runner.restore(resume)
+    path = runner.run(max_episodes=args.episodes)
     p_ = runner.progress
     print(json.dumps({"checkpoint": str(path), "env_steps": p_.env_steps, "episodes": p_.episodes}))
+    return 0
+
+
+def _ray(
+    cfg: Config, variant: Variant, out: Path, init: Path | None, args: argparse.Namespace, resume: Path | None
+) -> int:
+    if args.episodes is not None:
+        raise ConfigError("--episodes is for --local runs; a Ray run ends at training.online_steps")
+    num_actors = args.num_actors or cfg.distributed.num_actors
+    if num_actors < 1:
+        raise ConfigError(f"--num-actors must be at least 1, got {num_actors}")
+    import ray
+
+    from distributed.cluster import connect
+    from distributed.ray_runner import RayRunner, RunStopped
+
+    connect(args.address, args.num_cpus)
+    try:
+        runner = RayRunner(
+            cfg, variant, out, num_actors, init=None if resume else init, resume=resume, progress=not args.no_progress
+        )
+        path = runner.run()
+    except RunStopped as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        ray.shutdown()
+    s = runner.status
+    print(
+        json.dumps(
+            {
+                "checkpoint": str(path),
+                "env_steps": s.get("env_steps"),
+                "episodes": runner.episodes,
+                "version": s.get("version"),
+                "dropped": s.get("dropped"),
+                "rejected": s.get("rejected"),
+            }
+        )
+    )
     return 0
 
 

@@ -8,7 +8,6 @@ exactly: weights, optimizers, schedulers, replay, counters and every RNG state.
 
 from __future__ import annotations
 
-import copy
 import json
 import time
 from collections import deque
@@ -22,45 +21,18 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from actors.expert import ExpertCache
-from actors.online_actor import EpisodeStats, OnlineActor
-from actors.scenarios import Scenario, Suite, load_suite
+from actors.online_actor import EpisodeStats
+from actors.scenario_pool import ScenarioPool
+from actors.scenarios import load_suite
 from common.config import Config
 from common.experience import Transitions
 from common.variants import Variant
+from distributed.builder import build_actor, build_learner
 from distributed.probe import Probe
-from learner.checkpoint import load_checkpoint
-from learner.models.networks import InferenceSettings, Networks
-from learner.online import Learner
+from learner.models.networks import InferenceSettings
+from learner.online import epsilon_at
 
 RECENT = 20  # episodes in the running success / reward averages
-
-
-def epsilon_at(cfg: Config, env_steps: int) -> float:
-    """lambda: linear from epsilon_start to epsilon_end over the first decay fraction of training."""
-    t = cfg.training
-    horizon = max(1.0, t.epsilon_decay_fraction * t.online_steps)
-    frac = min(1.0, env_steps / horizon)
-    return t.epsilon_start + frac * (t.epsilon_end - t.epsilon_start)
-
-
-class ScenarioPool:
-    """The first `size` candidates of a suite, drawn uniformly; the expert filter runs on demand.
-
-    Checking admission lazily (cached on disk) keeps start-up instant instead of running the
-    expert on the whole pool first.
-    """
-
-    MAX_DRAWS = 1000
-
-    def __init__(self, suite: Suite, size: int, cache: ExpertCache) -> None:
-        self.suite, self.size, self.cache = suite, min(size, suite.size), cache
-
-    def draw(self, rng: np.random.Generator) -> Scenario:
-        for _ in range(self.MAX_DRAWS):
-            candidate = self.suite.candidate(int(rng.integers(self.size)))
-            if self.cache.admits(candidate):
-                return candidate
-        raise RuntimeError(f"no admissible scenario among the first {self.size} of suite '{self.suite.name}'")
 
 
 @dataclass
@@ -94,12 +66,8 @@ class LocalRunner:
         # one intra-op thread: the actor's batch-1 inference and the learner's small updates gain
         # nothing from more, and extra threads contend with other processes on a small machine
         InferenceSettings(threads=1).apply()
-        torch.manual_seed(cfg.seed)
-        networks = Networks(cfg)
-        if init is not None:
-            networks.load_state_dict(load_checkpoint(init, expect=cfg).model)
-        self.learner = Learner(cfg, variant, networks, seed=cfg.seed)
-        self.actor = OnlineActor(cfg, variant, copy.deepcopy(networks), seed=cfg.seed + 1)
+        self.learner = build_learner(cfg, variant, init)
+        self.actor = build_actor(cfg, variant, self.learner.net, seed=cfg.seed + 1)
         self.actor.update(*self.learner.publish())
         cache = ExpertCache(cfg.scenario)
         self.pool = ScenarioPool(load_suite("online"), cfg.training.online_scenarios, cache)
@@ -124,6 +92,8 @@ class LocalRunner:
 
     def restore(self, path: Path) -> None:
         state = self.learner.restore(path)
+        if "runner" not in state:
+            raise ValueError(f"{path} was written by a Ray run; resume it without --local")
         # checkpoints are written right after a publish, so the actor held the learner's weights
         pulled = self.learner.get_weights(0)
         assert pulled is not None

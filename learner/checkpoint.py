@@ -9,6 +9,7 @@ which one differs.
 
 from __future__ import annotations
 
+import io
 import os
 import pickle
 import subprocess
@@ -65,12 +66,16 @@ def save_checkpoint(path: Path, ckpt: Checkpoint, steps: int = 0) -> None:
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: Path, expect: Config | None = None) -> Checkpoint:
-    """Read a checkpoint; with `expect`, check that its networks have the shapes `expect` builds."""
-    if not Path(path).is_file():
+def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Checkpoint:
+    """Read a checkpoint (a file, or its bytes); with `expect`, check that its networks have the
+    shapes `expect` builds."""
+    path: Path | str = "<checkpoint bytes>" if isinstance(source, bytes) else source
+    if not isinstance(source, bytes) and not Path(source).is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
-        raw = torch.load(path, map_location="cpu", weights_only=True)
+        raw = torch.load(
+            io.BytesIO(source) if isinstance(source, bytes) else source, map_location="cpu", weights_only=True
+        )
     except pickle.UnpicklingError as exc:
         raise CheckpointError(f"{path}: refused to load (it holds more than tensors and plain data): {exc}") from exc
     except (RuntimeError, EOFError, OSError, zipfile.BadZipFile) as exc:
@@ -93,7 +98,7 @@ def load_checkpoint(path: Path, expect: Config | None = None) -> Checkpoint:
     return ckpt
 
 
-def check_shapes(path: Path, state: dict[str, torch.Tensor], net: nn.Module) -> None:
+def check_shapes(path: Path | str, state: dict[str, torch.Tensor], net: nn.Module) -> None:
     want = net.state_dict()
     missing = sorted(set(want) - set(state))
     extra = sorted(set(state) - set(want))

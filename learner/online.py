@@ -80,6 +80,14 @@ def clipped_double_q_target(
     return reward + gamma * (1.0 - done.float()) * next_q
 
 
+def epsilon_at(cfg: Config, env_steps: int) -> float:
+    """lambda: linear from epsilon_start to epsilon_end over the first decay fraction of training."""
+    t = cfg.training
+    horizon = max(1.0, t.epsilon_decay_fraction * t.online_steps)
+    frac = min(1.0, env_steps / horizon)
+    return t.epsilon_start + frac * (t.epsilon_end - t.epsilon_start)
+
+
 @dataclass
 class LearnerCounters:
     updates: int = 0

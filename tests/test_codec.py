@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.experience import EpisodeBuffer, Transitions
-from distributed.codec import SCHEMA_VERSION, CodecError, Limits, decode, encode
+from distributed.codec import SCHEMA_VERSION, CodecError, Limits, Source, Weights, decode, decode_envelope, encode
 
 
 def transitions(n: int = 4, d: int = 3) -> Transitions:
@@ -54,6 +54,15 @@ def test_round_trips() -> None:
     assert decode(encode({"reward": 1.5})) == {"reward": 1.5}
 
 
+def test_source_and_weights_round_trip() -> None:
+    env = decode_envelope(encode(transitions(), Source(actor=3, incarnation=2, episode=9)))
+    assert env.kind == "transitions" and env.source == Source(3, 2, 9)
+    w = Weights({"a.weight": np.ones((2, 3), np.float32), "n": np.array(4)}, version=5, published_at=12.5)
+    back = decode(encode(w))
+    assert isinstance(back, Weights) and (back.version, back.published_at) == (5, 12.5)
+    np.testing.assert_array_equal(back.arrays["a.weight"], w.arrays["a.weight"])
+
+
 def test_columnar_is_compact() -> None:
     # one array per field: the payload is about the raw bytes, not a map per transition
     t = transitions(n=1000, d=8)
@@ -71,7 +80,11 @@ def _tamper(blob: bytes, fn) -> bytes:  # type: ignore[no-untyped-def]
     ("mutate", "needle"),
     [
         (lambda m: m.update(v=SCHEMA_VERSION + 1), "schema version"),
-        (lambda m: m.update(kind="weights"), "unknown message kind"),
+        (lambda m: m.update(kind="gradients"), "unknown message kind"),
+        (lambda m: m.update(kind="weights"), "weights: missing or bad meta"),
+        (lambda m: m.pop("src"), "schema version|not a message"),
+        (lambda m: m["src"].update(actor=-1), "bad source"),
+        (lambda m: m["src"].pop("incarnation"), "bad source"),
         (lambda m: m["body"].pop("reward"), "fields"),
         (lambda m: m["body"]["action"].update(dtype="<f8"), "is float64, expected int64"),
         (lambda m: m["body"]["z_next"].update(shape=[4, 2], data=m["body"]["z_next"]["data"][:32]), "dimension D"),

@@ -17,9 +17,9 @@ from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.variants import VARIANTS, get_variant
 from distributed.launch import main as launch_main
-from distributed.local import LocalRunner, epsilon_at
+from distributed.local import LocalRunner
 from learner.models.networks import Networks
-from learner.online import Learner, ReplayBuffer, clipped_double_q_target
+from learner.online import Learner, ReplayBuffer, clipped_double_q_target, epsilon_at
 from tests.conftest import ROOT
 
 

@@ -1,0 +1,33 @@
+"""One builder for the local and the distributed runner (Acme's pattern): networks, learner, actor."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import torch
+
+from actors.online_actor import OnlineActor
+from common.config import Config
+from common.variants import Variant
+from learner.checkpoint import load_checkpoint
+from learner.models.networks import Networks
+from learner.online import Learner
+
+
+def build_networks(cfg: Config, init: Path | None) -> Networks:
+    """Fresh networks seeded by the config, loaded from an offline checkpoint when given."""
+    torch.manual_seed(cfg.seed)
+    networks = Networks(cfg)
+    if init is not None:
+        networks.load_state_dict(load_checkpoint(init, expect=cfg).model)
+    return networks
+
+
+def build_learner(cfg: Config, variant: Variant, init: Path | None) -> Learner:
+    return Learner(cfg, variant, build_networks(cfg, init), seed=cfg.seed)
+
+
+def build_actor(cfg: Config, variant: Variant, networks: Networks, seed: int) -> OnlineActor:
+    """An actor with its own copy of the networks (it only ever loads published weights into it)."""
+    return OnlineActor(cfg, variant, copy.deepcopy(networks), seed=seed)

@@ -1,0 +1,223 @@
+"""The learner's side of the wire: validate, stage, commit, train, publish. No Ray in here.
+
+Every message is decoded and checked whole (codec limits and schema, then this config's sizes)
+before anything touches the learner; a bad one is counted, logged and dropped. Transitions are
+staged per (actor, incarnation, episode) and enter replay only when that episode's prediction
+buffer arrives, so an actor that dies mid-episode leaves nothing half-applied: when its restarted
+incarnation registers, the staged part is discarded and counted. Data acted on by weights more
+than `max_staleness` versions old is dropped and counted. The Ray actor in `ray_learner` wraps
+this class; tests and the fuzz test drive it directly.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter, deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from actors.planner.macro_actions import NUM_OPTIONS
+from common.config import Config
+from common.experience import EpisodeBuffer, Transitions
+from distributed.codec import CodecError, Envelope, Limits, Source, Weights, decode_envelope, encode
+from learner.online import Learner, epsilon_at
+
+log = logging.getLogger(__name__)
+STALENESS_WINDOW = 10_000  # recent transitions behind the reported staleness median
+
+
+class LearnerService:
+    def __init__(self, cfg: Config, learner: Learner) -> None:
+        d = cfg.distributed
+        self.cfg, self.learner = cfg, learner
+        self.limits = Limits(int(d.max_message_mb * 2**20), int(d.max_array_mb * 2**20), d.max_rows)
+        self.incarnations: dict[int, int] = {}
+        self.staged: dict[tuple[int, int, int], list[Transitions]] = {}
+        self.rejected: Counter[str] = Counter()
+        """Messages refused whole, by reason."""
+        self.dropped: Counter[str] = Counter()
+        """Transitions (or episodes) received intact but not used, by reason."""
+        self.accepted = Counter({"transitions": 0, "episodes": 0, "messages": 0})
+        self.accepted_by_actor: Counter[int] = Counter()
+        """Transitions committed to replay, by rollout actor."""
+        self.env_steps = 0
+        """Transitions received from live incarnations, used or not: the run's clock."""
+        self.staleness: deque[int] = deque(maxlen=STALENESS_WINDOW)
+        self.episodes: list[dict[str, float]] = []
+        """Finished episodes' statistics since the last `drain_episodes`."""
+        self.actor_stats: dict[int, dict[str, float]] = {}
+        self.last_metrics: dict[str, float] = {}
+        self.weights_blob, self.published_at = b"", 0.0
+        self.publish()
+
+    # ---- actors ------------------------------------------------------------------------------
+    def register(self, actor: int) -> int:
+        """A (re)started rollout actor announces itself; returns its incarnation number."""
+        incarnation = self.incarnations.get(actor, -1) + 1
+        self._retire(actor, incarnation)
+        return incarnation
+
+    def _retire(self, actor: int, incarnation: int) -> None:
+        """Make `incarnation` the actor's current one, discarding what older ones staged."""
+        self.incarnations[actor] = incarnation
+        for key in [k for k in self.staged if k[0] == actor and k[1] < incarnation]:
+            self.dropped["partial episode of a dead incarnation"] += sum(len(t) for t in self.staged.pop(key))
+
+    @property
+    def version(self) -> int:
+        return self.learner.counters.version
+
+    def epsilon(self) -> float:
+        return epsilon_at(self.cfg, self.env_steps)
+
+    def done(self) -> bool:
+        return self.env_steps >= self.cfg.training.online_steps
+
+    # ---- ingest ------------------------------------------------------------------------------
+    def ingest(self, blob: bytes) -> bool:
+        """Apply one message whole, or reject it (counted, logged); never raises on bad input."""
+        try:
+            env = decode_envelope(blob, self.limits)
+            self._check_sizes(env)
+        except CodecError as exc:
+            self.rejected[str(exc)[:120]] += 1
+            log.warning("rejected a message: %s", exc)
+            return False
+        src = env.source
+        current = self.incarnations.get(src.actor)
+        if current is None or src.incarnation < current:
+            # an unregistered sender, or a message of an incarnation already replaced
+            self.dropped["unregistered or replaced incarnation"] += self._rows(env)
+            return False
+        if src.incarnation > current:
+            self._retire(src.actor, src.incarnation)
+        self.accepted["messages"] += 1
+        if isinstance(env.payload, Transitions):
+            self._stage(src, env.payload)
+        elif isinstance(env.payload, EpisodeBuffer):
+            self._commit(src, env.payload)
+        elif isinstance(env.payload, dict):
+            self.actor_stats[src.actor] = env.payload
+            if "episode_reward" in env.payload:
+                self.episodes.append({**env.payload, "actor": float(src.actor)})
+        return True
+
+    def _check_sizes(self, env: Envelope) -> None:
+        """What the codec cannot know: this config's sizes, and option indices in range."""
+        o, m = self.cfg.observation, self.cfg.model
+        p = env.payload
+        if isinstance(p, Transitions):
+            if p.z.shape[1] != m.hidden_dim:
+                raise CodecError(f"transitions: latent size {p.z.shape[1]}, the model's is {m.hidden_dim}")
+            if len(p) and (p.action.min() < 0 or p.action.max() >= NUM_OPTIONS):
+                raise CodecError(f"transitions: option index outside [0, {NUM_OPTIONS})")
+            if not (np.isfinite(p.z).all() and np.isfinite(p.z_next).all() and np.isfinite(p.reward).all()):
+                raise CodecError("transitions: non-finite values")
+        elif isinstance(p, EpisodeBuffer):
+            want = (o.num_tracked, m.hidden_dim, m.ego_plan_steps, o.future_steps)
+            got = (p.z.shape[1], p.z.shape[2], p.ego_plan.shape[2], p.futures.shape[2])
+            if got != want:
+                raise CodecError(f"episode: (tracked, latent, plan steps, future steps) = {got}, expected {want}")
+        elif isinstance(p, Weights):
+            raise CodecError("weights: the learner publishes weights, it does not accept them")
+
+    @staticmethod
+    def _rows(env: Envelope) -> int:
+        return len(env.payload) if isinstance(env.payload, Transitions) else 0
+
+    def _stage(self, src: Source, t: Transitions) -> None:
+        self.env_steps += len(t)
+        lag = self.version - t.version
+        self.staleness.extend(lag.tolist())
+        fresh = lag <= self.cfg.distributed.max_staleness
+        if not fresh.all():
+            self.dropped["stale (acted on weights too old)"] += int((~fresh).sum())
+            t = t.take(fresh)
+        if len(t):
+            self.staged.setdefault((src.actor, src.incarnation, src.episode), []).append(t)
+
+    def _commit(self, src: Source, ep: EpisodeBuffer) -> None:
+        parts = self.staged.pop((src.actor, src.incarnation, src.episode), [])
+        if parts:
+            chunk = Transitions.concat(parts)
+            self.learner.add_transitions(chunk)
+            self.accepted["transitions"] += len(chunk)
+            self.accepted_by_actor[src.actor] += len(chunk)
+            self.last_metrics.update(self.learner.step())
+        if self.version - ep.version > self.cfg.distributed.max_staleness:
+            self.dropped["stale episode buffer"] += 1
+        else:
+            self.last_metrics.update(self.learner.add_episode(ep))
+            self.accepted["episodes"] += 1
+        self.publish()
+
+    # ---- weights -----------------------------------------------------------------------------
+    def publish(self) -> int:
+        """A new weight version, encoded once for every actor that asks."""
+        return self._encode(*self.learner.publish())
+
+    def _encode(self, weights: dict[str, torch.Tensor], version: int) -> int:
+        self.published_at = time.time()
+        arrays = {k: v.numpy() for k, v in weights.items()}
+        self.weights_blob = encode(Weights(arrays, version, self.published_at))
+        return version
+
+    # ---- reporting and state -----------------------------------------------------------------
+    def drain_episodes(self) -> list[dict[str, float]]:
+        out, self.episodes = self.episodes, []
+        return out
+
+    def status(self) -> dict[str, Any]:
+        c = self.learner.counters
+        return {
+            "env_steps": self.env_steps,
+            "version": c.version,
+            "updates": c.updates,
+            "belief_updates": c.belief_updates,
+            "replay": len(self.learner.replay),
+            "accepted": dict(self.accepted),
+            "accepted_by_actor": dict(self.accepted_by_actor),
+            "rejected": sum(self.rejected.values()),
+            "rejected_reasons": dict(self.rejected),
+            "dropped": dict(self.dropped),
+            "staged": sum(len(t) for parts in self.staged.values() for t in parts),
+            "staleness_median": float(np.median(self.staleness)) if self.staleness else None,
+            "incarnations": dict(self.incarnations),
+            "actors": {k: dict(v) for k, v in self.actor_stats.items()},
+            "metrics": dict(self.last_metrics),
+            "epsilon": self.epsilon(),
+        }
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "env_steps": self.env_steps,
+            "accepted": dict(self.accepted),
+            "rejected": dict(self.rejected),
+            "dropped": dict(self.dropped),
+            "incarnations": {str(k): v for k, v in self.incarnations.items()},
+        }
+
+    def load_state(self, s: dict[str, Any]) -> None:
+        self.env_steps = int(s["env_steps"])
+        self.accepted = Counter(s["accepted"])
+        self.rejected, self.dropped = Counter(s["rejected"]), Counter(s["dropped"])
+        # restarted actors register again and get incarnations above the stored ones
+        self.incarnations = {int(k): int(v) for k, v in s["incarnations"].items()}
+
+    def save(self, path: Path, extra: dict[str, Any] | None = None) -> Path:
+        """Learner state plus this service's counters; staged partial episodes are not kept."""
+        return self.learner.save(path, {"service": self.state(), "torch_rng": torch.get_rng_state(), **(extra or {})})
+
+    def restore(self, path: Path) -> dict[str, Any]:
+        state = self.learner.restore(path)
+        if "service" not in state:
+            raise ValueError(f"{path} was written by a local (--local) run; resume it with --local")
+        self.load_state(state["service"])
+        restored = self.learner.get_weights(0)  # the version the checkpoint was written at, not a new one
+        assert restored is not None
+        self._encode(*restored)
+        return state

@@ -1,0 +1,208 @@
+"""Online learning on Ray: one learner actor, N rollout actors, and this driver watching them.
+
+The learner is pinned to the driver's node, so its checkpoints land in the run directory the
+user named. Rollout actors are spread over the cluster's nodes and restarted by Ray up to
+`max_restarts` times; the driver re-issues a restarted actor's loop, and the new incarnation
+re-registers and re-syncs weights by itself. The driver turns the learner's status into the
+progress bar and TensorBoard, checkpoints every `checkpoint_every_s`, on SIGINT / SIGTERM and at
+the end, and stops with a clear message if the learner or the cluster goes away.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+import uuid
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+import ray
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from common.config import Config
+from common.variants import Variant
+from distributed.ray_learner import LearnerActor
+from distributed.rollout import RolloutWorker
+
+RECENT = 20
+
+
+class RunStopped(RuntimeError):
+    """The run could not go on (learner lost, cluster lost); the message says what and what was kept."""
+
+
+class RayRunner:
+    def __init__(
+        self,
+        cfg: Config,
+        variant: Variant,
+        out: Path,
+        num_actors: int,
+        init: Path | None = None,
+        resume: Path | None = None,
+        progress: bool = True,
+    ) -> None:
+        d = cfg.distributed
+        self.cfg, self.variant, self.out, self.show = cfg, variant, out, progress
+        self.num_actors = num_actors
+        here = ray.get_runtime_context().get_node_id()
+        self.learner_name = f"learner-{uuid.uuid4().hex[:12]}"
+        self.learner = LearnerActor.options(  # type: ignore[attr-defined]
+            name=self.learner_name,
+            num_cpus=d.learner_num_cpus,
+            scheduling_strategy=NodeAffinitySchedulingStrategy(node_id=here, soft=False),
+        ).remote(cfg, variant.name, str(init) if init else None, str(resume) if resume else None)
+        try:
+            driver = ray.get(self.learner.ready.remote()).get("driver", {})
+        except ray.exceptions.RayActorError as exc:
+            raise RunStopped(f"the learner failed to start: {_cause(exc)}") from exc
+        self.episodes = int(driver.get("episodes", 0))
+        self.recent_success: deque[float] = deque(driver.get("recent_success", []), maxlen=RECENT)
+        self.recent_reward: deque[float] = deque(driver.get("recent_reward", []), maxlen=RECENT)
+        worker = ray.remote(RolloutWorker).options(
+            # Ray's own fault tolerance: a dead actor is restarted and its `run` call retried on the
+            # new incarnation (the loop is idempotent: it plays until the learner says stop)
+            num_cpus=d.actor_num_cpus,
+            max_restarts=d.max_restarts,
+            max_task_retries=-1,
+            scheduling_strategy="SPREAD",
+        )
+        self.actors: list[Any] = [worker.remote(cfg, variant.name, i, self.learner_name) for i in range(num_actors)]
+        self.lost: list[int] = []
+        self.reports: dict[int, dict[str, Any]] = {}
+        self.status: dict[str, Any] = {}
+        self._signal: int | None = None
+        self.last_checkpoint: tuple[Path, float, int] | None = None
+
+    @property
+    def last_path(self) -> Path:
+        return self.out / "checkpoints" / "last.pt"
+
+    def save(self) -> Path:
+        driver = {
+            "episodes": self.episodes,
+            "recent_success": list(self.recent_success),
+            "recent_reward": list(self.recent_reward),
+        }
+        path = Path(ray.get(self.learner.save.remote(str(self.last_path), {"driver": driver})))
+        self.last_checkpoint = (path, time.time(), int(self.status.get("env_steps", 0)))
+        return path
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self._signal = signum
+
+    # ---- the loop ----------------------------------------------------------------------------
+    def run(self, on_status: Callable[[RayRunner, dict[str, Any]], None] | None = None) -> Path:
+        """Until the learner has seen training.online_steps env steps; returns the final checkpoint."""
+        d = self.cfg.distributed
+        previous = [signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)]
+        writer = SummaryWriter(str(self.out / "tb"))
+        total = self.cfg.training.online_steps
+        bar = tqdm(total=total, unit="step", disable=not self.show)
+        runs = {a.run.remote(): i for i, a in enumerate(self.actors)}
+        last_save = last_tick = time.monotonic()
+        last_steps, last_updates = None, 0
+        try:
+            while runs and self._signal is None:
+                ready, _ = ray.wait(list(runs), num_returns=1, timeout=d.stats_every_s)
+                for ref in ready:
+                    self._finished(ref, runs)
+                try:
+                    self.status = ray.get(self.learner.status.remote())
+                except ray.exceptions.RayActorError as exc:
+                    raise RunStopped(f"the learner died: {_cause(exc)}. {self._kept()}") from exc
+                now = time.monotonic()
+                s = self.status
+                if last_steps is not None and now > last_tick:
+                    self._log(
+                        writer,
+                        s,
+                        (s["env_steps"] - last_steps) / (now - last_tick),
+                        (s["updates"] - last_updates) / (now - last_tick),
+                    )
+                last_steps, last_updates, last_tick = s["env_steps"], s["updates"], now
+                bar.update(min(s["env_steps"], total) - bar.n)
+                bar.set_postfix(
+                    episodes=self.episodes,
+                    success=f"{np.mean(self.recent_success):.2f}" if self.recent_success else "-",
+                    version=s["version"],
+                    stale=s["staleness_median"],
+                )
+                if on_status is not None:
+                    on_status(self, s)
+                if now - last_save > d.checkpoint_every_s:
+                    self.save()
+                    last_save = now
+        except (ray.exceptions.RaySystemError, ConnectionError) as exc:
+            raise RunStopped(f"lost the connection to the Ray cluster: {exc}. {self._kept()}") from exc
+        finally:
+            bar.close()
+            writer.close()
+            for s_, handler in zip((signal.SIGINT, signal.SIGTERM), previous, strict=True):
+                signal.signal(s_, handler)
+        path = self.save()
+        if self._signal is not None:
+            print(f"stopped by signal {self._signal}; checkpoint {path}", file=sys.stderr)
+            for a in self.actors:
+                ray.kill(a, no_restart=True)
+        return path
+
+    @property
+    def deaths(self) -> list[int]:
+        """Restarts per rollout actor: each incarnation after the first registered after a death."""
+        inc = self.status.get("incarnations", {})
+        return [int(inc.get(i, 0)) for i in range(self.num_actors)]
+
+    def _finished(self, ref: Any, runs: dict[Any, int]) -> None:
+        i = runs.pop(ref)
+        try:
+            self.reports[i] = ray.get(ref)
+        except ray.exceptions.RayActorError as exc:
+            # Ray retries `run` on every restart, so an error here means the restarts are used up
+            self.lost.append(i)
+            print(
+                f"rollout actor {i} is gone after {self.cfg.distributed.max_restarts} restarts; going on "
+                f"without it ({_cause(exc)})",
+                file=sys.stderr,
+            )
+
+    def _log(self, writer: SummaryWriter, s: dict[str, Any], steps_per_s: float, updates_per_s: float) -> None:
+        step = s["env_steps"]
+        for ep in s["episodes"]:
+            self.episodes += 1
+            self.recent_success.append(ep["success"])
+            self.recent_reward.append(ep["episode_reward"])
+            for k in ("episode_reward", "success", "epsilon", "steps"):
+                writer.add_scalar(f"train/{'reward' if k == 'episode_reward' else k}", ep[k], step)
+        for k, v in s["metrics"].items():
+            writer.add_scalar(f"train/{k}", v, step)
+        writer.add_scalar("throughput/env_steps_per_s", steps_per_s, step)
+        writer.add_scalar("throughput/learner_updates_per_s", updates_per_s, step)
+        for i, a in s["actors"].items():
+            writer.add_scalar(f"throughput/actor{i}_steps_per_s", a["steps_per_s"], step)
+        if s["staleness_median"] is not None:
+            writer.add_scalar("learner/staleness_median", s["staleness_median"], step)
+        writer.add_scalar("learner/version", s["version"], step)
+        writer.add_scalar("learner/replay", s["replay"], step)
+        writer.add_scalar("wire/rejected", s["rejected"], step)
+        writer.add_scalar("wire/dropped", sum(s["dropped"].values()), step)
+        writer.add_scalar("wire/waited", sum(a.get("waited", 0.0) for a in s["actors"].values()), step)
+        writer.add_scalar("wire/in_flight", sum(a.get("in_flight", 0.0) for a in s["actors"].values()), step)
+
+    def _kept(self) -> str:
+        if self.last_checkpoint is None:
+            return "No checkpoint was written yet."
+        path, at, steps = self.last_checkpoint
+        return f"The last checkpoint is {path} ({time.time() - at:.0f} s ago, {steps} env steps); --resume {self.out}"
+
+
+def _cause(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[-1] if text else type(exc).__name__

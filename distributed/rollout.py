@@ -1,0 +1,140 @@
+"""A rollout actor on Ray: one simulator, the planner and frozen weights, streaming to the learner.
+
+On (re)start it registers with the learner, which hands it a new incarnation number (so whatever
+a dead predecessor staged is discarded), and pulls the latest weights. It then plays episodes
+until the learner says the run is done: transitions go out in chunks of `chunk_size`, then the
+episode's prediction buffer (the learner's commit point), then the episode's statistics. At most
+`max_in_flight` sends are unacknowledged; past that the actor waits, and counts that it did.
+Weights are pulled only when newer, at episode or step boundaries (`distributed.weight_sync`).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import ray
+import torch
+
+from actors.expert import ExpertCache
+from actors.scenario_pool import ScenarioPool
+from actors.scenarios import load_suite
+from common.config import Config
+from common.experience import Transitions
+from common.variants import get_variant
+from distributed.builder import build_actor
+from distributed.codec import Source, Weights, decode, encode
+from learner.models.networks import InferenceSettings, Networks
+
+
+class RolloutWorker:
+    def __init__(self, cfg: Config, variant: str, index: int, learner_name: str) -> None:
+        InferenceSettings(threads=1).apply()
+        # the learner by name, not by handle: a handle argument would live in the object store,
+        # and a restart needs its constructor arguments to still be there
+        self.cfg, self.index = cfg, index
+        self.learner: Any = ray.get_actor(learner_name)
+        self.incarnation = int(ray.get(self.learner.register.remote(index)))
+        seed = int(np.random.SeedSequence([cfg.seed, index, self.incarnation]).generate_state(1)[0])
+        self.actor = build_actor(cfg, get_variant(variant), Networks(cfg), seed=seed)
+        self.pool = ScenarioPool(load_suite("online"), cfg.training.online_scenarios, ExpertCache(cfg.scenario))
+        self.rng = np.random.default_rng(seed)
+        self.in_flight: list[Any] = []
+        self.episode = 0
+        self.counters = {"sent": 0, "waited": 0, "rejected_acks": 0, "env_steps": 0, "weight_pulls": 0}
+        self.publish_ms: list[float] = []
+        self.versions_seen: list[int] = []
+        self._stop, self._epsilon = False, 1.0
+        self.sync()
+
+    # ---- weights -----------------------------------------------------------------------------
+    def sync(self) -> None:
+        """Ask the learner for the run state; load its weights if they are newer than ours."""
+        reply: dict[str, Any] = ray.get(self.learner.poll.remote(self.actor.version))
+        self._stop, self._epsilon = reply["stop"], reply["epsilon"]
+        if "weights" in reply:
+            w = decode(ray.get(reply["weights"][0]))
+            assert isinstance(w, Weights)
+            if self.actor.update({k: torch.from_numpy(v) for k, v in w.arrays.items()}, w.version):
+                self.counters["weight_pulls"] += 1
+                self.publish_ms.append((time.time() - w.published_at) * 1e3)
+                self.versions_seen.append(w.version)
+
+    # ---- sending with backpressure -----------------------------------------------------------
+    def _send(self, payload: Any) -> None:
+        blob = encode(payload, Source(self.index, self.incarnation, self.episode))
+        if self.in_flight:
+            done, self.in_flight = ray.wait(self.in_flight, num_returns=len(self.in_flight), timeout=0)
+            self._acks(done)
+        if len(self.in_flight) >= self.cfg.distributed.max_in_flight:
+            self.counters["waited"] += 1
+            done, self.in_flight = ray.wait(self.in_flight, num_returns=1)
+            self._acks(done)
+        self.in_flight.append(self.learner.ingest.remote(blob))
+        self.counters["sent"] += 1
+
+    def _acks(self, refs: list[Any]) -> None:
+        self.counters["rejected_acks"] += sum(not ok for ok in ray.get(refs))
+
+    def flush(self) -> None:
+        self._acks(self.in_flight)
+        self.in_flight = []
+
+    # ---- the loop ----------------------------------------------------------------------------
+    def run(self, max_episodes: int | None = None) -> dict[str, Any]:
+        """Play episodes until the learner says stop (or `max_episodes`); returns this actor's counters."""
+        played = 0
+        while not self._stop and (max_episodes is None or played < max_episodes):
+            self.play_episode()
+            played += 1
+            self.sync()
+        self.flush()
+        return self.report()
+
+    def play_episode(self) -> None:
+        step_sync = self.cfg.distributed.weight_sync == "step"
+        chunk: list[Transitions] = []
+        t0 = time.perf_counter()
+        self.actor.observe_first(self.pool.draw(self.rng), self._epsilon)
+        done = False
+        while not done:
+            if step_sync and chunk:
+                self.sync()
+            transition, done = self.actor.observe(self.actor.select_action())
+            chunk.append(transition)
+            if len(chunk) >= self.cfg.distributed.chunk_size:
+                self._send(Transitions.concat(chunk))
+                chunk = []
+        if chunk:
+            self._send(Transitions.concat(chunk))
+        stats, buffer = self.actor.episode_end()
+        self._send(buffer)
+        elapsed = time.perf_counter() - t0
+        self.counters["env_steps"] += stats.steps
+        self._send(
+            {
+                "episode_reward": stats.reward,
+                "success": float(stats.success),
+                "steps": float(stats.steps),
+                "epsilon": self._epsilon,
+                "version": float(self.actor.version),
+                "steps_per_s": stats.steps / max(elapsed, 1e-9),
+                "waited": float(self.counters["waited"]),
+                "in_flight": float(len(self.in_flight)),
+                "publish_ms": float(np.median(self.publish_ms)) if self.publish_ms else -1.0,
+            }
+        )
+        self.episode += 1
+
+    def report(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "incarnation": self.incarnation,
+            "node": ray.get_runtime_context().get_node_id(),
+            "version": self.actor.version,
+            "episodes": self.episode,
+            "versions_seen": list(self.versions_seen),
+            "publish_ms": list(self.publish_ms),
+            **self.counters,
+        }

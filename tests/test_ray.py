@@ -1,0 +1,110 @@
+"""The distributed run on a real Ray (2 CPUs, no dashboard): streaming, weights, restarts, evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import pytest
+import ray
+
+from common.config import Config
+from common.variants import get_variant
+from distributed.codec import SCHEMA_VERSION, encode
+from distributed.evaluate import evaluate
+from distributed.ray_runner import RayRunner
+from learner.checkpoint import Checkpoint, save_checkpoint
+from learner.models.networks import Networks
+
+pytestmark = pytest.mark.slow
+VARIANT = get_variant("mcts-dqn-online-ego")
+
+
+@pytest.fixture(scope="module")
+def local_ray() -> Any:
+    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
+    yield
+    ray.shutdown()
+
+
+def steps(cfg: Config, n: int) -> Config:
+    return dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, online_steps=n))
+
+
+def test_two_actors_stream_to_the_learner_and_act_with_published_weights(
+    local_ray: Any, smoke_cfg: Config, tmp_path: Path
+) -> None:
+    runner = RayRunner(steps(smoke_cfg, 300), VARIANT, tmp_path, num_actors=2, progress=False)
+    path = runner.run()
+    s = runner.status
+    assert path.is_file() and s["env_steps"] >= 300
+    assert set(s["accepted_by_actor"]) == {0, 1} and all(n > 0 for n in s["accepted_by_actor"].values())
+    assert s["accepted"]["transitions"] == s["replay"] > 0
+    assert s["rejected"] == 0 and s["staleness_median"] is not None
+    assert sorted(runner.reports) == [0, 1]
+    for r in runner.reports.values():
+        assert r["version"] > 1 and max(r["versions_seen"]) > 1 and r["episodes"] > 0
+    assert (tmp_path / "tb").is_dir()
+
+
+def test_a_killed_actor_is_restarted_resyncs_and_the_run_goes_on(
+    local_ray: Any, smoke_cfg: Config, tmp_path: Path
+) -> None:
+    killed: list[int] = []
+
+    def kill_once(r: RayRunner, status: dict[str, Any]) -> None:
+        if not killed and status["env_steps"] > 60:
+            ray.kill(r.actors[0], no_restart=False)
+            killed.append(status["env_steps"])
+
+    runner = RayRunner(steps(smoke_cfg, 500), VARIANT, tmp_path, num_actors=2, progress=False)
+    runner.run(on_status=kill_once)
+    s = runner.status
+    assert killed and runner.deaths == [1, 0]
+    assert s["incarnations"] == {0: 1, 1: 0}
+    assert sorted(runner.reports) == [0, 1]  # the same number of actors finished the run
+    restarted = runner.reports[0]
+    assert restarted["incarnation"] == 1 and restarted["episodes"] > 0
+    # its first pull after the restart was the learner's latest version, not version 1
+    assert restarted["versions_seen"][0] > 1
+    assert s["accepted"]["transitions"] == s["replay"]
+
+
+def test_wrong_version_and_malformed_messages_are_rejected_over_ray(
+    local_ray: Any, smoke_cfg: Config, tmp_path: Path
+) -> None:
+    from distributed.ray_learner import LearnerActor
+
+    learner = LearnerActor.remote(smoke_cfg, VARIANT.name, None, None)  # type: ignore[attr-defined]
+    ray.get(learner.register.remote(0))
+    good = encode({"x": 1.0})
+    bad_version = good.replace(b"\xa1v" + bytes([SCHEMA_VERSION]), b"\xa1v" + bytes([SCHEMA_VERSION + 1]))
+    assert bad_version != good
+    assert ray.get(learner.ingest.remote(good)) is True
+    assert ray.get(learner.ingest.remote(bad_version)) is False
+    assert ray.get(learner.ingest.remote(b"\x00\x01")) is False
+    s = ray.get(learner.status.remote())
+    assert s["rejected"] == 2 and any("schema version" in r for r in s["rejected_reasons"])
+    ray.kill(learner)
+
+
+@pytest.mark.parametrize("policy", ["mcts-cv", "mcts-dqn-online-ego"])
+def test_evaluation_on_two_actors_equals_the_local_evaluation(
+    local_ray: Any, smoke_cfg: Config, tmp_path: Path, policy: str
+) -> None:
+    if policy == "mcts-cv":
+        cfg = dataclasses.replace(smoke_cfg, planner=dataclasses.replace(smoke_cfg.planner, prior="uniform"))
+        args: tuple[Any, ...] = (cfg, "mcts", "test", 4, False, "cv", None)
+    else:  # a learned variant: the checkpoint travels to the actors as bytes
+        ckpt = tmp_path / "model.pt"
+        save_checkpoint(ckpt, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict()))
+        args = (smoke_cfg, policy, "test", 4, False, None, ckpt)
+    here = evaluate(*args)
+    fanned = evaluate(*args, num_actors=2)
+    timing = {"decision_ms_median", "decision_ms_p95"}
+    assert {k: v for k, v in here.items() if k not in timing | {"scenarios"}} == {
+        k: v for k, v in fanned.items() if k not in timing | {"scenarios"}
+    }
+    strip = [{k: v for k, v in row.items() if k not in timing} for row in here["scenarios"]]
+    assert strip == [{k: v for k, v in row.items() if k not in timing} for row in fanned["scenarios"]]
