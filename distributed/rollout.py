@@ -18,6 +18,7 @@ import ray
 import torch
 
 from actors.expert import ExpertCache
+from actors.online_actor import OnlineActor
 from actors.scenario_pool import ScenarioPool
 from actors.scenarios import load_suite
 from common.config import Config
@@ -28,6 +29,11 @@ from distributed.codec import Source, Weights, decode, encode
 from learner.models.networks import InferenceSettings, Networks
 
 
+def _get(refs: Any) -> Any:
+    """ray.get, untyped: its overloads cannot tell one reference from a list of them here."""
+    return ray.get(refs)
+
+
 class RolloutWorker:
     def __init__(self, cfg: Config, variant: str, index: int, learner_name: str) -> None:
         InferenceSettings(threads=1).apply()
@@ -35,26 +41,29 @@ class RolloutWorker:
         # and a restart needs its constructor arguments to still be there
         self.cfg, self.index = cfg, index
         self.learner: Any = ray.get_actor(learner_name)
-        self.incarnation = int(ray.get(self.learner.register.remote(index)))
+        self.incarnation = int(_get(self.learner.register.remote(index)))
         seed = int(np.random.SeedSequence([cfg.seed, index, self.incarnation]).generate_state(1)[0])
-        self.actor = build_actor(cfg, get_variant(variant), Networks(cfg), seed=seed)
-        self.pool = ScenarioPool(load_suite("online"), cfg.training.online_scenarios, ExpertCache(cfg.scenario))
-        self.rng = np.random.default_rng(seed)
+        self.actor: OnlineActor = build_actor(cfg, get_variant(variant), Networks(cfg), seed=seed)
+        self.pool: ScenarioPool = ScenarioPool(
+            load_suite("online"), cfg.training.online_scenarios, ExpertCache(cfg.scenario)
+        )
+        self.rng: np.random.Generator = np.random.default_rng(seed)
         self.in_flight: list[Any] = []
-        self.episode = 0
-        self.counters = {"sent": 0, "waited": 0, "rejected_acks": 0, "env_steps": 0, "weight_pulls": 0}
+        self.episode: int = 0
+        self.counters: dict[str, int] = {"sent": 0, "waited": 0, "rejected_acks": 0, "env_steps": 0, "weight_pulls": 0}
         self.publish_ms: list[float] = []
         self.versions_seen: list[int] = []
-        self._stop, self._epsilon = False, 1.0
+        self._stop: bool = False
+        self._epsilon: float = 1.0
         self.sync()
 
     # ---- weights -----------------------------------------------------------------------------
     def sync(self) -> None:
         """Ask the learner for the run state; load its weights if they are newer than ours."""
-        reply: dict[str, Any] = ray.get(self.learner.poll.remote(self.actor.version))
+        reply: dict[str, Any] = _get(self.learner.poll.remote(self.actor.version))
         self._stop, self._epsilon = reply["stop"], reply["epsilon"]
         if "weights" in reply:
-            w = decode(ray.get(reply["weights"][0]))
+            w = decode(_get(reply["weights"][0]))
             assert isinstance(w, Weights)
             if self.actor.update({k: torch.from_numpy(v) for k, v in w.arrays.items()}, w.version):
                 self.counters["weight_pulls"] += 1
@@ -75,7 +84,7 @@ class RolloutWorker:
         self.counters["sent"] += 1
 
     def _acks(self, refs: list[Any]) -> None:
-        self.counters["rejected_acks"] += sum(not ok for ok in ray.get(refs))
+        self.counters["rejected_acks"] += sum(not ok for ok in _get(refs))
 
     def flush(self) -> None:
         self._acks(self.in_flight)
