@@ -333,6 +333,20 @@ def _set_path(tree: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """Set `key.sub=value` items (values parsed as YAML) in a nested dict, in place; returns it."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        key, raw = item.split("=", 1)
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {item!r}: invalid value: {exc}") from exc
+        _set_path(data, key.strip(), value)
+    return data
+
+
 def config_from_dict(data: dict[str, Any], src: str = "<dict>") -> Config:
     """Validate a nested dict (as read from YAML) into a Config."""
     result: Config = _build(Config, data, "", src)
@@ -369,15 +383,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         data = loaded if loaded is not None else {}
         if not isinstance(data, dict):
             raise ConfigError(f"{src}: top level must be a mapping")
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected key=value")
-        key, raw = item.split("=", 1)
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"--set {item!r}: invalid value: {exc}") from exc
-        _set_path(data, key.strip(), value)
+    apply_overrides(data, overrides)
     if overrides:
         src = f"{src} (with --set overrides)"
     return config_from_dict(data, src)

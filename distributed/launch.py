@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from common.config import Config, ConfigError, load_config
+from common.config import Config, ConfigError, apply_overrides, config_from_dict, load_config
 from common.variants import VARIANTS, Variant, get_variant
 
 DEFAULT_INIT = Path(__file__).resolve().parent.parent / "checkpoints" / "offline_default.pt"
@@ -36,6 +36,18 @@ def default_init(cfg: Config) -> Path | None:
         file=sys.stderr,
     )
     return None
+
+
+RESUMABLE = ("training.", "distributed.", "evaluation.")
+
+
+def resumed_config(stored: Config, overrides: list[str]) -> Config:
+    """The run's stored config; on resume only training, distributed and evaluation keys may change
+    (e.g. `--set training.online_steps=N` to train longer)."""
+    for item in overrides:
+        if not item.strip().startswith(RESUMABLE):
+            raise ConfigError(f"--set {item!r} on --resume: only {', '.join(k + '*' for k in RESUMABLE)} may change")
+    return config_from_dict(apply_overrides(stored.to_dict(), overrides), "--resume config with --set")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,7 +75,11 @@ def main(argv: list[str] | None = None) -> int:
             if not last.is_file():
                 raise ConfigError(f"{args.resume} is not a run directory (no checkpoints/last.pt)")
             ck = load_checkpoint(last)
-            cfg, variant, out = ck.config, get_variant(str(ck.state.get("variant"))), args.resume
+            cfg, variant, out = (
+                resumed_config(ck.config, args.set),
+                get_variant(str(ck.state.get("variant"))),
+                args.resume,
+            )
         else:
             if args.out is None:
                 raise ConfigError("--out is required for a new run")

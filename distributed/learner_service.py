@@ -51,6 +51,7 @@ class LearnerService:
         """Finished episodes' statistics since the last `drain_episodes`."""
         self.actor_stats: dict[int, dict[str, float]] = {}
         self.last_metrics: dict[str, float] = {}
+        self.stop_requested = False
         self.weights_blob, self.published_at = b"", 0.0
         self.publish()
 
@@ -75,7 +76,7 @@ class LearnerService:
         return epsilon_at(self.cfg, self.env_steps)
 
     def done(self) -> bool:
-        return self.env_steps >= self.cfg.training.online_steps
+        return self.stop_requested or self.env_steps >= self.cfg.training.online_steps
 
     # ---- ingest ------------------------------------------------------------------------------
     def ingest(self, blob: bytes) -> bool:

@@ -53,6 +53,11 @@ class LearnerActor:
         return str(self.service.save(Path(path), extra))
 
     @ray.method(concurrency_group="io")
+    def stop(self) -> None:
+        """From now on `poll` tells every actor to stop after its episode."""
+        self.service.stop_requested = True
+
+    @ray.method(concurrency_group="io")
     def poll(self, have_version: int) -> dict[str, Any]:
         """What an actor needs between steps: stop?, epsilon, and newer weights (a reference) if any."""
         version, ref, published_at = self._latest

@@ -98,6 +98,10 @@ class RayRunner:
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self._signal = signum
 
+    def request_stop(self) -> None:
+        """End the run early but gracefully: actors finish their episode, report, and the run checkpoints."""
+        ray.get(self.learner.stop.remote())
+
     # ---- the loop ----------------------------------------------------------------------------
     def run(self, on_status: Callable[[RayRunner, dict[str, Any]], None] | None = None) -> Path:
         """Until the learner has seen training.online_steps env steps; returns the final checkpoint."""
@@ -114,19 +118,14 @@ class RayRunner:
                 ready, _ = ray.wait(list(runs), num_returns=1, timeout=d.stats_every_s)
                 for ref in ready:
                     self._finished(ref, runs)
-                try:
-                    self.status = ray.get(self.learner.status.remote())
-                except ray.exceptions.RayActorError as exc:
-                    raise RunStopped(f"the learner died: {_cause(exc)}. {self._kept()}") from exc
+                self.status = ray.get(self.learner.status.remote())
                 now = time.monotonic()
                 s = self.status
+                rates = None
                 if last_steps is not None and now > last_tick:
-                    self._log(
-                        writer,
-                        s,
-                        (s["env_steps"] - last_steps) / (now - last_tick),
-                        (s["updates"] - last_updates) / (now - last_tick),
-                    )
+                    dt = now - last_tick
+                    rates = ((s["env_steps"] - last_steps) / dt, (s["updates"] - last_updates) / dt)
+                self._log(writer, s, rates)
                 last_steps, last_updates, last_tick = s["env_steps"], s["updates"], now
                 bar.update(min(s["env_steps"], total) - bar.n)
                 bar.set_postfix(
@@ -140,6 +139,10 @@ class RayRunner:
                 if now - last_save > d.checkpoint_every_s:
                     self.save()
                     last_save = now
+            path = self.save()
+        except ray.exceptions.RayActorError as exc:  # rollout actors' errors are handled in _finished
+            self._abandon()
+            raise RunStopped(f"the learner died: {_cause(exc)}. {self._kept()}") from exc
         except (ray.exceptions.RaySystemError, ConnectionError) as exc:
             raise RunStopped(f"lost the connection to the Ray cluster: {exc}. {self._kept()}") from exc
         finally:
@@ -147,12 +150,14 @@ class RayRunner:
             writer.close()
             for s_, handler in zip((signal.SIGINT, signal.SIGTERM), previous, strict=True):
                 signal.signal(s_, handler)
-        path = self.save()
         if self._signal is not None:
             print(f"stopped by signal {self._signal}; checkpoint {path}", file=sys.stderr)
-            for a in self.actors:
-                ray.kill(a, no_restart=True)
+            self._abandon()
         return path
+
+    def _abandon(self) -> None:
+        for a in self.actors:
+            ray.kill(a, no_restart=True)
 
     @property
     def deaths(self) -> list[int]:
@@ -173,7 +178,8 @@ class RayRunner:
                 file=sys.stderr,
             )
 
-    def _log(self, writer: SummaryWriter, s: dict[str, Any], steps_per_s: float, updates_per_s: float) -> None:
+    def _log(self, writer: SummaryWriter, s: dict[str, Any], rates: tuple[float, float] | None) -> None:
+        """Finished episodes and the learner's counters to TensorBoard; rates (env steps/s, updates/s)."""
         step = s["env_steps"]
         for ep in s["episodes"]:
             self.episodes += 1
@@ -183,8 +189,9 @@ class RayRunner:
                 writer.add_scalar(f"train/{'reward' if k == 'episode_reward' else k}", ep[k], step)
         for k, v in s["metrics"].items():
             writer.add_scalar(f"train/{k}", v, step)
-        writer.add_scalar("throughput/env_steps_per_s", steps_per_s, step)
-        writer.add_scalar("throughput/learner_updates_per_s", updates_per_s, step)
+        if rates is not None:
+            writer.add_scalar("throughput/env_steps_per_s", rates[0], step)
+            writer.add_scalar("throughput/learner_updates_per_s", rates[1], step)
         for i, a in s["actors"].items():
             writer.add_scalar(f"throughput/actor{i}_steps_per_s", a["steps_per_s"], step)
         if s["staleness_median"] is not None:

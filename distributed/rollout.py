@@ -52,6 +52,9 @@ class RolloutWorker:
         self.episode: int = 0
         self.counters: dict[str, int] = {"sent": 0, "waited": 0, "rejected_acks": 0, "env_steps": 0, "weight_pulls": 0}
         self.publish_ms: list[float] = []
+        """Per weight load: ms from the learner's publish to this actor holding it."""
+        self.pull_ms: list[float] = []
+        """Per weight load: ms of the pull itself (ask, fetch, decode, load)."""
         self.versions_seen: list[int] = []
         self._stop: bool = False
         self._epsilon: float = 1.0
@@ -60,6 +63,7 @@ class RolloutWorker:
     # ---- weights -----------------------------------------------------------------------------
     def sync(self) -> None:
         """Ask the learner for the run state; load its weights if they are newer than ours."""
+        t0 = time.perf_counter()
         reply: dict[str, Any] = _get(self.learner.poll.remote(self.actor.version))
         self._stop, self._epsilon = reply["stop"], reply["epsilon"]
         if "weights" in reply:
@@ -68,6 +72,7 @@ class RolloutWorker:
             if self.actor.update({k: torch.from_numpy(v) for k, v in w.arrays.items()}, w.version):
                 self.counters["weight_pulls"] += 1
                 self.publish_ms.append((time.time() - w.published_at) * 1e3)
+                self.pull_ms.append((time.perf_counter() - t0) * 1e3)
                 self.versions_seen.append(w.version)
 
     # ---- sending with backpressure -----------------------------------------------------------
@@ -145,5 +150,6 @@ class RolloutWorker:
             "episodes": self.episode,
             "versions_seen": list(self.versions_seen),
             "publish_ms": list(self.publish_ms),
+            "pull_ms": list(self.pull_ms),
             **self.counters,
         }

@@ -13,7 +13,7 @@ from common.config import Config
 from common.variants import get_variant
 from distributed.codec import SCHEMA_VERSION, encode
 from distributed.evaluate import evaluate
-from distributed.ray_runner import RayRunner
+from distributed.ray_runner import RayRunner, RunStopped
 from learner.checkpoint import Checkpoint, save_checkpoint
 from learner.models.networks import Networks
 
@@ -108,3 +108,19 @@ def test_evaluation_on_two_actors_equals_the_local_evaluation(
     }
     strip = [{k: v for k, v in row.items() if k not in timing} for row in here["scenarios"]]
     assert strip == [{k: v for k, v in row.items() if k not in timing} for row in fanned["scenarios"]]
+
+
+def test_a_dead_learner_ends_the_run_with_a_clear_message(local_ray: Any, smoke_cfg: Config, tmp_path: Path) -> None:
+    cfg = steps(smoke_cfg, 100_000)
+    runner = RayRunner(cfg, VARIANT, tmp_path, num_actors=1, progress=False)
+
+    def kill_learner(r: RayRunner, status: dict[str, Any]) -> None:
+        if status["env_steps"] > 0:
+            if r.last_checkpoint is None:
+                r.save()
+            else:
+                ray.kill(r.learner)
+
+    with pytest.raises(RunStopped, match="the learner died.*The last checkpoint is"):
+        runner.run(on_status=kill_learner)
+    assert runner.last_path.is_file()

@@ -1,0 +1,72 @@
+"""The launcher on a Ray it starts itself: a run, its resume, SIGTERM, and bad resumes."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from distributed.launch import main as launch_main
+from learner.checkpoint import load_checkpoint
+from tests.conftest import ROOT
+
+pytestmark = pytest.mark.slow
+
+
+def _last_json(text: str) -> dict:  # type: ignore[type-arg]
+    return json.loads([line for line in text.splitlines() if line.startswith("{")][-1])
+
+
+def test_launch_resume_and_refusals(smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    ray_args = ["--num-cpus", "2", "--no-progress"]
+    base = [*smoke_args, "--set", "training.online_steps=120", "--num-actors", "2", *ray_args]
+    assert launch_main([*base, "--out", str(out)]) == 0
+    first = _last_json(capsys.readouterr().out)
+    assert first["env_steps"] >= 120 and first["version"] > 1 and first["rejected"] == 0
+    service = load_checkpoint(out / "checkpoints" / "last.pt").state["service"]
+    assert service["env_steps"] == first["env_steps"]
+
+    resume = ["--resume", str(out), "--num-actors", "1", *ray_args]
+    assert launch_main([*resume, "--set", "training.online_steps=240"]) == 0
+    second = _last_json(capsys.readouterr().out)
+    assert second["env_steps"] >= 240 and second["version"] > first["version"]
+    state = load_checkpoint(out / "checkpoints" / "last.pt").state
+    assert state["service"]["accepted"]["transitions"] >= service["accepted"]["transitions"]
+    assert state["learner"]["replay"]["size"] == state["service"]["accepted"]["transitions"]
+
+    assert launch_main([*resume, "--set", "model.hidden_dim=64"]) == 2
+    assert "only training.*" in capsys.readouterr().err
+    assert launch_main([*resume, "--local"]) == 2
+    assert "written by a Ray run" in capsys.readouterr().err
+
+
+def test_sigterm_checkpoints_and_exits_cleanly(smoke_args: list[str], tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "distributed.launch", *smoke_args, "--set", "training.online_steps=1000000"]
+    proc = subprocess.Popen(
+        [*cmd, "--num-actors", "1", "--num-cpus", "2", "--no-progress", "--out", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "tb").is_dir() and time.monotonic() < deadline:  # the run loop has started
+            time.sleep(0.5)
+        time.sleep(5)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr[-2000:]
+    assert f"stopped by signal {int(signal.SIGTERM)}" in stderr
+    assert _last_json(stdout)["env_steps"] > 0
+    assert load_checkpoint(out / "checkpoints" / "last.pt").state["service"]["env_steps"] > 0
