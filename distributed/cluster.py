@@ -1,4 +1,10 @@
-"""Joining a Ray cluster, or starting a private one on this machine."""
+"""Joining a Ray cluster, or starting a private one on this machine, with token authentication.
+
+Token authentication is on unless the environment says otherwise (`RAY_AUTH_MODE`): a local Ray
+generates its token (in ~/.ray/auth_token); joining a cluster needs that cluster's token, from
+`RAY_AUTH_TOKEN`, the file `RAY_AUTH_TOKEN_PATH` names, or ~/.ray/auth_token. The dashboard of a
+Ray started here is off.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +15,7 @@ import ray
 
 def connect(address: str | None, num_cpus: int | None = None) -> None:
     """`address` None: a fresh local Ray (no dashboard) with `num_cpus` CPUs; else join that cluster."""
+    os.environ.setdefault("RAY_AUTH_MODE", "token")
     if address is None:
         ray.init(
             address="local",
