@@ -17,15 +17,17 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The main job on the embedded default: a short online training of the full method (one process,
-# starting from the shipped offline model), then evaluation of its checkpoint on the test suite.
-# It starts afresh each time: runs/make-run is replaced.
+# The main job on the embedded default: a short online training of the full method with 2 rollout
+# actors on a private Ray this starts (token authentication on, no dashboard), starting from the
+# shipped offline model; then evaluation of its checkpoint on the test suite, fanned over 2 Ray
+# actors. It starts afresh each time: runs/make-run is replaced.
 RUN_DIR := runs/make-run
-RUN_STEPS := 3000
+RUN_STEPS := 8000
+RUN_CPUS := 2
 run: $(STAMP)
 	rm -rf $(RUN_DIR)
-	$(PY) -m distributed.launch --config configs/default.yaml --set training.online_steps=$(RUN_STEPS) --local --out $(RUN_DIR)
-	$(PY) -m distributed.evaluate --config configs/default.yaml --policy mcts-dqn-online-ego --checkpoint $(RUN_DIR)/checkpoints/last.pt --suite test --episodes 20 --out $(RUN_DIR)/eval
+	$(PY) -m distributed.launch --config configs/default.yaml --set training.online_steps=$(RUN_STEPS) --set training.probe_every_steps=0 --num-actors 2 --num-cpus $(RUN_CPUS) --out $(RUN_DIR)
+	$(PY) -m distributed.evaluate --config configs/default.yaml --policy mcts-dqn-online-ego --checkpoint $(RUN_DIR)/checkpoints/last.pt --suite test --episodes 20 --num-actors 2 --out $(RUN_DIR)/eval
 
 test: $(STAMP)
 	$(PY) -m pytest -q

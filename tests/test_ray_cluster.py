@@ -33,3 +33,38 @@ def test_actors_land_on_both_nodes_and_both_feed_the_learner(smoke_cfg: Config, 
     finally:
         ray.shutdown()
         cluster.shutdown()
+
+
+DRIVER = """
+import sys, ray
+try:
+    ray.init(address=sys.argv[1], configure_logging=False)
+    print("connected", ray.get(ray.remote(lambda: 41 + 1).remote()))
+except Exception as exc:
+    print("refused", type(exc).__name__, str(exc)[:200])
+"""
+
+
+def test_a_driver_without_the_token_is_refused() -> None:
+    import os
+    import subprocess
+    import sys
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    try:
+        env = {**os.environ, "RAY_AUTH_MODE": "token"}
+
+        def drive(extra: dict[str, str]) -> str:
+            out = subprocess.run(
+                [sys.executable, "-c", DRIVER, cluster.address],
+                env={**env, **extra},
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
+            return out.stdout.strip().splitlines()[-1] if out.stdout.strip() else out.stderr[-500:]
+
+        assert drive({"RAY_AUTH_TOKEN": "0" * 32}).startswith("refused AuthenticationError")
+        assert drive({}) == "connected 42"  # the cluster's token, from its default file
+    finally:
+        cluster.shutdown()
