@@ -7,6 +7,8 @@ import dataclasses
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from actors.online_actor import OnlineActor
 from actors.scenarios import Scenario
@@ -150,3 +152,55 @@ def test_checkpoint_keeps_replay_and_counters(smoke_cfg: Config, played, tmp_pat
     np.testing.assert_array_equal(back.learner.replay.z, svc.learner.replay.z)
     assert decode(back.weights_blob).version == svc.version  # type: ignore[union-attr]
     assert back.register(0) == 1  # a resumed run's actors come back as new incarnations
+
+
+_FUZZ: dict[str, LearnerService] = {}
+
+
+def _accounted(s: dict) -> bool:  # type: ignore[type-arg]
+    """Every transition received from a live incarnation is in replay, staged, or dropped with a reason."""
+    lost = sum(n for reason, n in s["dropped"].items() if reason.startswith(("stale (", "partial")))
+    return bool(s["env_steps"] == s["accepted"]["transitions"] + s["staged"] + lost)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    kind=st.sampled_from(["transitions", "episode", "random"]),
+    position=st.integers(0, 10**6),
+    value=st.integers(0, 255),
+    junk=st.binary(max_size=300),
+)
+def test_fuzzed_messages_are_applied_whole_or_rejected_and_counted(
+    smoke_cfg: Config,
+    played,  # type: ignore[no-untyped-def]
+    kind: str,
+    position: int,
+    value: int,
+    junk: bytes,
+) -> None:
+    if "svc" not in _FUZZ:
+        _FUZZ["svc"] = service(smoke_cfg)
+        _FUZZ["svc"].register(0)
+    svc = _FUZZ["svc"]
+    steps, buf = played
+    if kind == "random":
+        blob = junk
+    else:
+        good = bytearray(encode(Transitions.concat(steps) if kind == "transitions" else buf, Source(0, 0, 0)))
+        good[position % len(good)] = value
+        blob = bytes(good)
+    before = svc.status()
+    ok = svc.ingest(blob)  # never raises
+    after = svc.status()
+    assert ok or after["rejected"] == before["rejected"] + 1 or after["dropped"] != before["dropped"]
+    if not ok:  # nothing of it was applied
+        assert (after["replay"], after["staged"], after["version"]) == (
+            before["replay"],
+            before["staged"],
+            before["version"],
+        )
+    assert _accounted(after)
+    r = svc.learner.replay
+    assert len(r) == min(after["accepted"]["transitions"], r.capacity)
+    assert np.isfinite(r.z[: len(r)]).all() and np.isfinite(r.reward[: len(r)]).all()
+    assert ((r.action[: len(r)] >= 0) & (r.action[: len(r)] < 11)).all()
