@@ -6,8 +6,8 @@
    `--seconds` after a warm-up: total env steps/s as the learner counts them, training included
    (the learner runs its Q and belief updates on the same cores). From the 2-actor run: median
    staleness (learner version minus the version that acted, per transition), the median time
-   from a weight publish to an actor holding it (actors pull at episode boundaries, so this
-   includes waiting for the episode to end), and the median duration of a pull itself.
+   from a weight publish to an actor holding it, and the median duration of a pull itself. Then
+   the same 1 and 2 actors with a variant that trains nothing: how the actors alone scale.
 2. Learner ingest: transition chunks of `distributed.chunk_size` decoded, validated, staged and
    committed to replay by the learner service (no training), in this process; and the same
    through Ray calls to a learner actor.
@@ -47,7 +47,7 @@ from distributed.ray_runner import RayRunner  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def throughput(cfg: Config, actors: int, seconds: float, warmup: float) -> dict[str, Any]:
+def throughput(cfg: Config, actors: int, seconds: float, warmup: float, variant: str) -> dict[str, Any]:
     marks: dict[str, tuple[float, int]] = {}
 
     def watch(runner: RayRunner, s: dict[str, Any]) -> None:
@@ -60,7 +60,7 @@ def throughput(cfg: Config, actors: int, seconds: float, warmup: float) -> dict[
             runner.request_stop()
 
     with TemporaryDirectory() as out:
-        runner = RayRunner(cfg, get_variant("mcts-dqn-online-ego"), Path(out), actors, default_init(cfg), None, False)
+        runner = RayRunner(cfg, get_variant(variant), Path(out), actors, default_init(cfg), None, False)
         marks["created"] = (time.monotonic(), 0)
         runner.run(on_status=watch)
     (t0, s0), (t1, s1) = marks["start"], marks["end"]
@@ -108,7 +108,9 @@ def fake_episode(cfg: Config, steps: int, version: int) -> tuple[list[Transition
 
 
 def ingest_in_process(cfg: Config, episodes: int) -> float:
-    """Transitions/s through decode + validate + stage + commit to replay (a variant that trains nothing)."""
+    """Transitions/s through decode + validate + stage + commit to replay (a variant that trains
+    nothing, and no weight publishing: `publish_ms` measures that)."""
+    cfg = dataclasses.replace(cfg, distributed=dataclasses.replace(cfg.distributed, publish_every_episodes=10**9))
     svc = LearnerService(cfg, build_learner(cfg, get_variant("mcts-offline"), None))
     svc.register(0)
     chunks, ep = fake_episode(cfg, 1024, svc.version)
@@ -118,7 +120,43 @@ def ingest_in_process(cfg: Config, episodes: int) -> float:
         for b in msgs:
             assert svc.ingest(b)
     dt = time.perf_counter() - t0
+    assert len(svc.learner.replay) == episodes * sum(len(c) for c in chunks)
     return episodes * sum(len(c) for c in chunks) / dt
+
+
+def publish_cost_ms(cfg: Config) -> float:
+    """One weight version: state_dict copy and msgpack encoding (what `ray.put` then stores)."""
+    svc = LearnerService(cfg, build_learner(cfg, get_variant("mcts-dqn-online-ego"), None))
+    t0 = time.perf_counter()
+    for _ in range(10):
+        svc.publish()
+    return (time.perf_counter() - t0) / 10 * 1e3
+
+
+def learner_capacity(cfg: Config, steps_per_episode: int = 100) -> dict[str, float]:
+    """Env steps/s one learner core can train on: Q updates at the update-to-data ratio plus one
+    belief update per episode of `steps_per_episode` steps (one thread, as in the learner actor)."""
+    import torch
+
+    torch.set_num_threads(1)
+    learner = build_learner(cfg, get_variant("mcts-dqn-online-ego"), None)
+    chunks, ep = fake_episode(cfg, max(4 * cfg.training.batch_size, steps_per_episode), 1)
+    learner.add_transitions(Transitions.concat(chunks))
+    batch = cfg.training.batch_size
+    t0 = time.perf_counter()
+    for _ in range(100):
+        learner.q_update(learner.replay.sample(batch, learner.rng))
+    q_ms = (time.perf_counter() - t0) / 100 * 1e3
+    ep = dataclasses.replace(
+        ep,
+        **{f: getattr(ep, f)[:steps_per_episode] for f in ("z", "ids", "ego_plan", "speed", "futures", "future_valid")},
+    )
+    t0 = time.perf_counter()
+    for _ in range(5):
+        learner.add_episode(ep)
+    belief_ms = (time.perf_counter() - t0) / 5 * 1e3
+    per_step_ms = q_ms * cfg.training.update_to_data + belief_ms / steps_per_episode
+    return {"q_update_ms": q_ms, "belief_update_ms": belief_ms, "steps_per_s": 1e3 / per_step_ms}
 
 
 def ingest_over_ray(cfg: Config, chunks_n: int) -> float:
@@ -151,19 +189,34 @@ def main() -> None:
     cfg = load_config(args.config, ["training.probe_every_steps=0", "training.online_steps=100000000"])
     connect(None, args.cpus)
     try:
-        one = throughput(cfg, 1, args.seconds, args.warmup)
+        full = "mcts-dqn-online-ego"
+        one = throughput(cfg, 1, args.seconds, args.warmup, full)
         print(f"1 actor : {one['steps_per_s']:.1f} env steps/s (training included)")
-        two = throughput(cfg, 2, args.seconds, args.warmup)
+        two = throughput(cfg, 2, args.seconds, args.warmup, full)
         print(
             f"2 actors: {two['steps_per_s']:.1f} env steps/s = {two['steps_per_s'] / one['steps_per_s']:.2f} x one; "
             f"steps per actor {two['per_actor']}; staleness median {two['staleness_median']}; "
             f"publish -> held {two['publish_ms']:.0f} ms median; pull itself {two['pull_ms']:.1f} ms; "
             f"sends that waited {two['waited']}; dropped {two['dropped']}"
         )
-        local = ingest_in_process(dataclasses.replace(cfg), 20)
+        # the same without training (the learner only ingests): how the actors alone scale
+        bare = {n: throughput(cfg, n, args.seconds, args.warmup, "mcts-offline")["steps_per_s"] for n in (1, 2)}
+        print(
+            f"without training: 1 actor {bare[1]:.1f}, 2 actors {bare[2]:.1f} env steps/s = {bare[2] / bare[1]:.2f} x"
+        )
+        local = ingest_in_process(cfg, 20)
         print(f"learner ingest in process: {local:,.0f} transitions/s (decode, validate, stage, commit)")
+        pub = publish_cost_ms(cfg)
+        print(f"publishing one weight version (state_dict copy + msgpack encoding): {pub:.1f} ms")
         remote = ingest_over_ray(cfg, 2000)
         print(f"learner ingest over Ray: {remote:,.0f} transitions/s (chunks of {cfg.distributed.chunk_size})")
+        cap = learner_capacity(cfg)
+        serves = cap["steps_per_s"] / (one["steps_per_s"])
+        print(
+            f"learner training capacity: Q update {cap['q_update_ms']:.2f} ms (batch {cfg.training.batch_size}), "
+            f"belief update {cap['belief_update_ms']:.0f} ms per 100-step episode -> {cap['steps_per_s']:.0f} env "
+            f"steps/s at update-to-data {cfg.training.update_to_data}: about {serves:.0f} actors of the speed above"
+        )
     finally:
         ray.shutdown()
     print(
@@ -172,11 +225,16 @@ def main() -> None:
                 "steps_per_s_1": one["steps_per_s"],
                 "steps_per_s_2": two["steps_per_s"],
                 "scaling": two["steps_per_s"] / one["steps_per_s"],
+                "steps_per_s_1_no_training": bare[1],
+                "steps_per_s_2_no_training": bare[2],
                 "ingest_per_s": local,
                 "ingest_over_ray_per_s": remote,
                 "publish_ms": two["publish_ms"],
                 "pull_ms": two["pull_ms"],
+                "publish_encode_ms": pub,
                 "staleness_median": two["staleness_median"],
+                "learner_capacity_steps_per_s": cap["steps_per_s"],
+                "actors_per_learner": serves,
             }
         )
     )

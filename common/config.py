@@ -200,8 +200,11 @@ class DistributedConfig:
     """Seconds between periodic learner checkpoints."""
     max_restarts: int = bounded(5, 0, 1000)
     """Ray restarts of a rollout actor before the run gives up on it."""
-    weight_sync: Literal["episode", "step"] = "episode"
-    """When a rollout actor asks for newer weights: at episode or at step boundaries."""
+    publish_every_episodes: int = bounded(1, 1, None)
+    """The learner publishes a new weight version after this many committed episodes (from any actor)."""
+    weight_sync: Literal["episode", "step"] = "step"
+    """When a rollout actor asks for newer weights: at every step (without waiting for the
+    answer), or only between episodes."""
     learner_num_cpus: float = bounded(0.0, 0.0, 256.0)
     """CPUs the learner reserves (0 lets it share with the actors on a small machine)."""
     stats_every_s: float = bounded(2.0, 0.1, None)

@@ -156,7 +156,9 @@ class LearnerService:
         else:
             self.last_metrics.update(self.learner.add_episode(ep))
             self.accepted["episodes"] += 1
-        self.publish()
+        self._unpublished += 1
+        if self._unpublished >= self.cfg.distributed.publish_every_episodes:
+            self.publish()
 
     # ---- weights -----------------------------------------------------------------------------
     def publish(self) -> int:
@@ -164,6 +166,7 @@ class LearnerService:
         return self._encode(*self.learner.publish())
 
     def _encode(self, weights: dict[str, torch.Tensor], version: int) -> int:
+        self._unpublished = 0
         self.published_at = time.time()
         arrays = {k: v.numpy() for k, v in weights.items()}
         self.weights_blob = encode(Weights(arrays, version, self.published_at))

@@ -58,13 +58,27 @@ class RolloutWorker:
         self.versions_seen: list[int] = []
         self._stop: bool = False
         self._epsilon: float = 1.0
+        self._poll: tuple[Any, float] | None = None
         self.sync()
 
     # ---- weights -----------------------------------------------------------------------------
     def sync(self) -> None:
-        """Ask the learner for the run state; load its weights if they are newer than ours."""
+        """Ask the learner for the run state and wait; load its weights if they are newer than ours."""
         t0 = time.perf_counter()
-        reply: dict[str, Any] = _get(self.learner.poll.remote(self.actor.version))
+        self._apply(_get(self.learner.poll.remote(self.actor.version)), t0)
+
+    def sync_nowait(self) -> None:
+        """Step-boundary sync without blocking: collect the last poll if it has answered, else
+        leave it; keep one poll outstanding. Newer weights are picked up a step or two after
+        they are published, and a step never waits for the learner."""
+        if self._poll is not None:
+            done, _ = ray.wait([self._poll[0]], timeout=0)
+            if not done:
+                return
+            self._apply(_get(self._poll[0]), self._poll[1])
+        self._poll = (self.learner.poll.remote(self.actor.version), time.perf_counter())
+
+    def _apply(self, reply: dict[str, Any], t0: float) -> None:
         self._stop, self._epsilon = reply["stop"], reply["epsilon"]
         if "weights" in reply:
             w = decode(_get(reply["weights"][0]))
@@ -113,8 +127,8 @@ class RolloutWorker:
         self.actor.observe_first(self.pool.draw(self.rng), self._epsilon)
         done = False
         while not done:
-            if step_sync and chunk:
-                self.sync()
+            if step_sync:
+                self.sync_nowait()
             transition, done = self.actor.observe(self.actor.select_action())
             chunk.append(transition)
             if len(chunk) >= self.cfg.distributed.chunk_size:

@@ -156,7 +156,13 @@ class Learner:
         return {"q_loss": float(loss.detach()), "q_mean": float(q1.detach().mean())}
 
     def belief_loss(self, ep: EpisodeBuffer) -> Tensor:
-        """Re-run the belief recurrence over an episode with current weights; mean GMM loss in hindsight."""
+        """Re-run the belief recurrence over an episode with current weights; GMM loss in hindsight.
+
+        The recurrence is sequential in time, the decoder is not: beliefs of every (step, agent)
+        with a known future are gathered and decoded in one batch (one decoder call and one
+        backward through it instead of one per step). The loss averages over those (step, agent)
+        pairs.
+        """
         ids = torch.from_numpy(ep.ids)
         valid_slot = ids >= 0
         uniq, rows = torch.unique(torch.where(valid_slot, ids, -1), return_inverse=True)
@@ -164,27 +170,25 @@ class Learner:
         beliefs = torch.zeros(len(uniq), d)
         seen = torch.zeros(len(uniq), dtype=torch.bool)
         use_ego = self.variant.belief == "online_ego"
-        losses = []
         z_all, plan_all = torch.from_numpy(ep.z), torch.from_numpy(ep.ego_plan)
-        speed_all, fut_all = torch.from_numpy(ep.speed), torch.from_numpy(ep.futures)
         valid_all = torch.from_numpy(ep.future_valid)
+        supervised = valid_slot & valid_all.any(-1)  # (T, N): slots whose future is known
+        decoded: list[Tensor] = []
         for t in range(len(ep)):
             slots = torch.nonzero(valid_slot[t]).squeeze(-1)
             if len(slots) == 0:
                 continue
             r = rows[t, slots]
-            z = z_all[t, slots]
-            prev = beliefs[r]
-            updated = self.net.belief(z, prev, plan_all[t, slots] if use_ego else None)
-            b = torch.where(seen[r][:, None], updated, z)
+            updated = self.net.belief(z_all[t, slots], beliefs[r], plan_all[t, slots] if use_ego else None)
+            b = torch.where(seen[r][:, None], updated, z_all[t, slots])
             beliefs = beliefs.index_put((r,), b)
             seen = seen.index_put((r,), torch.ones_like(r, dtype=torch.bool))
-            fv = valid_all[t, slots]
-            if fv.any():
-                pred = self.net.decoder(b, speed_all[t, slots])
-                loss, _ = gmm_loss(pred, fut_all[t, slots], fv)
-                losses.append(loss)
-        return torch.stack(losses).mean() if losses else torch.zeros(())
+            decoded.append(b[supervised[t, slots]])
+        if not supervised.any():
+            return torch.zeros(())
+        pred = self.net.decoder(torch.cat(decoded), torch.from_numpy(ep.speed)[supervised])
+        loss, _ = gmm_loss(pred, torch.from_numpy(ep.futures)[supervised], valid_all[supervised])
+        return loss
 
     def add_episode(self, ep: EpisodeBuffer) -> dict[str, float]:
         self.counters.episodes += 1
