@@ -38,8 +38,13 @@ class LearnerActor:
             self._latest = (s.version, ray.put(s.weights_blob), s.published_at)
 
     def ready(self) -> dict[str, Any]:
-        """The driver's extra state stored in the checkpoint this learner resumed from ({} if none)."""
-        return {k: v for k, v in self.resumed.items() if k == "driver"}
+        """The driver's extra state stored in the checkpoint this learner resumed from ({} if none),
+        and the counters it restored."""
+        out: dict[str, Any] = {k: v for k, v in self.resumed.items() if k == "driver"}
+        if self.resumed:
+            s = self.service.status()
+            out["restored"] = {k: s[k] for k in ("env_steps", "version", "updates", "replay", "accepted", "dropped")}
+        return out
 
     def register(self, actor: int) -> int:
         return self.service.register(actor)

@@ -10,6 +10,8 @@ the end, and stops with a clear message if the learner or the cluster goes away.
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import sys
 import time
@@ -60,9 +62,13 @@ class RayRunner:
             scheduling_strategy=NodeAffinitySchedulingStrategy(node_id=here, soft=False),
         ).remote(cfg, variant.name, str(init) if init else None, str(resume) if resume else None)
         try:
-            driver = ray.get(self.learner.ready.remote()).get("driver", {})
+            ready = ray.get(self.learner.ready.remote())
         except ray.exceptions.RayActorError as exc:
             raise RunStopped(f"the learner failed to start: {_cause(exc)}") from exc
+        driver = ready.get("driver", {})
+        self.restored: dict[str, Any] | None = ready.get("restored")
+        if self.restored is not None:
+            print(f"resumed {json.dumps(self.restored)}", file=sys.stderr)
         self.episodes = int(driver.get("episodes", 0))
         self.recent_success: deque[float] = deque(driver.get("recent_success", []), maxlen=RECENT)
         self.recent_reward: deque[float] = deque(driver.get("recent_reward", []), maxlen=RECENT)
@@ -134,6 +140,7 @@ class RayRunner:
                     version=s["version"],
                     stale=s["staleness_median"],
                 )
+                self._write_status(s)
                 if on_status is not None:
                     on_status(self, s)
                 if now - last_save > d.checkpoint_every_s:
@@ -154,6 +161,12 @@ class RayRunner:
             print(f"stopped by signal {self._signal}; checkpoint {path}", file=sys.stderr)
             self._abandon()
         return path
+
+    def _write_status(self, s: dict[str, Any]) -> None:
+        """runs/NAME/status.json: the learner's latest counters, for people and scripts watching a run."""
+        tmp = self.out / ".status.json.tmp"
+        tmp.write_text(json.dumps({k: v for k, v in s.items() if k != "episodes"}, default=str))
+        os.replace(tmp, self.out / "status.json")
 
     def _abandon(self) -> None:
         for a in self.actors:

@@ -10,6 +10,7 @@ Weights are pulled only when newer, at episode or step boundaries (`distributed.
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any
 
@@ -50,7 +51,14 @@ class RolloutWorker:
         self.rng: np.random.Generator = np.random.default_rng(seed)
         self.in_flight: list[Any] = []
         self.episode: int = 0
-        self.counters: dict[str, int] = {"sent": 0, "waited": 0, "rejected_acks": 0, "env_steps": 0, "weight_pulls": 0}
+        self.counters: dict[str, int] = {
+            "sent": 0,
+            "transitions_sent": 0,
+            "waited": 0,
+            "rejected_acks": 0,
+            "env_steps": 0,
+            "weight_pulls": 0,
+        }
         self.publish_ms: list[float] = []
         """Per weight load: ms from the learner's publish to this actor holding it."""
         self.pull_ms: list[float] = []
@@ -101,6 +109,8 @@ class RolloutWorker:
             self._acks(done)
         self.in_flight.append(self.learner.ingest.remote(blob))
         self.counters["sent"] += 1
+        if isinstance(payload, Transitions):
+            self.counters["transitions_sent"] += len(payload)
 
     def _acks(self, refs: list[Any]) -> None:
         self.counters["rejected_acks"] += sum(not ok for ok in _get(refs))
@@ -151,6 +161,9 @@ class RolloutWorker:
                 "waited": float(self.counters["waited"]),
                 "in_flight": float(len(self.in_flight)),
                 "publish_ms": float(np.median(self.publish_ms)) if self.publish_ms else -1.0,
+                "incarnation": float(self.incarnation),
+                "transitions_sent": float(self.counters["transitions_sent"]),
+                "pid": float(os.getpid()),
             }
         )
         self.episode += 1
