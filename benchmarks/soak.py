@@ -161,10 +161,16 @@ def main() -> None:
         f"accepted transitions {saved['accepted']['transitions']} -> {restored['accepted']['transitions']} "
         f"(lost {lost})"
     )
+    from distributed.learner_service import TRANSITION_DROPS
+
+    dropped_t = sum(n for reason, n in final["dropped"].items() if reason in TRANSITION_DROPS)
+    accounted = final["env_steps"] == final["accepted"]["transitions"] + dropped_t
     print(
-        f"transitions: sent {sum(sent.values())}, received {final['env_steps']}, accepted "
-        f"{final['accepted']['transitions']} (replay {final['replay']}), dropped {final['dropped']}, "
-        f"rejected messages {final['rejected']}"
+        f"transitions: sent {sum(sent.values())} (as the actors' stats reported them, up to each "
+        f"incarnation's last finished episode), received {final['env_steps']} = accepted "
+        f"{final['accepted']['transitions']} (replay {final['replay']}) + dropped {dropped_t} "
+        f"{final['dropped']}: {'all accounted for' if accounted else 'NOT ACCOUNTED'}; rejected messages "
+        f"{final['rejected']}"
     )
     print(f"weight versions seen [min, max] per incarnation: {versions}")
     print(f"restarted actors that acted again with the latest weights: {sum(resynced)}/{len(resynced)}")
@@ -174,10 +180,11 @@ def main() -> None:
                 "minutes": args.minutes,
                 "actor_kills": len(kills),
                 "learner_restarts": 1,
-                "transitions_sent": sum(sent.values()),
+                "transitions_sent_reported": sum(sent.values()),
                 "transitions_received": final["env_steps"],
                 "transitions_accepted": final["accepted"]["transitions"],
                 "dropped": final["dropped"],
+                "all_received_accounted": accounted,
                 "rejected": final["rejected"],
                 "replay_before_restart": saved["replay"],
                 "replay_after_restart": restored["replay"],

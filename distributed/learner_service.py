@@ -28,6 +28,11 @@ from learner.online import Learner, epsilon_at
 
 log = logging.getLogger(__name__)
 STALENESS_WINDOW = 10_000  # recent transitions behind the reported staleness median
+STALE = "stale (acted on weights too old)"
+PARTIAL = "partial episode of a dead incarnation"
+STOPPED = "staged when the learner stopped"
+TRANSITION_DROPS = (STALE, PARTIAL, STOPPED)
+"""Drop reasons counted in transitions (the others count messages or episode buffers)."""
 
 
 class LearnerService:
@@ -66,7 +71,7 @@ class LearnerService:
         """Make `incarnation` the actor's current one, discarding what older ones staged."""
         self.incarnations[actor] = incarnation
         for key in [k for k in self.staged if k[0] == actor and k[1] < incarnation]:
-            self.dropped["partial episode of a dead incarnation"] += sum(len(t) for t in self.staged.pop(key))
+            self.dropped[PARTIAL] += sum(len(t) for t in self.staged.pop(key))
 
     @property
     def version(self) -> int:
@@ -138,7 +143,7 @@ class LearnerService:
         self.staleness.extend(lag.tolist())
         fresh = lag <= self.cfg.distributed.max_staleness
         if not fresh.all():
-            self.dropped["stale (acted on weights too old)"] += int((~fresh).sum())
+            self.dropped[STALE] += int((~fresh).sum())
             t = t.take(fresh)
         if len(t):
             self.staged.setdefault((src.actor, src.incarnation, src.episode), []).append(t)
@@ -173,6 +178,10 @@ class LearnerService:
         return version
 
     # ---- reporting and state -----------------------------------------------------------------
+    def transitions_dropped(self) -> int:
+        """Received transitions not in replay and never to be: every reason counted in transitions."""
+        return sum(n for reason, n in self.dropped.items() if reason in TRANSITION_DROPS)
+
     def drain_episodes(self) -> list[dict[str, float]]:
         out, self.episodes = self.episodes, []
         return out
@@ -223,6 +232,11 @@ class LearnerService:
         if "service" not in state:
             raise ValueError(f"{path} was written by a local (--local) run; resume it with --local")
         self.load_state(state["service"])
+        # transitions staged when the checkpoint was written belong to episodes that never committed
+        # (their actors were stopped with the learner): count them, so every received one is accounted
+        unaccounted = self.env_steps - self.accepted["transitions"] - self.transitions_dropped()
+        if unaccounted > 0:
+            self.dropped[STOPPED] += unaccounted
         restored = self.learner.get_weights(0)  # the version the checkpoint was written at, not a new one
         assert restored is not None
         self._encode(*restored)

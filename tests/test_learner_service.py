@@ -17,7 +17,7 @@ from common.experience import EpisodeBuffer, Transitions
 from common.variants import get_variant
 from distributed.builder import build_learner
 from distributed.codec import SCHEMA_VERSION, Source, Weights, decode, encode
-from distributed.learner_service import LearnerService
+from distributed.learner_service import TRANSITION_DROPS, LearnerService
 from learner.models.networks import Networks
 
 VARIANT = "mcts-dqn-online-ego"
@@ -154,12 +154,23 @@ def test_checkpoint_keeps_replay_and_counters(smoke_cfg: Config, played, tmp_pat
     assert back.register(0) == 1  # a resumed run's actors come back as new incarnations
 
 
+def test_transitions_staged_when_the_learner_stopped_are_counted_on_resume(smoke_cfg: Config, played, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    svc = service(smoke_cfg)
+    svc.register(0)
+    steps, _ = played
+    svc.ingest(encode(steps[0], Source(0, 0, 0)))  # an episode in progress when the learner stops
+    back = service(smoke_cfg)
+    back.restore(svc.save(tmp_path / "last.pt"))
+    assert back.status()["dropped"] == {"staged when the learner stopped": len(steps[0])}
+    assert _accounted(back.status())
+
+
 _FUZZ: dict[str, LearnerService] = {}
 
 
 def _accounted(s: dict) -> bool:  # type: ignore[type-arg]
     """Every transition received from a live incarnation is in replay, staged, or dropped with a reason."""
-    lost = sum(n for reason, n in s["dropped"].items() if reason.startswith(("stale (", "partial")))
+    lost = sum(n for reason, n in s["dropped"].items() if reason in TRANSITION_DROPS)
     return bool(s["env_steps"] == s["accepted"]["transitions"] + s["staged"] + lost)
 
 
