@@ -54,6 +54,14 @@ class RayRunner:
         d = cfg.distributed
         self.cfg, self.variant, self.out, self.show = cfg, variant, out, progress
         self.num_actors = num_actors
+        need = num_actors * d.actor_num_cpus + d.learner_num_cpus
+        have = float(ray.cluster_resources().get("CPU", 0.0))
+        if need > have:
+            # Ray would keep the extra actors pending forever; say so instead of hanging
+            raise RunStopped(
+                f"{num_actors} rollout actors x {d.actor_num_cpus} CPU + learner {d.learner_num_cpus} CPU = {need:g} "
+                f"CPUs, the cluster has {have:g}: add nodes, lower --num-actors or distributed.actor_num_cpus"
+            )
         here = ray.get_runtime_context().get_node_id()
         self.learner_name = f"learner-{uuid.uuid4().hex[:12]}"
         self.learner = LearnerActor.options(  # type: ignore[attr-defined]

@@ -124,3 +124,8 @@ def test_a_dead_learner_ends_the_run_with_a_clear_message(local_ray: Any, smoke_
     with pytest.raises(RunStopped, match="the learner died.*The last checkpoint is"):
         runner.run(on_status=kill_learner)
     assert runner.last_path.is_file()
+
+
+def test_more_actors_than_the_cluster_holds_is_a_clear_error(local_ray: Any, smoke_cfg: Config, tmp_path: Path) -> None:
+    with pytest.raises(RunStopped, match="3 rollout actors x 1 CPU .* the cluster has 2"):
+        RayRunner(smoke_cfg, VARIANT, tmp_path, num_actors=3, progress=False)
