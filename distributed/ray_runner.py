@@ -59,8 +59,8 @@ class RayRunner:
         if need > have:
             # Ray would keep the extra actors pending forever; say so instead of hanging
             raise RunStopped(
-                f"{num_actors} rollout actors x {d.actor_num_cpus:g} CPU + learner {d.learner_num_cpus:g} CPU = {need:g} "
-                f"CPUs, the cluster has {have:g}: add nodes, lower --num-actors or distributed.actor_num_cpus"
+                f"{num_actors} rollout actors x {d.actor_num_cpus:g} CPU + learner {d.learner_num_cpus:g} CPU = "
+                f"{need:g} CPUs, the cluster has {have:g}: add nodes, lower --num-actors or distributed.actor_num_cpus"
             )
         here = ray.get_runtime_context().get_node_id()
         self.learner_name = f"learner-{uuid.uuid4().hex[:12]}"
