@@ -8,7 +8,6 @@ exactly: weights, optimizers, schedulers, replay, counters and every RNG state.
 
 from __future__ import annotations
 
-import json
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -28,7 +27,7 @@ from common.config import Config
 from common.experience import Transitions
 from common.variants import Variant
 from distributed.builder import build_actor, build_learner
-from distributed.probe import Probe
+from distributed.probe import Probe, record_probe
 from learner.models.networks import InferenceSettings
 from learner.online import epsilon_at
 
@@ -134,11 +133,7 @@ class LocalRunner:
         """Probe the actor's current weights; TensorBoard `probe/*` and one line of probes.jsonl."""
         assert self.probe is not None and self.writer is not None
         found = self.probe.run()
-        for k, v in found.items():
-            self.writer.add_scalar(f"probe/{k}", v, self.progress.env_steps)
-        row = {"env_steps": self.progress.env_steps, "episodes": self.progress.episodes, **found}
-        with open(self.out / "probes.jsonl", "a") as f:
-            f.write(json.dumps(row) + "\n")
+        record_probe(self.writer, self.out, self.progress.env_steps, self.progress.episodes, found)
         return found
 
     def run(self, max_episodes: int | None = None) -> Path:

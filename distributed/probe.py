@@ -8,7 +8,13 @@ networks and touches no RNG the training loop uses, so probing does not change t
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+from typing import Any
+
 import numpy as np
+import torch
+from torch.utils.tensorboard import SummaryWriter
 
 from actors.env import DrivingEnv
 from actors.episode import run_episode
@@ -16,7 +22,8 @@ from actors.expert import ExpertCache, admitted_scenarios
 from actors.learned_agent import LearnedAgent
 from actors.scenarios import load_suite
 from common.config import Config
-from common.variants import Variant
+from common.variants import Variant, get_variant
+from distributed.codec import Weights, decode
 from learner.metrics import prediction_metrics, task_metrics
 from learner.models.networks import Networks
 
@@ -43,3 +50,28 @@ class Probe:
             found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
             out.update({k: v for k, v in found.items() if not np.isnan(v)})
         return out
+
+
+def record_probe(writer: SummaryWriter, out: Path, env_steps: int, episodes: int, found: dict[str, float]) -> None:
+    """A probe's figures as TensorBoard `probe/*` at `env_steps` and one line of out/probes.jsonl."""
+    for k, v in found.items():
+        writer.add_scalar(f"probe/{k}", v, env_steps)
+    with open(out / "probes.jsonl", "a") as f:
+        f.write(json.dumps({"env_steps": env_steps, "episodes": episodes, **found}) + "\n")
+
+
+class ProbeWorker:
+    """A probe as a Ray actor: loads a published weight version (wire bytes), then probes it."""
+
+    def __init__(self, cfg: Config, variant: str) -> None:
+        from learner.models.networks import InferenceSettings
+
+        InferenceSettings(threads=1).apply()
+        self.networks = Networks(cfg)
+        self.probe = Probe(cfg, get_variant(variant), self.networks, ExpertCache(cfg.scenario))
+
+    def run(self, weights_blob: bytes) -> dict[str, Any]:
+        w = decode(weights_blob)
+        assert isinstance(w, Weights)
+        self.networks.load_state_dict({k: torch.from_numpy(v) for k, v in w.arrays.items()})
+        return {"version": w.version, **self.probe.run()}

@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from common.config import Config
 from common.variants import Variant
+from distributed.probe import ProbeWorker, record_probe
 from distributed.ray_learner import LearnerActor
 from distributed.rollout import RolloutWorker
 
@@ -90,6 +91,17 @@ class RayRunner:
         )
         self.actors: list[Any] = [worker.remote(cfg, variant.name, i, self.learner_name) for i in range(num_actors)]
         self.lost: list[int] = []
+        self.probe: Any = None
+        every = cfg.training.probe_every_steps
+        if every:
+            self.probe = (
+                ray.remote(ProbeWorker)
+                .options(num_cpus=0, scheduling_strategy=NodeAffinitySchedulingStrategy(node_id=here, soft=False))
+                .remote(cfg, variant.name)
+            )
+        restored_steps = int(self.restored["env_steps"]) if self.restored else 0
+        self._probe_next = 0 if not every or not restored_steps else (restored_steps // every + 1) * every
+        self._probe_pending: tuple[Any, int, int] | None = None
         self.reports: dict[int, dict[str, Any]] = {}
         self.status: dict[str, Any] = {}
         self._signal: int | None = None
@@ -149,11 +161,15 @@ class RayRunner:
                     stale=s["staleness_median"],
                 )
                 self._write_status(s)
+                if self.probe is not None:
+                    self._probe_tick(writer, s)
                 if on_status is not None:
                     on_status(self, s)
                 if now - last_save > d.checkpoint_every_s:
                     self.save()
                     last_save = now
+            if self._probe_pending is not None and self._signal is None:
+                self._probe_collect(writer, wait=True)
             path = self.save()
         except ray.exceptions.RayActorError as exc:  # rollout actors' errors are handled in _finished
             self._abandon()
@@ -169,6 +185,26 @@ class RayRunner:
             print(f"stopped by signal {self._signal}; checkpoint {path}", file=sys.stderr)
             self._abandon()
         return path
+
+    def _probe_tick(self, writer: SummaryWriter, s: dict[str, Any]) -> None:
+        """Start a probe of the latest weights when training crosses the next multiple of
+        probe_every_steps (one at a time, on the probe actor, without waiting), and record the
+        one in flight when it has finished."""
+        if self._probe_pending is not None:
+            self._probe_collect(writer, wait=False)
+        if self._probe_pending is None and s["env_steps"] >= self._probe_next:
+            reply = ray.get(self.learner.poll.remote(0))
+            self._probe_pending = (self.probe.run.remote(reply["weights"][0]), s["env_steps"], self.episodes)
+            every = self.cfg.training.probe_every_steps
+            self._probe_next = (s["env_steps"] // every + 1) * every
+
+    def _probe_collect(self, writer: SummaryWriter, wait: bool) -> None:
+        assert self._probe_pending is not None
+        ref, steps, episodes = self._probe_pending
+        if wait or ray.wait([ref], timeout=0)[0]:
+            found = ray.get(ref)
+            record_probe(writer, self.out, steps, episodes, {k: float(v) for k, v in found.items()})
+            self._probe_pending = None
 
     def _write_status(self, s: dict[str, Any]) -> None:
         """runs/NAME/status.json: the learner's latest counters, for people and scripts watching a run."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,9 @@ def steps(cfg: Config, n: int) -> Config:
 def test_two_actors_stream_to_the_learner_and_act_with_published_weights(
     local_ray: Any, smoke_cfg: Config, tmp_path: Path
 ) -> None:
-    runner = RayRunner(steps(smoke_cfg, 300), VARIANT, tmp_path, num_actors=2, progress=False)
+    cfg = steps(smoke_cfg, 300)
+    cfg = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, probe_every_steps=150, probe_episodes=1))
+    runner = RayRunner(cfg, VARIANT, tmp_path, num_actors=2, progress=False)
     path = runner.run()
     s = runner.status
     assert path.is_file() and s["env_steps"] >= 300
@@ -46,6 +49,10 @@ def test_two_actors_stream_to_the_learner_and_act_with_published_weights(
     for r in runner.reports.values():
         assert r["version"] > 1 and max(r["versions_seen"]) > 1 and r["episodes"] > 0
     assert (tmp_path / "tb").is_dir()
+    # greedy probes of published weights, at step 0 and after crossing multiples of 150
+    probes = [json.loads(line) for line in (tmp_path / "probes.jsonl").read_text().splitlines()]
+    assert len(probes) >= 2 and probes[0]["env_steps"] < 150 and probes[-1]["version"] > probes[0]["version"]
+    assert all(0.0 <= p["success"] <= 1.0 for p in probes)
 
 
 def test_a_killed_actor_is_restarted_resyncs_and_the_run_goes_on(
