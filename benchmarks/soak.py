@@ -31,6 +31,13 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+# run as `python benchmarks/soak.py`, this folder comes first on sys.path, and its distributed.py
+# would shadow the `distributed` package
+sys.path = [p for p in sys.path if Path(p).resolve() != Path(__file__).resolve().parent]
+
+from distributed.learner_service import TRANSITION_DROPS  # noqa: E402
+from learner.checkpoint import load_checkpoint  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -47,7 +54,6 @@ def launch(args: list[str], log: Path) -> subprocess.Popen[str]:
 
 
 def checkpoint_counts(path: Path) -> dict[str, Any]:
-    from learner.checkpoint import load_checkpoint
 
     state = load_checkpoint(path).state
     service = state["service"]
@@ -161,8 +167,6 @@ def main() -> None:
         f"accepted transitions {saved['accepted']['transitions']} -> {restored['accepted']['transitions']} "
         f"(lost {lost})"
     )
-    from distributed.learner_service import TRANSITION_DROPS
-
     dropped_t = sum(n for reason, n in final["dropped"].items() if reason in TRANSITION_DROPS)
     accounted = final["env_steps"] == final["accepted"]["transitions"] + dropped_t
     print(
