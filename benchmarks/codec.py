@@ -9,12 +9,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
 
-import numpy as np
+# run as `python benchmarks/codec.py`, this folder comes first on sys.path, and its distributed.py
+# would shadow the `distributed` package
+sys.path = [p for p in sys.path if Path(p).resolve() != Path(__file__).resolve().parent]
 
-from common.experience import EpisodeBuffer, Transitions
-from distributed.codec import decode, encode
+import numpy as np  # noqa: E402
+
+from common.experience import EpisodeBuffer, Transitions  # noqa: E402
+from distributed.codec import decode, encode  # noqa: E402
 
 
 def main() -> None:
