@@ -62,6 +62,7 @@ def checkpoint_counts(path: Path) -> dict[str, Any]:
         "accepted": dict(service["accepted"]),
         "dropped": dict(service["dropped"]),
         "rejected": int(sum(service["rejected"].values())),
+        "staged": int(service["staged"]),
         "env_steps": int(service["env_steps"]),
         "version": int(state["learner"]["counters"]["version"]),
     }
@@ -168,12 +169,14 @@ def main() -> None:
         f"(lost {lost})"
     )
     dropped_t = sum(n for reason, n in final["dropped"].items() if reason in TRANSITION_DROPS)
-    accounted = final["env_steps"] == final["accepted"]["transitions"] + dropped_t
+    # the final checkpoint's staged transitions: episodes in progress when the run was stopped
+    accounted = final["env_steps"] == final["accepted"]["transitions"] + dropped_t + final["staged"]
     print(
         f"transitions: sent {sum(sent.values())} (as the actors' stats reported them, up to each "
         f"incarnation's last finished episode), received {final['env_steps']} = accepted "
         f"{final['accepted']['transitions']} (replay {final['replay']}) + dropped {dropped_t} "
-        f"{final['dropped']}: {'all accounted for' if accounted else 'NOT ACCOUNTED'}; rejected messages "
+        f"{final['dropped']} + {final['staged']} staged at the final stop: "
+        f"{'all accounted for' if accounted else 'NOT ACCOUNTED'}; rejected messages "
         f"{final['rejected']}"
     )
     print(f"weight versions seen [min, max] per incarnation: {versions}")

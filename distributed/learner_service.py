@@ -210,6 +210,7 @@ class LearnerService:
     def state(self) -> dict[str, Any]:
         return {
             "env_steps": self.env_steps,
+            "staged": sum(len(t) for parts in self.staged.values() for t in parts),
             "accepted": dict(self.accepted),
             "rejected": dict(self.rejected),
             "dropped": dict(self.dropped),
@@ -232,11 +233,11 @@ class LearnerService:
         if "service" not in state:
             raise ValueError(f"{path} was written by a local (--local) run; resume it with --local")
         self.load_state(state["service"])
-        # transitions staged when the checkpoint was written belong to episodes that never committed
-        # (their actors were stopped with the learner): count them, so every received one is accounted
-        unaccounted = self.env_steps - self.accepted["transitions"] - self.transitions_dropped()
-        if unaccounted > 0:
-            self.dropped[STOPPED] += unaccounted
+        # transitions staged when the checkpoint was written belong to episodes that never commit
+        # (their actors stopped with the learner): count them, so every received one is accounted for
+        staged = int(state["service"].get("staged", 0))
+        if staged:
+            self.dropped[STOPPED] += staged
         restored = self.learner.get_weights(0)  # the version the checkpoint was written at, not a new one
         assert restored is not None
         self._encode(*restored)
