@@ -57,10 +57,14 @@ def test_sigterm_checkpoints_and_exits_cleanly(smoke_args: list[str], tmp_path: 
         text=True,
     )
     try:
-        deadline = time.monotonic() + 120
-        while not (out / "tb").is_dir() and time.monotonic() < deadline:  # the run loop has started
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline:  # until the learner has taken in some transitions
+            try:
+                if json.loads((out / "status.json").read_text())["env_steps"] > 0:
+                    break
+            except (OSError, ValueError):
+                pass
             time.sleep(0.5)
-        time.sleep(5)
         proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=120)
     finally:

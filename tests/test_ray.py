@@ -33,13 +33,21 @@ def steps(cfg: Config, n: int) -> Config:
     return dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, online_steps=n))
 
 
+def stop_when_both_acted_with_new_weights(r: RayRunner, status: dict[str, Any]) -> None:
+    """End the run (gracefully) once 300 steps are in and both actors have played with version > 1:
+    a fixed step budget could be used up by one actor while the other is still starting."""
+    acted = [status["actors"].get(i, {}).get("version", 0.0) > 1 for i in (0, 1)]
+    if all(acted) and status["env_steps"] >= 300:
+        r.request_stop()
+
+
 def test_two_actors_stream_to_the_learner_and_act_with_published_weights(
     local_ray: Any, smoke_cfg: Config, tmp_path: Path
 ) -> None:
-    cfg = steps(smoke_cfg, 300)
+    cfg = steps(smoke_cfg, 100_000)
     cfg = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, probe_every_steps=150, probe_episodes=1))
     runner = RayRunner(cfg, VARIANT, tmp_path, num_actors=2, progress=False)
-    path = runner.run()
+    path = runner.run(on_status=stop_when_both_acted_with_new_weights)
     s = runner.status
     assert path.is_file() and s["env_steps"] >= 300
     assert set(s["accepted_by_actor"]) == {0, 1} and all(n > 0 for n in s["accepted_by_actor"].values())
@@ -64,8 +72,10 @@ def test_a_killed_actor_is_restarted_resyncs_and_the_run_goes_on(
         if not killed and status["env_steps"] > 60:
             ray.kill(r.actors[0], no_restart=False)
             killed.append(status["env_steps"])
+        elif killed and status["actors"].get(0, {}).get("incarnation") == 1.0:
+            r.request_stop()  # the restarted actor has finished an episode: end the run gracefully
 
-    runner = RayRunner(steps(smoke_cfg, 500), VARIANT, tmp_path, num_actors=2, progress=False)
+    runner = RayRunner(steps(smoke_cfg, 100_000), VARIANT, tmp_path, num_actors=2, progress=False)
     runner.run(on_status=kill_once)
     s = runner.status
     assert killed and runner.deaths == [1, 0]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import pytest
 import ray
@@ -22,9 +23,14 @@ def test_actors_land_on_both_nodes_and_both_feed_the_learner(smoke_cfg: Config, 
         cluster.add_node(num_cpus=1)
         cluster.wait_for_nodes()
         ray.init(address=cluster.address, configure_logging=False)
-        cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, online_steps=200))
+        cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, online_steps=100_000))
         runner = RayRunner(cfg, get_variant("mcts-dqn-online-ego"), tmp_path, num_actors=2, progress=False)
-        runner.run()
+
+        def stop_when_both_fed(r: RayRunner, status: dict[str, Any]) -> None:
+            if len(status["accepted_by_actor"]) == 2:
+                r.request_stop()
+
+        runner.run(on_status=stop_when_both_fed)
         nodes = {r["node"] for r in runner.reports.values()}
         assert len(nodes) == 2 and len(ray.nodes()) == 2
         assert set(runner.status["accepted_by_actor"]) == {0, 1}
