@@ -69,7 +69,7 @@ def test_a_killed_actor_is_restarted_resyncs_and_the_run_goes_on(
     killed: list[int] = []
 
     def kill_once(r: RayRunner, status: dict[str, Any]) -> None:
-        if not killed and status["env_steps"] > 60:
+        if not killed and status["version"] > 1:  # something was published since the start
             ray.kill(r.actors[0], no_restart=False)
             killed.append(status["env_steps"])
         elif killed and status["actors"].get(0, {}).get("incarnation") == 1.0:
