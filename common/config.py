@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -158,6 +159,10 @@ class TrainingConfig:
     """N_t: online environment steps (the paper: 300,000)."""
     lr: float = bounded(3e-4, 0.0, 1.0)
     """Adam learning rate of online learning."""
+    belief_lr: float | None = None
+    """Adam learning rate of the belief update (f_rho, and f_phi when fine-tuned); None: `lr`."""
+    finetune_decoder: bool = True
+    """Fine-tune f_phi online along with f_rho (the paper); false trains f_rho alone."""
     lr_decay: float = bounded(0.7, 0.0, 1.0)
     """Multiplier applied to the online learning rate every `lr_decay_steps` (the paper: cut 30%)."""
     lr_decay_steps: int = bounded(50_000, 1, None)
@@ -252,6 +257,9 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 
 
+_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def _coerce(value: Any, tp: Any, key: str, src: str) -> Any:
     """Check `value` against the annotation `tp`; ints are accepted where floats are expected."""
     origin = get_origin(tp)
@@ -277,6 +285,9 @@ def _coerce(value: Any, tp: Any, key: str, src: str) -> Any:
             raise ConfigError(f"{src}: '{key}' must be a list of {len(args)} values, got {value!r}")
         return tuple(_coerce(v, a, key, src) for v, a in zip(value, args, strict=True))
     if tp is float:
+        if isinstance(value, str) and _FLOAT.fullmatch(value.strip()):
+            # YAML 1.1 reads 3e-5 (no dot) as a string; it is plainly a number
+            return float(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{src}: '{key}' must be a number, got {value!r}")
         return float(value)

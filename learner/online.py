@@ -106,8 +106,12 @@ class Learner:
         q_params = [*networks.q.q1.parameters(), *networks.q.q2.parameters()]
         self.q_opt = torch.optim.Adam(q_params, lr=t.lr)
         self.q_sched = torch.optim.lr_scheduler.StepLR(self.q_opt, t.lr_decay_steps, gamma=t.lr_decay)
-        b_params = [*networks.belief.parameters(), *networks.decoder.parameters()]
-        self.b_opt = torch.optim.Adam(b_params, lr=t.lr)
+        self.b_params = [*networks.belief.parameters()]
+        if t.finetune_decoder:
+            self.b_params += [*networks.decoder.parameters()]
+        else:
+            networks.decoder.requires_grad_(False)
+        self.b_opt = torch.optim.Adam(self.b_params, lr=t.lr if t.belief_lr is None else t.belief_lr)
         self.b_sched = torch.optim.lr_scheduler.StepLR(self.b_opt, t.lr_decay_steps, gamma=t.lr_decay)
         self.rng = np.random.default_rng(seed)
         self.counters = LearnerCounters()
@@ -199,7 +203,7 @@ class Learner:
             return {}
         self.b_opt.zero_grad()
         loss.backward()
-        torch.nn.utils.clip_grad_norm_([*self.net.belief.parameters(), *self.net.decoder.parameters()], 5.0)
+        torch.nn.utils.clip_grad_norm_(self.b_params, 5.0)
         self.b_opt.step()
         self.b_sched.step()
         self.counters.belief_updates += 1

@@ -106,6 +106,20 @@ def test_a_variant_without_belief_learning_leaves_the_decoder_alone(smoke_cfg: C
         assert torch.equal(v, before[k])
 
 
+@pytest.mark.parametrize("finetune", [True, False])
+def test_finetune_decoder_decides_whether_f_phi_moves_with_f_rho(
+    smoke_cfg: Config, episode: EpisodeBuffer, finetune: bool
+) -> None:
+    t = dataclasses.replace(smoke_cfg.training, finetune_decoder=finetune, belief_lr=1e-3)
+    learner = Learner(dataclasses.replace(smoke_cfg, training=t), get_variant("mcts-online"), Networks(smoke_cfg))
+    decoder, belief = (copy.deepcopy(m.state_dict()) for m in (learner.net.decoder, learner.net.belief))
+    for _ in range(2):  # the first step moves only f_rho's zero-initialised output layer
+        assert "gmm_loss" in learner.add_episode(episode)
+    assert any(not torch.equal(v, decoder[k]) for k, v in learner.net.decoder.state_dict().items()) == finetune
+    assert any(not torch.equal(v, belief[k]) for k, v in learner.net.belief.state_dict().items())
+    assert learner.b_opt.param_groups[0]["lr"] == 1e-3
+
+
 def test_epsilon_decays_to_its_end_by_mid_training(smoke_cfg: Config) -> None:
     t = smoke_cfg.training
     assert epsilon_at(smoke_cfg, 0) == pytest.approx(t.epsilon_start)
