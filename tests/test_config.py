@@ -54,7 +54,9 @@ def test_overrides_apply_with_yaml_types() -> None:
     assert cfg.planner.prior == "uniform"
 
 
-@pytest.mark.parametrize(("text", "value"), [("3e-5", 3e-5), ("2.5E-1", 0.25), ("1e0", 1.0), (".5e-2", 0.005), ("0.001", 0.001)])
+@pytest.mark.parametrize(
+    ("text", "value"), [("3e-5", 3e-5), ("2.5E-1", 0.25), ("1e0", 1.0), (".5e-2", 0.005), ("0.001", 0.001)]
+)
 def test_exponent_floats_without_a_dot_are_numbers(text: str, value: float) -> None:
     # YAML 1.1 (PyYAML) reads 3e-5 as the string '3e-5'
     assert load_config(None, [f"training.lr={text}"]).training.lr == pytest.approx(value)
