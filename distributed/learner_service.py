@@ -96,8 +96,13 @@ class LearnerService:
         src = env.source
         current = self.incarnations.get(src.actor)
         if current is None or src.incarnation < current:
-            # an unregistered sender, or a message of an incarnation already replaced
-            self.dropped["unregistered or replaced incarnation"] += self._rows(env)
+            # an unregistered sender, or a message of an incarnation already replaced: counted in
+            # transitions, or as a message when it carries none (an episode buffer, stats)
+            rows = self._rows(env)
+            if rows:
+                self.dropped["unregistered or replaced incarnation"] += rows
+            else:
+                self.dropped["messages of an unregistered or replaced incarnation"] += 1
             return False
         if src.incarnation > current:
             self._retire(src.actor, src.incarnation)

@@ -81,6 +81,9 @@ def test_unregistered_senders_are_ignored(smoke_cfg: Config, played) -> None:  #
     svc = service(smoke_cfg)
     assert not svc.ingest(encode(played[0][0], Source(5, 0, 0)))
     assert svc.status()["dropped"] == {"unregistered or replaced incarnation": len(played[0][0])}
+    # one without transitions is counted too (the fuzz test found it went uncounted)
+    assert not svc.ingest(encode({"episode_reward": 1.0}, Source(5, 0, 0)))
+    assert svc.status()["dropped"]["messages of an unregistered or replaced incarnation"] == 1
 
 
 def test_data_past_the_staleness_limit_is_dropped_and_counted(smoke_cfg: Config, played) -> None:  # type: ignore[no-untyped-def]
