@@ -177,7 +177,9 @@ def _accounted(s: dict) -> bool:  # type: ignore[type-arg]
     return bool(s["env_steps"] == s["accepted"]["transitions"] + s["staged"] + lost)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=200, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(
     kind=st.sampled_from(["transitions", "episode", "random"]),
     position=st.integers(0, 10**6),
