@@ -35,7 +35,7 @@ from typing import Any
 # would shadow the `distributed` package
 sys.path = [p for p in sys.path if Path(p).resolve() != Path(__file__).resolve().parent]
 
-from distributed.learner_service import TRANSITION_DROPS  # noqa: E402
+from distributed.learner_service import transitions_dropped  # noqa: E402
 from learner.checkpoint import load_checkpoint  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -168,7 +168,7 @@ def main() -> None:
         f"accepted transitions {saved['accepted']['transitions']} -> {restored['accepted']['transitions']} "
         f"(lost {lost})"
     )
-    dropped_t = sum(n for reason, n in final["dropped"].items() if reason in TRANSITION_DROPS)
+    dropped_t = transitions_dropped(final["dropped"])
     # the final checkpoint's staged transitions: episodes in progress when the run was stopped
     accounted = final["env_steps"] == final["accepted"]["transitions"] + dropped_t + final["staged"]
     print(

@@ -185,12 +185,11 @@ def decode_envelope(blob: bytes, limits: Limits = Limits()) -> Envelope:
         )
     except (msgpack.UnpackException, ValueError, TypeError) as exc:
         raise CodecError(f"not a valid message: {exc}") from exc
-    if not isinstance(msg, dict) or set(msg) != {"v", "kind", "src", "body"} or not isinstance(msg["body"], dict):
-        if isinstance(msg, dict) and "v" in msg and msg["v"] != SCHEMA_VERSION:
-            raise CodecError(f"schema version {msg['v']!r}, this code reads version {SCHEMA_VERSION}")
-        raise CodecError("not a message of this project")
-    if msg["v"] != SCHEMA_VERSION:
+    # the version first: a message of another version may have other top-level keys
+    if isinstance(msg, dict) and "v" in msg and msg["v"] != SCHEMA_VERSION:
         raise CodecError(f"schema version {msg['v']!r}, this code reads version {SCHEMA_VERSION}")
+    if not isinstance(msg, dict) or set(msg) != {"v", "kind", "src", "body"} or not isinstance(msg["body"], dict):
+        raise CodecError("not a message of this project")
     kind, body, src = msg["kind"], msg["body"], msg["src"]
     if (
         not isinstance(src, dict)

@@ -35,6 +35,11 @@ TRANSITION_DROPS = (STALE, PARTIAL, STOPPED)
 """Drop reasons counted in transitions (the others count messages or episode buffers)."""
 
 
+def transitions_dropped(dropped: dict[str, int]) -> int:
+    """Received transitions that are not in replay and never will be: the transition-counted drops."""
+    return sum(n for reason, n in dropped.items() if reason in TRANSITION_DROPS)
+
+
 class LearnerService:
     def __init__(self, cfg: Config, learner: Learner) -> None:
         d = cfg.distributed
@@ -183,9 +188,9 @@ class LearnerService:
         return version
 
     # ---- reporting and state -----------------------------------------------------------------
-    def transitions_dropped(self) -> int:
-        """Received transitions not in replay and never to be: every reason counted in transitions."""
-        return sum(n for reason, n in self.dropped.items() if reason in TRANSITION_DROPS)
+    @property
+    def staged_transitions(self) -> int:
+        return sum(len(t) for parts in self.staged.values() for t in parts)
 
     def drain_episodes(self) -> list[dict[str, float]]:
         out, self.episodes = self.episodes, []
@@ -204,7 +209,7 @@ class LearnerService:
             "rejected": sum(self.rejected.values()),
             "rejected_reasons": dict(self.rejected),
             "dropped": dict(self.dropped),
-            "staged": sum(len(t) for parts in self.staged.values() for t in parts),
+            "staged": self.staged_transitions,
             "staleness_median": float(np.median(self.staleness)) if self.staleness else None,
             "incarnations": dict(self.incarnations),
             "actors": {k: dict(v) for k, v in self.actor_stats.items()},
@@ -215,7 +220,7 @@ class LearnerService:
     def state(self) -> dict[str, Any]:
         return {
             "env_steps": self.env_steps,
-            "staged": sum(len(t) for parts in self.staged.values() for t in parts),
+            "staged": self.staged_transitions,
             "accepted": dict(self.accepted),
             "rejected": dict(self.rejected),
             "dropped": dict(self.dropped),

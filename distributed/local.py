@@ -21,12 +21,10 @@ from tqdm import tqdm
 
 from actors.expert import ExpertCache
 from actors.online_actor import EpisodeStats
-from actors.scenario_pool import ScenarioPool
-from actors.scenarios import load_suite
 from common.config import Config
 from common.experience import Transitions
 from common.variants import Variant
-from distributed.builder import build_actor, build_learner
+from distributed.builder import build_actor, build_learner, build_pool
 from distributed.probe import Probe, record_probe
 from learner.models.networks import InferenceSettings
 from learner.online import epsilon_at
@@ -69,7 +67,7 @@ class LocalRunner:
         self.actor = build_actor(cfg, variant, self.learner.net, seed=cfg.seed + 1)
         self.actor.update(*self.learner.publish())
         cache = ExpertCache(cfg.scenario)
-        self.pool = ScenarioPool(load_suite("online"), cfg.training.online_scenarios, cache)
+        self.pool = build_pool(cfg, cache)
         self.probe = Probe(cfg, variant, self.actor.agent.net, cache) if cfg.training.probe_every_steps else None
         self.rng = np.random.default_rng(cfg.seed + 2)
         self.progress = Progress()

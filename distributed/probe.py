@@ -28,6 +28,11 @@ from learner.metrics import prediction_metrics, task_metrics
 from learner.models.networks import Networks
 
 
+def next_probe_step(env_steps: int, every: int) -> int:
+    """The first multiple of `every` after `env_steps`: where the next probe falls due."""
+    return (env_steps // every + 1) * every
+
+
 class Probe:
     def __init__(self, cfg: Config, variant: Variant, networks: Networks, cache: ExpertCache) -> None:
         suite = load_suite("online")
@@ -40,7 +45,7 @@ class Probe:
 
     def due(self, steps_before: int, steps_after: int) -> bool:
         """Whether training crossed a multiple of `probe_every_steps` (the runner also probes at step 0)."""
-        return steps_before // self.every != steps_after // self.every
+        return next_probe_step(steps_before, self.every) <= steps_after
 
     def run(self) -> dict[str, float]:
         results = [run_episode(self.env, self.agent, s, self.agent) for s in self.scenarios]

@@ -29,13 +29,13 @@ class LearnerActor:
         self.resumed: dict[str, Any] = {}
         if resume is not None:
             self.resumed = self.service.restore(Path(resume))
-        self._latest: tuple[int, Any, float] = (0, None, 0.0)
+        self._latest: tuple[int, Any] = (0, None)
         self._put()
 
     def _put(self) -> None:
         s = self.service
         if s.version != self._latest[0]:
-            self._latest = (s.version, ray.put(s.weights_blob), s.published_at)
+            self._latest = (s.version, ray.put(s.weights_blob))
 
     def ready(self) -> dict[str, Any]:
         """The driver's extra state stored in the checkpoint this learner resumed from ({} if none),
@@ -65,16 +65,14 @@ class LearnerActor:
     @ray.method(concurrency_group="io")
     def poll(self, have_version: int) -> dict[str, Any]:
         """What an actor needs between steps: stop?, epsilon, and newer weights (a reference) if any."""
-        version, ref, published_at = self._latest
+        version, ref = self._latest
         s = self.service
         out: dict[str, Any] = {"stop": s.done(), "epsilon": s.epsilon(), "version": version}
         if version > have_version:
             out["weights"] = [ref]  # in a list, so Ray hands over the reference, not the bytes
-            out["published_at"] = published_at
         return out
 
     @ray.method(concurrency_group="io")
-    def status(self, drain: bool = True) -> dict[str, Any]:
-        out = self.service.status()
-        out["episodes"] = self.service.drain_episodes() if drain else []
-        return out
+    def status(self) -> dict[str, Any]:
+        """The service's counters, and the episodes finished since the last call."""
+        return {**self.service.status(), "episodes": self.service.drain_episodes()}

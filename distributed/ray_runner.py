@@ -2,8 +2,8 @@
 
 The learner is pinned to the driver's node, so its checkpoints land in the run directory the
 user named. Rollout actors are spread over the cluster's nodes and restarted by Ray up to
-`max_restarts` times; the driver re-issues a restarted actor's loop, and the new incarnation
-re-registers and re-syncs weights by itself. The driver turns the learner's status into the
+`max_restarts` times, which also retries their `run` loop; the new incarnation re-registers and
+re-syncs weights by itself. The driver turns the learner's status into the
 progress bar and TensorBoard, checkpoints every `checkpoint_every_s`, on SIGINT / SIGTERM and at
 the end, and stops with a clear message if the learner or the cluster goes away.
 """
@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from common.config import Config
 from common.variants import Variant
-from distributed.probe import ProbeWorker, record_probe
+from distributed.probe import ProbeWorker, next_probe_step, record_probe
 from distributed.ray_learner import LearnerActor
 from distributed.rollout import RolloutWorker
 
@@ -100,7 +100,7 @@ class RayRunner:
                 .remote(cfg, variant.name)
             )
         restored_steps = int(self.restored["env_steps"]) if self.restored else 0
-        self._probe_next = 0 if not every or not restored_steps else (restored_steps // every + 1) * every
+        self._probe_next = next_probe_step(restored_steps, every) if every and restored_steps else 0
         self._probe_pending: tuple[Any, int, int] | None = None
         self.reports: dict[int, dict[str, Any]] = {}
         self.status: dict[str, Any] = {}
@@ -195,8 +195,7 @@ class RayRunner:
         if self._probe_pending is None and s["env_steps"] >= self._probe_next:
             reply = ray.get(self.learner.poll.remote(0))
             self._probe_pending = (self.probe.run.remote(reply["weights"][0]), s["env_steps"], self.episodes)
-            every = self.cfg.training.probe_every_steps
-            self._probe_next = (s["env_steps"] // every + 1) * every
+            self._probe_next = next_probe_step(s["env_steps"], self.cfg.training.probe_every_steps)
 
     def _probe_collect(self, writer: SummaryWriter, wait: bool) -> None:
         assert self._probe_pending is not None

@@ -21,11 +21,10 @@ import torch
 from actors.expert import ExpertCache
 from actors.online_actor import OnlineActor
 from actors.scenario_pool import ScenarioPool
-from actors.scenarios import load_suite
 from common.config import Config
 from common.experience import Transitions
 from common.variants import get_variant
-from distributed.builder import build_actor
+from distributed.builder import build_actor, build_pool
 from distributed.codec import Source, Weights, decode, encode
 from learner.models.networks import InferenceSettings, Networks
 
@@ -45,9 +44,7 @@ class RolloutWorker:
         self.incarnation = int(_get(self.learner.register.remote(index)))
         seed = int(np.random.SeedSequence([cfg.seed, index, self.incarnation]).generate_state(1)[0])
         self.actor: OnlineActor = build_actor(cfg, get_variant(variant), Networks(cfg), seed=seed)
-        self.pool: ScenarioPool = ScenarioPool(
-            load_suite("online"), cfg.training.online_scenarios, ExpertCache(cfg.scenario)
-        )
+        self.pool: ScenarioPool = build_pool(cfg, ExpertCache(cfg.scenario))
         self.rng: np.random.Generator = np.random.default_rng(seed)
         self.in_flight: list[Any] = []
         self.episode: int = 0
@@ -120,12 +117,10 @@ class RolloutWorker:
         self.in_flight = []
 
     # ---- the loop ----------------------------------------------------------------------------
-    def run(self, max_episodes: int | None = None) -> dict[str, Any]:
-        """Play episodes until the learner says stop (or `max_episodes`); returns this actor's counters."""
-        played = 0
-        while not self._stop and (max_episodes is None or played < max_episodes):
+    def run(self) -> dict[str, Any]:
+        """Play episodes until the learner says stop; returns this actor's counters."""
+        while not self._stop:
             self.play_episode()
-            played += 1
             self.sync()
         self.flush()
         return self.report()

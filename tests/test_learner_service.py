@@ -17,7 +17,7 @@ from common.experience import EpisodeBuffer, Transitions
 from common.variants import get_variant
 from distributed.builder import build_learner
 from distributed.codec import SCHEMA_VERSION, Source, Weights, decode, encode
-from distributed.learner_service import TRANSITION_DROPS, LearnerService
+from distributed.learner_service import LearnerService, transitions_dropped
 from learner.models.networks import Networks
 
 VARIANT = "mcts-dqn-online-ego"
@@ -173,8 +173,7 @@ _FUZZ: dict[str, LearnerService] = {}
 
 def _accounted(s: dict) -> bool:  # type: ignore[type-arg]
     """Every transition received from a live incarnation is in replay, staged, or dropped with a reason."""
-    lost = sum(n for reason, n in s["dropped"].items() if reason in TRANSITION_DROPS)
-    return bool(s["env_steps"] == s["accepted"]["transitions"] + s["staged"] + lost)
+    return bool(s["env_steps"] == s["accepted"]["transitions"] + s["staged"] + transitions_dropped(s["dropped"]))
 
 
 @settings(
