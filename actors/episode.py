@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -48,11 +49,16 @@ class PredictionRecord:
 
 
 def run_episode(
-    env: DrivingEnv, policy: Policy, scenario: Scenario, predictor: Predictor | None = None
+    env: DrivingEnv,
+    policy: Policy,
+    scenario: Scenario,
+    predictor: Predictor | None = None,
+    on_step: Callable[[DrivingEnv, dict[str, Any]], None] | None = None,
 ) -> EpisodeResult:
     """One episode; a predictor, if given, runs before the policy each step (info["prediction"]).
 
-    Decision time covers prediction and planning.
+    Decision time covers prediction and planning; `on_step(env, info)` (e.g. a renderer) sees each
+    step after the decision and before the env moves, outside the timing.
     """
     obs, info = env.reset(options={"scenario": scenario})
     policy.reset(env)
@@ -75,6 +81,8 @@ def run_episode(
                     pred.ids, pred.local().astype(np.float32), pred.traj.astype(np.float32), logits.astype(np.float32)
                 )
             )
+        if on_step is not None:
+            on_step(env, info)
         obs, reward, terminated, truncated, info = env.step(action)
         total += reward
         dists.append(info["r_expert"])

@@ -71,13 +71,31 @@ class EpisodeRunner:
     ) -> None:
         InferenceSettings(threads=1).apply()
         self.policy, self.predictor, self.reported = build_policy(cfg, policy_name, predictor_name, checkpoint)
+        self.label = policy_name + (f" + {predictor_name}" if predictor_name else "")
         self.env = DrivingEnv(cfg, load_suite(suite_name), expert_cache=ExpertCache(cfg.scenario))
 
-    def run(self, scenarios: list[Scenario], progress: bool = False, desc: str = "") -> list[EpisodeResult]:
+    def run(
+        self,
+        scenarios: list[Scenario],
+        progress: bool = False,
+        desc: str = "",
+        render: Path | None = None,
+        render_episodes: int = 0,
+    ) -> list[EpisodeResult]:
+        """Play the scenarios in order; with `render`, the first `render_episodes` are also drawn
+        frame by frame into render/SCENARIO/ and render/SCENARIO.gif."""
+        from actors.render import EpisodeRecorder
+
         results: list[EpisodeResult] = []
         bar = tqdm(scenarios, desc=desc, unit="ep", disable=not progress)
-        for scenario in bar:
-            results.append(run_episode(self.env, self.policy, scenario, self.predictor))
+        for i, scenario in enumerate(bar):
+            recorder = None
+            if render is not None and i < render_episodes:
+                recorder = EpisodeRecorder(render / str(scenario).replace(":", "-"), self.label)
+            on_step = recorder.on_step if recorder is not None else None
+            results.append(run_episode(self.env, self.policy, scenario, self.predictor, on_step))
+            if recorder is not None:
+                recorder.close()
             bar.set_postfix(success=f"{sum(r.success for r in results) / len(results):.2f}")
         return results
 
@@ -111,8 +129,11 @@ def evaluate(
     predictor_name: str | None = None,
     checkpoint: Path | None = None,
     num_actors: int = 0,
+    render: Path | None = None,
+    render_episodes: int = 1,
 ) -> dict[str, Any]:
-    """The report of `episodes` admitted scenarios of a suite; `num_actors` > 0 fans out over Ray actors."""
+    """The report of `episodes` admitted scenarios of a suite; `num_actors` > 0 fans out over Ray actors.
+    `render` (this process only) draws the first `render_episodes` episodes into that folder."""
     suite = load_suite(suite_name)
     scenarios = admitted_scenarios(suite, episodes, ExpertCache(cfg.scenario))
     if num_actors > 0:
@@ -121,7 +142,8 @@ def evaluate(
         )
     else:
         runner = EpisodeRunner(cfg, policy_name, suite_name, predictor_name, checkpoint)
-        results, reported = runner.run(scenarios, progress, f"{policy_name} on {suite.name}"), runner.reported
+        desc = f"{policy_name} on {suite.name}"
+        results, reported = runner.run(scenarios, progress, desc, render, render_episodes), runner.reported
     report: dict[str, Any] = {"policy": policy_name, "suite": suite.name}
     report.update(task_metrics(results))
     report.update({k: None for k in PREDICTION_KEYS})
@@ -223,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-actors", type=int, default=0, help="fan episodes out over this many Ray actors")
     p.add_argument("--address", default=None, help="with --num-actors: a running Ray cluster (default: start one)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--render", type=Path, default=None, help="draw episodes (PNG frames and a GIF) into this folder")
+    p.add_argument("--render-episodes", type=int, default=1, help="with --render: how many episodes to draw")
     args = p.parse_args(argv)
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
     try:
@@ -233,12 +257,25 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"--episodes must be at least 1, got {episodes}")
         if args.num_actors < 0:
             raise ConfigError(f"--num-actors must be 0 (this process) or more, got {args.num_actors}")
+        if args.render is not None and (args.num_actors > 0 or args.render_episodes < 1):
+            raise ConfigError(
+                "--render draws in this process: use it without --num-actors, with --render-episodes >= 1"
+            )
         if args.num_actors > 0:
             from distributed.cluster import connect
 
             connect(args.address, None)
         report = evaluate(
-            cfg, args.policy, suite, episodes, not args.no_progress, args.predictor, args.checkpoint, args.num_actors
+            cfg,
+            args.policy,
+            suite,
+            episodes,
+            not args.no_progress,
+            args.predictor,
+            args.checkpoint,
+            args.num_actors,
+            args.render,
+            args.render_episodes,
         )
     except (ConfigError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -1,0 +1,125 @@
+"""Top-down frames of an episode: the road, the vehicles, and each tracked agent's most likely
+predicted trajectory with its probability (the paper's Fig. 5).
+
+Drawn with matplotlib from highway-env's own road network and the public `Scene`, so a frame shows
+exactly what the planner was given; highway-env's pygame renderer cannot overlay predictions.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display on servers
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+from PIL import Image  # noqa: E402
+
+from actors.env import DrivingEnv, Scene  # noqa: E402
+from actors.predictors import Prediction  # noqa: E402
+
+VIEW_M = 45.0
+"""Half-width of the view around the ego."""
+SHOWN_STEPS = 50
+"""Predicted steps drawn: 5 s at 10 Hz, as in the paper's figure."""
+
+
+def lane_outlines(env: DrivingEnv) -> list[tuple[NDArray[np.float64], NDArray[np.float64], bool]]:
+    """(left edge, right edge, on ego route) of every lane, sampled every metre."""
+    out = []
+    for lane, on_route in env.sim.lanes():
+        s = np.linspace(0.0, float(lane.length), max(2, int(lane.length) + 1))
+        half = float(lane.width) / 2
+        left = np.array([lane.position(si, half) for si in s])
+        right = np.array([lane.position(si, -half) for si in s])
+        out.append((left, right, on_route))
+    return out
+
+
+def box(pose: NDArray[np.float64], size: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Corners of a vehicle's rectangle in the world frame."""
+    (x, y, h), (length, width) = pose, size
+    c, s = np.cos(h), np.sin(h)
+    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [length / 2, width / 2]
+    return local @ np.array([[c, s], [-s, c]]) + [x, y]
+
+
+def draw_scene(
+    ax: Axes,
+    env: DrivingEnv,
+    scene: Scene,
+    pred: Prediction | None,
+    title: str = "",
+    lanes: list[tuple[NDArray[np.float64], NDArray[np.float64], bool]] | None = None,
+) -> None:
+    """One frame into `ax`: lanes (the ego's route shaded), vehicles (ego red, tracked blue), and per
+    tracked agent its most likely mode over the next 5 s, labelled with that mode's probability."""
+    for left, right, on_route in lanes if lanes is not None else lane_outlines(env):
+        outline = np.vstack([left, right[::-1]])
+        ax.add_patch(Polygon(outline, closed=True, fc="#dfe8f1" if on_route else "#eeeeee", ec="#b0b0b0", lw=0.5))
+    tracked = set(pred.ids.tolist()) if pred is not None else set()
+    for i, (pose, size, agent_id) in enumerate(
+        zip(scene.agents.pose, scene.agents.size, scene.agents.ids, strict=True)
+    ):
+        colour = "#d62728" if i == 0 else ("#1f77b4" if int(agent_id) in tracked else "#8c8c8c")
+        ax.add_patch(Polygon(box(pose, size), closed=True, fc=colour, ec="black", lw=0.5, zorder=3))
+    if pred is not None:
+        best = pred.probs.argmax(axis=1)
+        for a in range(len(pred.ids)):
+            traj = pred.traj[a, best[a], :SHOWN_STEPS]
+            ax.plot(traj[:, 0], traj[:, 1], color="#1f77b4", lw=1.5, zorder=4)
+            ax.text(
+                traj[-1, 0],
+                traj[-1, 1],
+                f"{pred.probs[a, best[a]]:.2f}",
+                fontsize=6,
+                color="#08306b",
+                zorder=5,
+                clip_on=True,
+            )
+    x, y = scene.agents.pose[0, :2]
+    ax.set_xlim(x - VIEW_M, x + VIEW_M)
+    ax.set_ylim(y + VIEW_M, y - VIEW_M)  # highway-env's y axis points down the screen
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(title, fontsize=8)
+
+
+class EpisodeRecorder:
+    """Writes one PNG per step of an episode into a folder, then the episode as a GIF.
+
+    Pass `recorder.on_step` to `run_episode`; call `close()` at the end.
+    """
+
+    def __init__(self, folder: Path, label: str) -> None:
+        self.folder, self.label = folder, label
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.frames: list[Path] = []
+        self._lanes: Any = None
+
+    def on_step(self, env: DrivingEnv, info: dict[str, Any]) -> None:
+        scene: Scene = info["scene"]
+        if self._lanes is None:
+            self._lanes = lane_outlines(env)
+        fig, ax = plt.subplots(figsize=(5, 5))
+        draw_scene(ax, env, scene, info.get("prediction"), f"{self.label}  t = {scene.step / 10:.1f} s", self._lanes)
+        fig.tight_layout()
+        path = self.folder / f"frame_{scene.step:04d}.png"
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        self.frames.append(path)
+
+    def close(self) -> Path | None:
+        """The GIF of the frames (10 frames per second, the simulation rate)."""
+        if not self.frames:
+            return None
+        images = [Image.open(p).convert("P", palette=Image.Palette.ADAPTIVE) for p in self.frames]
+        gif = self.folder.with_suffix(".gif")
+        images[0].save(gif, save_all=True, append_images=images[1:], duration=100, loop=0)
+        return gif

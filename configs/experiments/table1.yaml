@@ -1,0 +1,24 @@
+# Table I: every decision-making approach on the test scenarios (the rows this project has; the
+# MTR, GameFormer and DIPP rows come with issue 8). `paper:` holds the paper's numbers beside ours.
+config: configs/experiments/results.yaml
+seeds: [0, 1, 2]
+rows:
+  - {row: IDM Agent, policy: idm}
+  - {row: DQN Agent, policy: dqn}
+  - {row: MCTS + Offline model, policy: mcts-offline}
+  - {row: MCTS + IL + Offline model, policy: mcts-il-offline}
+  - {row: MCTS + Online update, policy: mcts-online}
+  - {row: MCTS + IL + Online update, policy: mcts-il-online}
+  - {row: MCTS + DQN + Offline model, policy: mcts-dqn-offline}
+  - {row: MCTS + DQN + Online update, policy: mcts-dqn-online}
+  - {row: MCTS + DQN + Online update (w/ ego), policy: mcts-dqn-online-ego}
+paper:
+  IDM Agent: {success_rate: 0.91, task_time: 132.18, log_divergence: 11.80, episode_reward: 38.59}
+  DQN Agent: {success_rate: 0.53, task_time: 62.32, log_divergence: 11.87, episode_reward: 30.08}
+  MCTS + Offline model: {success_rate: 0.78, task_time: 174.20, log_divergence: 10.43, episode_reward: 17.86, minADE: 1.025, consistency: 1.652, score_accuracy: 0.261}
+  MCTS + IL + Offline model: {success_rate: 0.72, task_time: 175.83, log_divergence: 10.89, episode_reward: 16.84, minADE: 1.019, consistency: 1.674, score_accuracy: 0.264}
+  MCTS + Online update: {success_rate: 0.82, task_time: 168.29, log_divergence: 10.59, episode_reward: 21.28, minADE: 1.047, consistency: 0.574, score_accuracy: 0.314}
+  MCTS + IL + Online update: {success_rate: 0.87, task_time: 141.06, log_divergence: 10.57, episode_reward: 31.86, minADE: 0.984, consistency: 0.573, score_accuracy: 0.315}
+  MCTS + DQN + Offline model: {success_rate: 0.94, task_time: 119.58, log_divergence: 10.43, episode_reward: 45.31, minADE: 0.847, consistency: 1.712, score_accuracy: 0.266}
+  MCTS + DQN + Online update: {success_rate: 0.98, task_time: 122.24, log_divergence: 10.35, episode_reward: 46.21, minADE: 0.829, consistency: 0.570, score_accuracy: 0.320}
+  MCTS + DQN + Online update (w/ ego): {success_rate: 0.98, task_time: 119.50, log_divergence: 10.27, episode_reward: 46.62, minADE: 0.878, consistency: 0.562, score_accuracy: 0.323}

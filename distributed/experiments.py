@@ -1,0 +1,203 @@
+"""The paper's experiments: train every row that learns, with each seed, then evaluate every row.
+
+    python -m distributed.experiments configs/experiments/table1.yaml --out runs/results [--address auto]
+    python -m distributed.experiments configs/experiments/*.yaml --out runs/results --dry-run
+
+A spec names a base config, the seeds and the rows of one table; a row is a policy (a variant name,
+or `idm`) plus `--set` overrides for its evaluation. Rows whose policy learns are trained with the
+distributed launcher once per seed into OUT/train/POLICY-sSEED, shared by every table that names the
+policy; a stopped run is resumed, a finished one skipped. Each (row, seed) is then evaluated on the
+config's suite into OUT/eval/NAME/report.json, where NAME encodes the policy, the overrides and the
+seed, so the same evaluation named by two tables runs once. A row that learns nothing (IDM, MCTS
+with the offline model) is deterministic for a scenario set and is evaluated once.
+
+`python -m distributed.results` turns the reports into docs/results/ (tables, findings, plots).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from common.config import Config, ConfigError, load_config
+from common.variants import VARIANTS
+
+ROOT = Path(__file__).resolve().parent.parent
+OFFLINE = "checkpoints/offline_default.pt"
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    """The paper's name for the row (Table I method, Table II option length, Table III threshold)."""
+    policy: str
+    """A variant name (common/variants.py) or a fixed policy (`idm`)."""
+    set: tuple[str, ...] = ()
+    """Config overrides for this row's evaluation (planner settings); training never sees them."""
+
+    @property
+    def trains(self) -> bool:
+        v = VARIANTS.get(self.policy)
+        return v is not None and (v.train_q or v.train_belief)
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str
+    config: Path
+    seeds: tuple[int, ...]
+    rows: tuple[Row, ...]
+    paper: dict[str, dict[str, float]] = field(default_factory=dict)
+    """The paper's numbers per row name, printed beside ours."""
+
+
+ROW_KEYS = {"row", "policy", "set"}
+SPEC_KEYS = {"config", "seeds", "rows", "paper"}
+
+
+def load_spec(path: Path) -> Spec:
+    """A spec YAML; unknown keys, unknown policies and duplicate rows are errors naming the file."""
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a spec is a mapping with keys {sorted(SPEC_KEYS)}")
+    if extra := set(data) - SPEC_KEYS:
+        raise ConfigError(f"{path}: unknown key(s) {sorted(extra)} (known: {sorted(SPEC_KEYS)})")
+    rows = []
+    for i, r in enumerate(data.get("rows") or []):
+        if not isinstance(r, dict) or (extra := set(r) - ROW_KEYS) or not {"row", "policy"} <= set(r):
+            raise ConfigError(f"{path}: rows[{i}] needs 'row' and 'policy' (and optionally 'set'), got {r!r}")
+        if r["policy"] not in VARIANTS and r["policy"] != "idm":
+            raise ConfigError(f"{path}: rows[{i}]: unknown policy {r['policy']!r} (known: idm, {', '.join(VARIANTS)})")
+        rows.append(Row(str(r["row"]), r["policy"], tuple(str(s) for s in r.get("set") or ())))
+    if not rows:
+        raise ConfigError(f"{path}: no rows")
+    if len({r.name for r in rows}) != len(rows):
+        raise ConfigError(f"{path}: duplicate row names")
+    seeds = tuple(int(s) for s in data.get("seeds") or (0,))
+    paper = {str(k): {str(m): float(x) for m, x in v.items()} for k, v in (data.get("paper") or {}).items()}
+    if unknown := set(paper) - {r.name for r in rows}:
+        raise ConfigError(f"{path}: paper numbers for unknown rows {sorted(unknown)}")
+    config = Path(data.get("config", "configs/experiments/results.yaml"))
+    return Spec(path.stem, config if config.is_absolute() else ROOT / config, seeds, tuple(rows), paper)
+
+
+def spec_config(spec: Spec) -> Config:
+    return load_config(spec.config)
+
+
+def row_seeds(spec: Spec, row: Row) -> tuple[int, ...]:
+    """Seeds only change what learns; a row that learns nothing is played once."""
+    return spec.seeds if row.trains else spec.seeds[:1]
+
+
+def train_dir(out: Path, policy: str, seed: int) -> Path:
+    return out / "train" / f"{policy}-s{seed}"
+
+
+def eval_dir(out: Path, row: Row, seed: int) -> Path:
+    sets = "".join("_" + re.sub(r"[^A-Za-z0-9.]+", "-", s.split(".", 1)[-1]) for s in row.set)
+    return out / "eval" / f"{row.policy}{sets}-s{seed}"
+
+
+def trained_steps(run: Path) -> int:
+    """Env steps in a run's last checkpoint (0 when there is none)."""
+    status = run / "status.json"
+    if not (run / "checkpoints" / "last.pt").is_file() or not status.is_file():
+        return 0
+    return int(json.loads(status.read_text()).get("env_steps", 0))
+
+
+def train_command(spec: Spec, policy: str, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
+    run = train_dir(out, policy, seed)
+    cluster = ["--address", args.address] if args.address else ["--num-cpus", str(args.num_cpus)]
+    common = ["--num-actors", str(args.num_actors), *cluster, "--no-progress"]
+    if (run / "checkpoints" / "last.pt").is_file():
+        return [sys.executable, "-m", "distributed.launch", "--resume", str(run), *common]
+    return [
+        sys.executable, "-m", "distributed.launch", "--config", str(spec.config), "--variant", policy,
+        "--set", f"seed={seed}", "--out", str(run), *common,
+    ]  # fmt: skip
+
+
+def eval_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
+    cmd = [sys.executable, "-m", "distributed.evaluate", "--config", str(spec.config), "--policy", row.policy]
+    if row.policy in VARIANTS:
+        ckpt = train_dir(out, row.policy, seed) / "checkpoints" / "last.pt" if row.trains else ROOT / OFFLINE
+        cmd += ["--checkpoint", str(ckpt)]
+    for s in (f"seed={seed}", *row.set):
+        cmd += ["--set", s]
+    cmd += ["--num-actors", str(args.num_actors), "--out", str(eval_dir(out, row, seed)), "--no-progress"]
+    if args.address:
+        cmd += ["--address", args.address]
+    return cmd
+
+
+def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[str, list[str], Path]]:
+    """The commands still to run, in order (all training first, seed by seed), without duplicates."""
+    todo: list[tuple[str, list[str], Path]] = []
+    seen: set[Path] = set()
+    for seed in sorted({s for spec in specs for s in spec.seeds}):
+        for spec in specs:
+            target = spec_config(spec).training.online_steps
+            for row in spec.rows:
+                run = train_dir(out, row.policy, seed)
+                if not row.trains or seed not in spec.seeds or run in seen or trained_steps(run) >= target:
+                    continue
+                seen.add(run)
+                todo.append((f"train {row.policy} seed {seed}", train_command(spec, row.policy, seed, out, args), run))
+    # seed by seed, so that a partial set already holds every row once
+    for seed in sorted({s for spec in specs for s in spec.seeds}):
+        for spec in specs:
+            for row in spec.rows:
+                if seed not in row_seeds(spec, row):
+                    continue
+                d = eval_dir(out, row, seed)
+                if d in seen or (d / "report.json").is_file():
+                    continue
+                seen.add(d)
+                what = f"evaluate {spec.name} '{row.name}' seed {seed}"
+                todo.append((what, eval_command(spec, row, seed, out, args), d))
+    return todo
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m distributed.experiments", description=__doc__)
+    p.add_argument("specs", nargs="+", type=Path, help="experiment specs (configs/experiments/table*.yaml)")
+    p.add_argument("--out", type=Path, required=True, help="where training runs and evaluations go")
+    p.add_argument("--num-actors", type=int, default=2, help="rollout / evaluation actors per run")
+    p.add_argument("--num-cpus", type=int, default=2, help="CPUs of each private Ray (without --address)")
+    p.add_argument("--address", default=None, help="a running Ray cluster for every run ('auto')")
+    p.add_argument("--dry-run", action="store_true", help="print the commands still to run, run nothing")
+    args = p.parse_args(argv)
+    try:
+        specs = [load_spec(s) for s in args.specs]
+        todo = plan(specs, args.out.resolve(), args)
+    except (ConfigError, OSError, yaml.YAMLError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{len(todo)} command(s) to run", file=sys.stderr)
+    for i, (what, cmd, target) in enumerate(todo, 1):
+        print(f"[{i}/{len(todo)}] {what}: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
+        if args.dry_run:
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with open(target.with_name(target.name + ".log"), "a") as log:
+            rc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT).returncode
+        if rc != 0:
+            print(
+                f"error: '{what}' exited with {rc}; see {target}.log (re-run the same command to go on)",
+                file=sys.stderr,
+            )
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

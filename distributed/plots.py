@@ -1,0 +1,149 @@
+"""Figures: training curves (the paper's Fig. 4) from the runs' TensorBoard logs, and a qualitative
+comparison of two models on one scenario (the paper's Fig. 5).
+
+    python -m distributed.plots fig5 --config C --policy NAME CKPT --policy NAME CKPT \
+        --scenario intersection:900000 --steps 30 40 50 --out docs/results/fig5.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display on servers
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
+
+from actors.scenarios import Scenario  # noqa: E402
+from common.config import Config  # noqa: E402
+from common.variants import get_variant  # noqa: E402
+
+
+def episode_series(run: Path) -> dict[str, np.ndarray]:
+    """Per training episode: the env step it ended at, its reward and success (TensorBoard train/*)."""
+    acc = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    if "train/success" not in acc.Tags()["scalars"]:
+        raise ValueError(f"{run}: no train/success scalars (did the run finish an episode?)")
+    reward, success = acc.Scalars("train/reward"), acc.Scalars("train/success")
+    return {
+        "step": np.array([e.step for e in success], dtype=float),
+        "reward": np.array([e.value for e in reward], dtype=float),
+        "success": np.array([e.value for e in success], dtype=float),
+    }
+
+
+def binned(series: dict[str, np.ndarray], edges: np.ndarray, key: str) -> np.ndarray:
+    """Mean of `key` over the episodes ending in each bin of env steps (NaN for an empty bin)."""
+    idx = np.digitize(series["step"], edges[1:-1])
+    return np.array([series[key][idx == i].mean() if (idx == i).any() else np.nan for i in range(len(edges) - 1)])
+
+
+def training_curves(
+    runs: Path, policies: list[str], seeds: tuple[int, ...], png: Path, bins: int = 10
+) -> dict[str, Any]:
+    """Reward and success of training episodes against env steps, mean and spread over seeds."""
+    data = {p: [episode_series(runs / "train" / f"{p}-s{s}") for s in seeds] for p in policies}
+    top = max(float(s["step"].max()) for runs_ in data.values() for s in runs_)
+    edges = np.linspace(0.0, top, bins + 1)
+    centres = (edges[:-1] + edges[1:]) / 2
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    out: dict[str, Any] = {"env_steps": centres.tolist(), "seeds": list(seeds)}
+    for p, series in data.items():
+        out[p] = {}
+        for ax, key in zip(axes, ("reward", "success"), strict=True):
+            curves = np.stack([binned(s, edges, key) for s in series])
+            mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+            out[p][key] = {"mean": mean.tolist(), "std": std.tolist()}
+            ax.plot(centres, mean, label=get_variant(p).row)
+            ax.fill_between(centres, mean - std, mean + std, alpha=0.2)
+    for ax, title in zip(axes, ("average episodic reward", "average success rate"), strict=True):
+        ax.set_xlabel("environment steps")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Training episodes, mean ± std over {len(seeds)} seeds")
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def figure5(
+    cfg: Config, models: list[tuple[str, Path]], scenario: Scenario, steps: list[int], png: Path
+) -> dict[str, Any]:
+    """One row per (policy, checkpoint), one column per step: the scene as that policy drove it, with
+    each tracked agent's most likely mode and its probability. Returns each row's episode outcome."""
+    from actors.env import DrivingEnv
+    from actors.episode import run_episode
+    from actors.expert import ExpertCache
+    from actors.render import draw_scene, lane_outlines
+    from distributed.evaluate import build_policy
+    from learner.models.networks import InferenceSettings
+
+    InferenceSettings(threads=1).apply()
+    fig, axes = plt.subplots(len(models), len(steps), figsize=(3.2 * len(steps), 3.4 * len(models)), squeeze=False)
+    env = DrivingEnv(cfg, None, expert_cache=ExpertCache(cfg.scenario))
+    outcomes: dict[str, Any] = {}
+    lanes: list[Any] = []  # the same road in every row
+    for r, (policy_name, ckpt) in enumerate(models):
+        policy, predictor, _ = build_policy(cfg, policy_name, None, ckpt)
+
+        def draw(env: DrivingEnv, info: dict[str, Any], r: int = r, name: str = policy_name) -> None:
+            step = info["scene"].step
+            if not lanes:
+                lanes.extend(lane_outlines(env))
+            if step in steps:
+                title = f"{name}  t = {step / 10:.1f} s"
+                draw_scene(axes[r, steps.index(step)], env, info["scene"], info.get("prediction"), title, lanes)
+
+        result = run_episode(env, policy, scenario, predictor, draw)
+        outcomes[policy_name] = {"reason": result.reason, "steps": result.steps, "reward": result.reward}
+        for c, step in enumerate(steps):
+            if step >= result.steps:
+                axes[r, c].set_axis_off()
+    fig.suptitle(f"{scenario}: most likely predicted mode (5 s) and its probability per tracked agent", fontsize=9)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=130)
+    plt.close(fig)
+    return outcomes
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m distributed.plots", description=__doc__)
+    sub = p.add_subparsers(dest="figure", required=True)
+    f5 = sub.add_parser("fig5", help="offline vs online model on one scenario")
+    f5.add_argument("--config", type=Path, default=None)
+    f5.add_argument("--policy", nargs=2, action="append", required=True, metavar=("VARIANT", "CHECKPOINT"))
+    f5.add_argument("--scenario", required=True, help="TEMPLATE:SEED, e.g. intersection:900000")
+    f5.add_argument("--steps", type=int, nargs="+", default=[30, 40, 50])
+    f5.add_argument("--out", type=Path, required=True)
+    args = p.parse_args(argv)
+    from actors.scenarios import TEMPLATES
+    from common.config import ConfigError, load_config
+    from learner.checkpoint import CheckpointError
+
+    try:
+        template, _, seed = args.scenario.partition(":")
+        if template not in TEMPLATES or not seed.isdigit():
+            raise ConfigError(f"--scenario must be TEMPLATE:SEED with TEMPLATE one of {sorted(TEMPLATES)}")
+        cfg = load_config(args.config)
+        models = [(name, Path(ckpt)) for name, ckpt in args.policy]
+        outcomes = figure5(cfg, models, Scenario(template, int(seed)), sorted(args.steps), args.out)
+    except (ConfigError, CheckpointError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"figure": str(args.out), "episodes": outcomes}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

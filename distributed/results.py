@@ -1,0 +1,332 @@
+"""Tables, findings and training curves from the experiments' reports.
+
+    python -m distributed.results configs/experiments/table*.yaml --runs runs/results --out docs/results
+
+For each spec: OUT/SPEC.json maps every row name to the mean over seeds of its report.json fields
+(with `std`, `seeds`, the evaluations it came from and the paper's numbers), and each evaluation's
+report is copied to OUT/raw/ so the table can be recomputed from what is committed. Then
+OUT/findings.json tests the paper's claims on these numbers (see FINDINGS), OUT/fig4.png draws the
+training curves, and the tables in docs/RESULTS.md between `<!-- SPEC -->` markers are rewritten
+from the JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.config import ConfigError
+from distributed.experiments import Row, Spec, eval_dir, load_spec, row_seeds
+
+METRICS = (
+    "success_rate",
+    "task_time",
+    "log_divergence",
+    "episode_reward",
+    "minADE",
+    "consistency",
+    "score_accuracy",
+    "decision_ms_median",
+    "decision_ms_p95",
+)
+EPISODE_FIELDS = {"success_rate": "success", "task_time": "steps", "log_divergence": "log_divergence"}
+EPISODE_FIELDS["episode_reward"] = "reward"
+
+
+def raw_name(row: Row, seed: int) -> str:
+    return eval_dir(Path(), row, seed).name
+
+
+def row_entry(spec: Spec, row: Row, reports: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
+    """Mean and sample std over seeds of each metric (None where the row predicts nothing)."""
+    entry: dict[str, Any] = {"policy": row.policy, "set": list(row.set)}
+    std: dict[str, float | None] = {}
+    for k in METRICS:
+        vals = [r[k] for r in reports if r.get(k) is not None]
+        entry[k] = float(np.mean(vals)) if vals else None
+        std[k] = float(np.std(vals, ddof=1)) if len(vals) > 1 else (0.0 if vals else None)
+    entry.update(
+        std=std,
+        seeds=list(row_seeds(spec, row)),
+        deterministic=not row.trains,
+        episodes=reports[0]["episodes"],
+        suite=reports[0]["suite"],
+        reports=[f"raw/{n}.json" for n in names],
+        paper=spec.paper.get(row.name, {}),
+    )
+    return entry
+
+
+def collect(spec: Spec, runs: Path, out: Path) -> dict[str, Any]:
+    """The spec's table from runs/; raises if an evaluation is missing."""
+    table: dict[str, Any] = {}
+    (out / "raw").mkdir(parents=True, exist_ok=True)
+    for row in spec.rows:
+        reports, names = [], []
+        for seed in row_seeds(spec, row):
+            f = eval_dir(runs, row, seed) / "report.json"
+            if not f.is_file():
+                raise FileNotFoundError(f"{f} is missing: run python -m distributed.experiments {spec.name}")
+            report = json.loads(f.read_text())
+            reports.append(report)
+            names.append(raw_name(row, seed))
+            (out / "raw" / f"{names[-1]}.json").write_text(json.dumps(report, indent=1))
+        table[row.name] = row_entry(spec, row, reports, names)
+    return table
+
+
+def load_raw(results: Path, entry: dict[str, Any]) -> list[dict[str, Any]]:
+    return [json.loads((results / name).read_text()) for name in entry["reports"]]
+
+
+# ---- findings -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Finding:
+    claim: str
+    table: str
+    better: str
+    worse: str
+    metric: str
+    higher_is_better: bool = True
+
+
+FINDINGS = (
+    Finding("(1) the DQN agent is weaker than the IDM agent", "table1", "IDM Agent", "DQN Agent", "success_rate"),
+    Finding(
+        "(1) the DQN agent is weaker than MCTS + DQN",
+        "table1",
+        "MCTS + DQN + Offline model",
+        "DQN Agent",
+        "success_rate",
+    ),
+    *(
+        Finding(f"(2) DQN prior beats {name} prior ({model} model)", "table1", f"MCTS + DQN + {m}", other, metric)
+        for model, m in (("offline", "Offline model"), ("online", "Online update"))
+        for name, other in (
+            ("uniform", f"MCTS + {m}"),
+            ("IL", f"MCTS + IL + {m}"),
+        )
+        for metric in ("success_rate", "episode_reward")
+    ),
+    *(
+        Finding(f"(3) online belief is more consistent than offline ({p})", "table1", on, off, "consistency", False)
+        for p, on, off in (
+            ("uniform prior", "MCTS + Online update", "MCTS + Offline model"),
+            ("DQN prior", "MCTS + DQN + Online update", "MCTS + DQN + Offline model"),
+        )
+    ),
+    Finding(
+        "(3) online belief estimates intention probabilities better (DQN prior)",
+        "table1",
+        "MCTS + DQN + Online update",
+        "MCTS + DQN + Offline model",
+        "score_accuracy",
+    ),
+    Finding(
+        "(4) the ego's plan in the belief update raises episode reward",
+        "table1",
+        "MCTS + DQN + Online update (w/ ego)",
+        "MCTS + DQN + Online update",
+        "episode_reward",
+    ),
+    Finding("option length 20 beats 1 (success)", "table2", "20", "1", "success_rate"),
+    Finding("option length 20 beats 1 (reward)", "table2", "20", "1", "episode_reward"),
+    Finding("option length 20 decides faster than 1", "table2", "20", "1", "decision_ms_median", False),
+    Finding("p_th 0.15 beats p_th 0 (reward)", "table3", "0.15", "0", "episode_reward"),
+    Finding("p_th 0.15 beats the most likely mode only (success)", "table3", "0.15", "p_max", "success_rate"),
+    Finding("p_th 0.15 beats the most likely mode only (reward)", "table3", "0.15", "p_max", "episode_reward"),
+)
+
+
+def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]], metric: str) -> tuple[float, float, str]:
+    """a − b and its standard error. Task metrics: per scenario (both rows play the same scenarios;
+    each scenario's value averaged over a row's seeds), so scenario difficulty cancels. Prediction
+    metrics exist per evaluation only: the difference of the seed means, with Welch's standard error."""
+    if metric in EPISODE_FIELDS:
+        field = EPISODE_FIELDS[metric]
+
+        def per_scenario(reports: list[dict[str, Any]]) -> dict[str, float]:
+            rows: dict[str, list[float]] = {}
+            for r in reports:
+                for s in r["scenarios"]:
+                    rows.setdefault(s["scenario"], []).append(float(s[field]))
+            return {k: float(np.mean(v)) for k, v in rows.items()}
+
+        pa, pb = per_scenario(a), per_scenario(b)
+        common = sorted(set(pa) & set(pb))
+        d = np.array([pa[k] - pb[k] for k in common])
+        return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))), f"paired over {len(d)} scenarios"
+    va = np.array([r[metric] for r in a if r.get(metric) is not None], dtype=float)
+    vb = np.array([r[metric] for r in b if r.get(metric) is not None], dtype=float)
+    if not len(va) or not len(vb):
+        raise ValueError(f"{metric} is not reported by both rows")
+
+    def var_of_mean(v: np.ndarray) -> float:
+        return float(v.var(ddof=1) / len(v)) if len(v) > 1 else 0.0
+
+    se = float(np.sqrt(var_of_mean(va) + var_of_mean(vb)))
+    return float(va.mean() - vb.mean()), se, f"seed means ({len(va)} vs {len(vb)} evaluations)"
+
+
+def verdict(diff: float, se: float, higher_is_better: bool) -> str:
+    """'holds' / 'reversed' when the difference exceeds two standard errors, else 'within noise'."""
+    signed = diff if higher_is_better else -diff
+    if abs(diff) <= 2 * se or diff == 0:
+        return "within noise"
+    return "holds" if signed > 0 else "reversed"
+
+
+def check_findings(tables: dict[str, dict[str, Any]], results: Path) -> list[dict[str, Any]]:
+    found = []
+    for f in FINDINGS:
+        if f.table not in tables:
+            continue
+        t = tables[f.table]
+        diff, se, how = paired_difference(load_raw(results, t[f.better]), load_raw(results, t[f.worse]), f.metric)
+        paper_a, paper_b = t[f.better]["paper"].get(f.metric), t[f.worse]["paper"].get(f.metric)
+        found.append(
+            {
+                "claim": f.claim,
+                "metric": f.metric,
+                "better": f.better,
+                "worse": f.worse,
+                "ours": [t[f.better][f.metric], t[f.worse][f.metric]],
+                "difference": diff,
+                "standard_error": se,
+                "test": how,
+                "verdict": verdict(diff, se, f.higher_is_better),
+                "paper": [paper_a, paper_b],
+            }
+        )
+    return found
+
+
+# ---- markdown -------------------------------------------------------------------------------
+
+COLUMNS = {
+    "table1": (
+        "success_rate",
+        "task_time",
+        "log_divergence",
+        "episode_reward",
+        "minADE",
+        "consistency",
+        "score_accuracy",
+    ),
+    "table2": ("success_rate", "episode_reward", "log_divergence", "decision_ms_median"),
+    "table3": ("success_rate", "episode_reward", "log_divergence"),
+}
+HEADERS = {
+    "success_rate": "Success",
+    "task_time": "Task time",
+    "log_divergence": "Log div.",
+    "episode_reward": "Reward",
+    "minADE": "minADE",
+    "consistency": "Consistency",
+    "score_accuracy": "Score acc.",
+    "decision_ms_median": "Runtime (ms)",
+}
+
+
+def _cell(entry: dict[str, Any], k: str) -> str:
+    v, s = entry.get(k), entry["std"].get(k)
+    if v is None:
+        return "–"
+    digits = 2 if k in ("success_rate", "task_time", "episode_reward", "decision_ms_median") else 3
+    ours = f"{v:.{digits}f}" + (f" ± {s:.{digits}f}" if len(entry["seeds"]) > 1 else "")
+    p = entry["paper"].get(k)
+    return ours + (f" ({p:g})" if p is not None else "")
+
+
+def markdown_table(name: str, table: dict[str, Any]) -> str:
+    cols = COLUMNS.get(name, METRICS)
+    lines = ["| Row | " + " | ".join(HEADERS[c] for c in cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for row, entry in table.items():
+        mark = " †" if entry["deterministic"] else ""
+        lines.append(f"| {row}{mark} | " + " | ".join(_cell(entry, c) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def markdown_findings(found: list[dict[str, Any]]) -> str:
+    lines = ["| Claim | Metric | Ours (better vs worse) | Difference ± s.e. | Verdict | Paper |", "|---" * 6 + "|"]
+    for f in found:
+        a, b = f["ours"]
+        pa, pb = f["paper"]
+        paper = f"{pa:g} vs {pb:g}" if pa is not None and pb is not None else "–"
+        lines.append(
+            f"| {f['claim']} | {f['metric']} | {a:.3f} vs {b:.3f} | {f['difference']:+.3f} ± "
+            f"{f['standard_error']:.3f} ({f['test']}) | **{f['verdict']}** | {paper} |"
+        )
+    return "\n".join(lines)
+
+
+def _between(body: str, m: re.Match[str]) -> str:
+    return m.group(1) + body + m.group(2)
+
+
+def fill_markers(doc: Path, blocks: dict[str, str]) -> None:
+    """Replace the text between `<!-- NAME -->` and `<!-- /NAME -->` for each block in the doc."""
+    text = doc.read_text()
+    for name, body in blocks.items():
+        pattern = re.compile(rf"(<!-- {re.escape(name)} -->\n).*?(\n<!-- /{re.escape(name)} -->)", re.S)
+        if not pattern.search(text):
+            raise ConfigError(f"{doc}: no <!-- {name} --> … <!-- /{name} --> block to fill")
+        # a function replacement, so backslashes in the body are not read as group references
+        text = pattern.sub(partial(_between, body), text)
+    doc.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m distributed.results", description=__doc__)
+    p.add_argument("specs", nargs="+", type=Path)
+    p.add_argument("--runs", type=Path, required=True, help="the --out of distributed.experiments")
+    p.add_argument("--out", type=Path, default=Path("docs/results"))
+    p.add_argument("--doc", type=Path, default=Path("docs/RESULTS.md"), help="markdown with blocks to fill")
+    p.add_argument("--no-plots", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        specs = [load_spec(s) for s in args.specs]
+        tables = {}
+        for spec in specs:
+            tables[spec.name] = collect(spec, args.runs, args.out)
+            (args.out / f"{spec.name}.json").write_text(json.dumps(tables[spec.name], indent=2))
+        found = check_findings(tables, args.out)
+        (args.out / "findings.json").write_text(json.dumps(found, indent=2))
+        blocks = {name: markdown_table(name, t) for name, t in tables.items()}
+        blocks["findings"] = markdown_findings(found)
+        if not args.no_plots:
+            from distributed.plots import training_curves
+
+            trained = [r.policy for r in specs[0].rows if r.trains]
+            curves = training_curves(args.runs, trained, specs[0].seeds, args.out / "fig4.png")
+            (args.out / "curves.json").write_text(json.dumps(curves, indent=1))
+        if args.doc.is_file():
+            fill_markers(args.doc, blocks)
+    except (ConfigError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for f in found:
+        print(f"{f['verdict']:>12s}  {f['claim']}: {f['ours'][0]:.3f} vs {f['ours'][1]:.3f}")
+    print(
+        json.dumps(
+            {
+                "tables": sorted(tables),
+                "findings": {v: sum(f["verdict"] == v for f in found) for v in ("holds", "within noise", "reversed")},
+            }
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
