@@ -15,6 +15,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only; no display on servers
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from highway_env.road.lane import StraightLane  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
@@ -33,7 +34,9 @@ def lane_outlines(env: DrivingEnv) -> list[tuple[NDArray[np.float64], NDArray[np
     """(left edge, right edge, on ego route) of every lane, sampled every metre."""
     out = []
     for lane, on_route in env.sim.lanes():
-        s = np.linspace(0.0, float(lane.length), max(2, int(lane.length) + 1))
+        # a straight lane needs its two ends (highway lanes are kilometres long); curves every metre
+        n = 2 if isinstance(lane, StraightLane) else max(2, int(lane.length) + 1)
+        s = np.linspace(0.0, float(lane.length), n)
         half = float(lane.width) / 2
         left = np.array([lane.position(si, half) for si in s])
         right = np.array([lane.position(si, -half) for si in s])
@@ -74,8 +77,7 @@ def draw_scene(
             traj = pred.traj[a, best[a], :SHOWN_STEPS]
             ax.plot(traj[:, 0], traj[:, 1], color="#1f77b4", lw=1.5, zorder=4)
             ax.text(
-                traj[-1, 0],
-                traj[-1, 1],
+                *traj[min(10, len(traj) - 1)],  # 1 s ahead: inside the view more often than the end
                 f"{pred.probs[a, best[a]]:.2f}",
                 fontsize=6,
                 color="#08306b",
@@ -102,21 +104,22 @@ class EpisodeRecorder:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.frames: list[Path] = []
         self._lanes: Any = None
+        self._fig, self._ax = plt.subplots(figsize=(5, 5))
 
     def on_step(self, env: DrivingEnv, info: dict[str, Any]) -> None:
         scene: Scene = info["scene"]
         if self._lanes is None:
             self._lanes = lane_outlines(env)
-        fig, ax = plt.subplots(figsize=(5, 5))
-        draw_scene(ax, env, scene, info.get("prediction"), f"{self.label}  t = {scene.step / 10:.1f} s", self._lanes)
-        fig.tight_layout()
+        self._ax.clear()
+        title = f"{self.label}  t = {scene.step / 10:.1f} s"
+        draw_scene(self._ax, env, scene, info.get("prediction"), title, self._lanes)
         path = self.folder / f"frame_{scene.step:04d}.png"
-        fig.savefig(path, dpi=80)
-        plt.close(fig)
+        self._fig.savefig(path, dpi=80)
         self.frames.append(path)
 
     def close(self) -> Path | None:
         """The GIF of the frames (10 frames per second, the simulation rate)."""
+        plt.close(self._fig)
         if not self.frames:
             return None
         images = [Image.open(p).convert("P", palette=Image.Palette.ADAPTIVE) for p in self.frames]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +60,9 @@ def training_curves(
         out[p] = {}
         for ax, key in zip(axes, ("reward", "success"), strict=True):
             curves = np.stack([binned(s, edges, key) for s in series])
-            mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+            with warnings.catch_warnings():  # a bin no seed reached stays NaN, and is not drawn
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
             out[p][key] = {"mean": mean.tolist(), "std": std.tolist()}
             ax.plot(centres, mean, label=get_variant(p).row)
             ax.fill_between(centres, mean - std, mean + std, alpha=0.2)
@@ -122,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="figure", required=True)
     f5 = sub.add_parser("fig5", help="offline vs online model on one scenario")
     f5.add_argument("--config", type=Path, default=None)
+    f5.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     f5.add_argument("--policy", nargs=2, action="append", required=True, metavar=("VARIANT", "CHECKPOINT"))
     f5.add_argument("--scenario", required=True, help="TEMPLATE:SEED, e.g. intersection:900000")
     f5.add_argument("--steps", type=int, nargs="+", default=[30, 40, 50])
@@ -135,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         template, _, seed = args.scenario.partition(":")
         if template not in TEMPLATES or not seed.isdigit():
             raise ConfigError(f"--scenario must be TEMPLATE:SEED with TEMPLATE one of {sorted(TEMPLATES)}")
-        cfg = load_config(args.config)
+        cfg = load_config(args.config, args.set)
         models = [(name, Path(ckpt)) for name, ckpt in args.policy]
         outcomes = figure5(cfg, models, Scenario(template, int(seed)), sorted(args.steps), args.out)
     except (ConfigError, CheckpointError, ValueError) as exc:

@@ -189,9 +189,10 @@ def verdict(diff: float, se: float, higher_is_better: bool) -> str:
 def check_findings(tables: dict[str, dict[str, Any]], results: Path) -> list[dict[str, Any]]:
     found = []
     for f in FINDINGS:
-        if f.table not in tables:
+        t = tables.get(f.table, {})
+        if f.better not in t or f.worse not in t:
+            print(f"note: not tested (rows not in {f.table}): {f.claim}", file=sys.stderr)
             continue
-        t = tables[f.table]
         diff, se, how = paired_difference(load_raw(results, t[f.better]), load_raw(results, t[f.worse]), f.metric)
         paper_a, paper_b = t[f.better]["paper"].get(f.metric), t[f.worse]["paper"].get(f.metric)
         found.append(
@@ -271,14 +272,14 @@ def markdown_findings(found: list[dict[str, Any]]) -> str:
 
 
 def _between(body: str, m: re.Match[str]) -> str:
-    return m.group(1) + body + m.group(2)
+    return m.group(1) + body + "\n" + m.group(2)
 
 
 def fill_markers(doc: Path, blocks: dict[str, str]) -> None:
     """Replace the text between `<!-- NAME -->` and `<!-- /NAME -->` for each block in the doc."""
     text = doc.read_text()
     for name, body in blocks.items():
-        pattern = re.compile(rf"(<!-- {re.escape(name)} -->\n).*?(\n<!-- /{re.escape(name)} -->)", re.S)
+        pattern = re.compile(rf"(<!-- {re.escape(name)} -->\n).*?(<!-- /{re.escape(name)} -->)", re.S)
         if not pattern.search(text):
             raise ConfigError(f"{doc}: no <!-- {name} --> … <!-- /{name} --> block to fill")
         # a function replacement, so backslashes in the body are not read as group references

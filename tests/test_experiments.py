@@ -1,0 +1,176 @@
+"""The experiment runner and the results it turns into tables, findings and figures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from common.config import Config, ConfigError
+from distributed import experiments, results
+from distributed.experiments import Row, load_spec, plan
+
+ROOT = Path(__file__).resolve().parent.parent
+SPECS = sorted((ROOT / "configs" / "experiments").glob("table*.yaml"))
+
+
+def write_spec(tmp_path: Path, data: dict[str, Any]) -> Path:
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def runner_args(**kw: Any) -> argparse.Namespace:
+    return argparse.Namespace(**{"num_actors": 2, "num_cpus": 2, "address": None, **kw})
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=lambda p: p.stem)
+def test_shipped_specs_load_and_name_the_paper_numbers(spec: Path) -> None:
+    s = load_spec(spec)
+    assert s.seeds == (0, 1, 2)
+    assert set(s.paper) == {r.name for r in s.rows}  # every row has the paper's numbers beside it
+
+
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        ({"rows": [{"row": "a", "policy": "idm"}], "seed": [0]}, "unknown key(s) ['seed']"),
+        ({"rows": [{"row": "a", "policy": "nope"}]}, "unknown policy 'nope'"),
+        ({"rows": [{"row": "a", "policy": "idm", "sets": []}]}, "rows[0] needs 'row' and 'policy'"),
+        ({"rows": [{"row": "a", "policy": "idm"}, {"row": "a", "policy": "dqn"}]}, "duplicate row names"),
+        ({"rows": []}, "no rows"),
+        ({"rows": [{"row": "a", "policy": "idm"}], "paper": {"b": {"success_rate": 1}}}, "unknown rows ['b']"),
+    ],
+)
+def test_bad_specs_are_clear_errors(tmp_path: Path, data: dict[str, Any], needle: str) -> None:
+    with pytest.raises(ConfigError, match=None) as err:
+        load_spec(write_spec(tmp_path, data))
+    assert needle in str(err.value)
+
+
+def fake_finished_run(run: Path, steps: int) -> None:
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.pt").write_bytes(b"")
+    (run / "status.json").write_text(json.dumps({"env_steps": steps}))
+
+
+def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluations(tmp_path: Path) -> None:
+    specs = [load_spec(p) for p in SPECS]
+    out = tmp_path / "runs"
+    target = experiments.spec_config(specs[0]).training.online_steps
+    fake_finished_run(experiments.train_dir(out, "dqn", 0), target)  # done: skipped
+    fake_finished_run(experiments.train_dir(out, "mcts-online", 0), target // 2)  # stopped: resumed
+    todo = plan(specs, out, runner_args())
+    trains = [cmd for what, cmd, _ in todo if what.startswith("train")]
+    assert len(trains) == 6 * 3 - 1  # six learning rows, three seeds, one finished
+    resumed = [cmd for cmd in trains if "--resume" in cmd]
+    assert len(resumed) == 1 and resumed[0][resumed[0].index("--resume") + 1].endswith("mcts-online-s0")
+    evals = [target for what, _, target in todo if what.startswith("evaluate")]
+    assert len(evals) == len(set(evals))
+    # Table I: 3 fixed rows once + 6 learning rows x 3 seeds; Tables II and III add their
+    # non-default rows x 3 seeds (their default rows are Table I's full method)
+    assert len(evals) == 3 + 6 * 3 + 4 * 3 + 2 * 3
+    first_six = [t.name for t in evals[:9]]
+    assert all(name.endswith("-s0") for name in first_six)  # seed 0 of every row comes first
+
+
+def test_plan_skips_finished_evaluations(tmp_path: Path) -> None:
+    spec = load_spec(write_spec(tmp_path, {"rows": [{"row": "IDM", "policy": "idm"}], "seeds": [0, 1]}))
+    out = tmp_path / "runs"
+    (todo,) = plan([spec], out, runner_args())  # a fixed policy plays once, whatever the seeds
+    assert "--policy" in todo[1] and todo[2] == experiments.eval_dir(out, spec.rows[0], 0)
+    (todo[2]).mkdir(parents=True)
+    (todo[2] / "report.json").write_text("{}")
+    assert plan([spec], out, runner_args()) == []
+
+
+def test_eval_dir_encodes_overrides_and_seed() -> None:
+    row = Row("1", "mcts-dqn-online-ego", ("planner.option_length=1",))
+    assert experiments.eval_dir(Path("r"), row, 2) == Path("r/eval/mcts-dqn-online-ego_option-length-1-s2")
+
+
+@pytest.mark.parametrize(
+    ("diff", "se", "higher", "expected"),
+    [
+        (0.10, 0.02, True, "holds"),
+        (-0.10, 0.02, True, "reversed"),
+        (-0.10, 0.02, False, "holds"),
+        (0.03, 0.02, True, "within noise"),
+        (0.0, 0.0, True, "within noise"),
+        (0.01, 0.0, True, "holds"),
+    ],
+)
+def test_verdict(diff: float, se: float, higher: bool, expected: str) -> None:
+    assert results.verdict(diff, se, higher) == expected
+
+
+def report(success: list[bool], consistency: float) -> dict[str, Any]:
+    rows = [
+        {"scenario": f"s:{i}", "success": s, "steps": 10, "reward": 1.0, "log_divergence": 0.0}
+        for i, s in enumerate(success)
+    ]
+    return {"scenarios": rows, "consistency": consistency}
+
+
+def test_paired_difference_pairs_scenarios_and_averages_seeds() -> None:
+    a = [report([True, True, False, True], 1.0), report([True, False, False, True], 2.0)]
+    b = [report([False, True, False, False], 4.0)]
+    # per scenario: a = 1, 0.5, 0, 1; b = 0, 1, 0, 0 -> differences 1, -0.5, 0, 1
+    diff, se, how = results.paired_difference(a, b, "success_rate")
+    assert diff == pytest.approx(0.375) and how == "paired over 4 scenarios"
+    assert se == pytest.approx(0.7500 / 2, rel=1e-3)  # sample std of the differences / sqrt(4)
+    diff, se, how = results.paired_difference(a, b, "consistency")
+    assert diff == pytest.approx(-2.5) and se == pytest.approx(0.5)  # Welch: only a has a spread
+
+
+def test_fill_markers_rewrites_only_its_blocks(tmp_path: Path) -> None:
+    doc = tmp_path / "R.md"
+    doc.write_text("intro\n<!-- table1 -->\nold\n<!-- /table1 -->\nreading \\1 stays\n")
+    results.fill_markers(doc, {"table1": "| a \\1 |"})
+    assert doc.read_text() == "intro\n<!-- table1 -->\n| a \\1 |\n<!-- /table1 -->\nreading \\1 stays\n"
+    with pytest.raises(ConfigError, match="no <!-- table9 -->"):
+        results.fill_markers(doc, {"table9": "x"})
+
+
+def smoke_spec(tmp_path: Path, smoke_cfg: Config) -> Path:
+    cfg = tmp_path / "smoke.yaml"
+    data = yaml.safe_load((ROOT / "configs" / "smoke.yaml").read_text())
+    data["scenario"]["cache_dir"] = smoke_cfg.scenario.cache_dir
+    cfg.write_text(yaml.safe_dump(data))
+    spec = {
+        "config": str(cfg),
+        "seeds": [0],
+        "rows": [{"row": "IDM Agent", "policy": "idm"}, {"row": "DQN Agent", "policy": "dqn"}],
+        "paper": {"DQN Agent": {"success_rate": 0.53}},
+    }
+    path = tmp_path / "table1.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+@pytest.mark.slow
+def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> None:
+    """Train the DQN row on Ray, evaluate both rows, re-run (nothing left), then the results."""
+    spec = smoke_spec(tmp_path, smoke_cfg)
+    out = tmp_path / "runs"
+    assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--num-cpus", "2"]) == 0
+    assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--dry-run"]) == 0
+    assert plan([load_spec(spec)], out, runner_args(num_actors=1)) == []
+    doc = tmp_path / "RESULTS.md"
+    doc.write_text("<!-- table1 -->\n<!-- /table1 -->\n<!-- findings -->\n<!-- /findings -->\n")
+    docs = tmp_path / "docs"
+    assert results.main([str(spec), "--runs", str(out), "--out", str(docs), "--doc", str(doc)]) == 0
+    table = json.loads((docs / "table1.json").read_text())
+    dqn = table["DQN Agent"]
+    raw = [json.loads((docs / name).read_text()) for name in dqn["reports"]]
+    assert dqn["success_rate"] == pytest.approx(sum(r["success_rate"] for r in raw) / len(raw))
+    assert dqn["paper"] == {"success_rate": 0.53} and dqn["minADE"] is None  # DQN predicts nothing
+    assert table["IDM Agent"]["deterministic"] and not dqn["deterministic"]
+    assert "| DQN Agent |" in doc.read_text() and "(0.53)" in doc.read_text()
+    assert (docs / "fig4.png").stat().st_size > 0
+    curves = json.loads((docs / "curves.json").read_text())
+    assert len(curves["dqn"]["success"]["mean"]) == len(curves["env_steps"])
