@@ -76,8 +76,10 @@ def draw_scene(
         for a in range(len(pred.ids)):
             traj = pred.traj[a, best[a], :SHOWN_STEPS]
             ax.plot(traj[:, 0], traj[:, 1], color="#1f77b4", lw=1.5, zorder=4)
+            tx, ty = traj[min(10, len(traj) - 1)]  # 1 s ahead: inside the view more often than the end
             ax.text(
-                *traj[min(10, len(traj) - 1)],  # 1 s ahead: inside the view more often than the end
+                tx,
+                ty,
                 f"{pred.probs[a, best[a]]:.2f}",
                 fontsize=6,
                 color="#08306b",
