@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # would pull a multi-GB CUDA build.
 TORCH := torch==2.13.0
 
-.PHONY: install run test test-fast lint bench clean
+.PHONY: install run eval results test test-fast lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,20 @@ run: $(STAMP)
 	rm -rf $(RUN_DIR)
 	$(PY) -m distributed.launch --config configs/default.yaml --set training.online_steps=$(RUN_STEPS) --set training.probe_every_steps=0 --num-actors 2 --num-cpus $(RUN_CPUS) --out $(RUN_DIR)
 	$(PY) -m distributed.evaluate --config configs/default.yaml --policy mcts-dqn-online-ego --checkpoint $(RUN_DIR)/checkpoints/last.pt --suite test --episodes 20 --num-actors 2 --out $(RUN_DIR)/eval
+
+# The shipped checkpoint of the full method (docs/RESULTS.md, seed 0), evaluated without training.
+eval: $(STAMP)
+	$(PY) -m distributed.evaluate --config configs/experiments/results.yaml --policy mcts-dqn-online-ego --checkpoint checkpoints/full_method.pt --suite test --episodes 50 --num-actors 2 --out runs/eval-full-method
+
+# docs/RESULTS.md from scratch: 18 training runs and 39 evaluations (about two hours on 2 cores);
+# re-running resumes what stopped and skips what is done. RESULTS_ARGS=--address auto uses a cluster.
+SPECS := configs/experiments/table1.yaml configs/experiments/table2.yaml configs/experiments/table3.yaml
+RESULTS_RUNS := runs/results
+FIG5_ARGS := --scenario intersection:900000 --steps 30 40 50
+results: $(STAMP)
+	$(PY) -m distributed.experiments $(SPECS) --out $(RESULTS_RUNS) $(RESULTS_ARGS)
+	$(PY) -m distributed.results $(SPECS) --runs $(RESULTS_RUNS) --out docs/results
+	$(PY) -m distributed.plots fig5 --config configs/experiments/results.yaml --policy mcts-dqn-offline $(RESULTS_RUNS)/train/mcts-dqn-offline-s0/checkpoints/last.pt --policy mcts-dqn-online-ego $(RESULTS_RUNS)/train/mcts-dqn-online-ego-s0/checkpoints/last.pt $(FIG5_ARGS) --out docs/results/fig5.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -174,3 +174,12 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
     assert (docs / "fig4.png").stat().st_size > 0
     curves = json.loads((docs / "curves.json").read_text())
     assert len(curves["dqn"]["success"]["mean"]) == len(curves["env_steps"])
+
+
+@pytest.mark.parametrize("name", ["offline_default.pt", "full_method.pt"])
+def test_shipped_checkpoints_fit_the_results_config(name: str) -> None:
+    from learner.checkpoint import load_checkpoint
+
+    cfg = experiments.spec_config(load_spec(SPECS[0]))
+    ckpt = load_checkpoint(ROOT / "checkpoints" / name, expect=cfg)  # raises on any shape mismatch
+    assert ckpt.config.model == cfg.model and ckpt.config.observation == cfg.observation
