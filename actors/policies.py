@@ -93,8 +93,15 @@ def _mcts(cfg: Config) -> Policy:
     return MCTSPolicy(cfg.planner, cfg.scenario.dt)
 
 
+def _dipp(cfg: Config) -> Policy:
+    from actors.planner.dipp import DIPPPolicy  # imports torch; keep this module light
+
+    return DIPPPolicy(cfg.planner, cfg.scenario.dt)
+
+
 POLICIES: dict[str, Callable[[Config], Policy]] = {
     "mcts": _mcts,
+    "dipp": _dipp,
     "idm": lambda cfg: IDMPolicy(),
     "expert": lambda cfg: ExpertPolicy(),
     "constant": lambda cfg: ConstantPolicy(),

@@ -134,6 +134,10 @@ class PlannerConfig:
     """Weight of squared lateral deviation from the route."""
     w_speed: float = bounded(0.1, 0.0, None)
     """Weight of squared difference between speed and speed limit."""
+    dipp_horizon: int = bounded(50, 2, 400)
+    """DIPP-style planner (`--policy dipp`): steps of the optimised ego control sequence."""
+    dipp_iterations: int = bounded(20, 1, 1000)
+    """DIPP-style planner: L-BFGS iterations per decision."""
 
 
 @dataclass(frozen=True)

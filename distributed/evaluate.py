@@ -115,8 +115,8 @@ def build_policy(
         return agent, agent, build_policy_label(policy_name, predictor_name)
     policy = make_policy(policy_name, cfg)
     predictor = make_predictor(predictor_name, cfg, checkpoint)
-    if policy_name == "mcts" and predictor is None:
-        raise ConfigError("--policy mcts needs --predictor (oracle, cv or checkpoint)")
+    if policy_name in ("mcts", "dipp") and predictor is None:
+        raise ConfigError(f"--policy {policy_name} needs --predictor (oracle, cv or checkpoint)")
     return policy, predictor, predictor_name
 
 
