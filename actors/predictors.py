@@ -19,6 +19,8 @@ from numpy.typing import NDArray
 from actors.env import DrivingEnv, Scene
 from actors.expert import privileged_futures
 from actors.geometry import to_global, to_local
+from learner.models.context import SceneContext
+from learner.models.decoder import GMMOutput
 from learner.models.networks import Networks, current_speed, obs_to_batch
 
 F = NDArray[np.float64]
@@ -103,13 +105,22 @@ class OraclePredictor:
 
 
 def decode_prediction(
-    net: Networks, z: torch.Tensor, latent: torch.Tensor, speed: torch.Tensor, rows: NDArray[np.intp], scene: Scene
+    net: Networks,
+    z: torch.Tensor,
+    latent: torch.Tensor,
+    speed: torch.Tensor,
+    rows: NDArray[np.intp],
+    scene: Scene,
+    ctx: SceneContext,
 ) -> Prediction:
     """Decode tracked agents' latents (z or beliefs) and the ego token into a world-frame Prediction.
 
-    z (T, D) token encodings of one observation; latent (N, D) for the tracked rows; speed (T,).
+    z (T, D) token encodings of one observation; latent (N, D) for the tracked rows; speed (T,);
+    ctx the observation's tokens and relative poses (batch of one), for the attention decoders.
     """
-    agents = net.decoder(latent, speed[rows])
+    tokens = torch.as_tensor(rows, dtype=torch.long)[None]
+    agents = net.decoder(latent[None], speed[rows][None], ctx, tokens)
+    agents = GMMOutput(agents.mean[0], agents.sigma[0], agents.logits[0])
     ego = net.ego_head(z[0], speed[0])
     q = net.q.q1(z[0])
     pose = scene.agents.pose[rows]
@@ -141,5 +152,6 @@ class ModelPredictor:
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
         rows = tracked_rows(obs)
         batch = obs_to_batch([obs])
-        z, _ = self.net.encode(batch)
-        return decode_prediction(self.net, z[0], z[0, rows], current_speed(batch["agents"])[0], rows, scene)
+        z, mask = self.net.encode(batch)
+        ctx = SceneContext(z, mask, batch["rel_pose"])
+        return decode_prediction(self.net, z[0], z[0, rows], current_speed(batch["agents"])[0], rows, scene, ctx)

@@ -97,6 +97,10 @@ class ModelConfig:
     """Q-network outputs: one value per macro-action."""
     ego_plan_steps: int = bounded(20, 1, 400)
     """T_o of the belief update's ego input: planned steps relative to each agent."""
+    predictor: Literal["gmm", "mtr", "gameformer"] = "gmm"
+    """f_phi: the paper's MLP GMM decoder, or an MTR-style / GameFormer-style attention decoder."""
+    decoder_layers: int = bounded(3, 1, 12)
+    """MTR-style refinement layers, or GameFormer-style levels (level 0 to decoder_layers - 1)."""
 
 
 @dataclass(frozen=True)

@@ -18,14 +18,15 @@ def positive_mode(mean: Tensor, target: Tensor, valid: Tensor) -> Tensor:
     return d.argmin(-1)
 
 
-def gmm_loss(pred: GMMOutput, target: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+def gmm_loss(pred: GMMOutput, target: Tensor, valid: Tensor, best: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Paper eq.: log sx + log sy + 0.5((dx/sx)^2 + (dy/sy)^2) - log p on the positive mode.
 
-    Averaged over valid steps; the mode term once per agent with any valid step. Returns
-    (loss, positive mode indices).
+    Averaged over valid steps; the mode term once per agent with any valid step. The positive mode
+    is the closest to the ground truth unless `best` (...,) names it. Returns (loss, positive modes).
     """
     valid = valid.to(target.dtype)
-    best = positive_mode(pred.mean.detach(), target, valid)
+    if best is None:
+        best = positive_mode(pred.mean.detach(), target, valid)
     idx = best[..., None, None, None].expand(*best.shape, 1, *pred.mean.shape[-2:])
     mu = pred.mean.gather(-3, idx).squeeze(-3)
     sigma = pred.sigma.gather(-3, idx).squeeze(-3)

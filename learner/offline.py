@@ -25,7 +25,9 @@ from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, sav
 from learner.dataset import DatasetError, OfflineDataset
 from learner.losses import gmm_loss
 from learner.metrics import min_ade
-from learner.models.networks import Networks
+from learner.models.context import SceneContext
+from learner.models.mtr import MTRDecoder, kmeans, last_valid
+from learner.models.networks import Networks, current_speed, other_tokens
 
 
 def offline_parameters(net: Networks) -> list[torch.nn.Parameter]:
@@ -33,10 +35,15 @@ def offline_parameters(net: Networks) -> list[torch.nn.Parameter]:
 
 
 def offline_losses(net: Networks, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    others, ego, mask = net.predict_offline(batch)
-    fut, valid = batch["futures"], batch["futures_valid"] & mask[..., None]
-    agent_loss, _ = gmm_loss(others, fut[:, 1:], valid[:, 1:])
-    ego_loss, _ = gmm_loss(ego, fut[:, :1], valid[:, :1])
+    """f_phi's own loss on every other agent (the GMM loss, or the MTR / GameFormer variants of
+    it), the GMM loss of the IL ego head, and minADE."""
+    z, mask = net.encode(batch)
+    na = batch["agents"].shape[1]
+    speed = current_speed(batch["agents"])
+    fut, valid = batch["futures"], batch["futures_valid"] & mask[:, :na, None]
+    ctx = SceneContext(z, mask, batch["rel_pose"])
+    agent_loss, others = net.decoder.loss(z[:, 1:na], speed[:, 1:], fut[:, 1:], valid[:, 1:], ctx, other_tokens(z, na))
+    ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], speed[:, :1]), fut[:, :1], valid[:, :1])
     with torch.no_grad():
         ade = min_ade(others.mean, fut[:, 1:], valid[:, 1:])
     return {"loss": agent_loss + ego_loss, "agent_gmm": agent_loss, "ego_gmm": ego_loss, "minADE": ade}
@@ -53,6 +60,8 @@ def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True)
     ckpt_dir = out / "checkpoints"
     start_epoch, step = 0, 0
     last = ckpt_dir / "last.pt"
+    if isinstance(net.decoder, MTRDecoder):  # a resumed run restores them with the weights
+        net.decoder.set_intentions(intention_points(data, train_idx, cfg))
     if last.is_file():
         ck = load_checkpoint(last, expect=cfg)
         net.load_state_dict(ck.model)
@@ -92,6 +101,17 @@ def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True)
             print(f"epoch {epoch + 1}: " + json.dumps({k: round(v, 4) for k, v in val.items()}), flush=True)
     writer.close()
     return last
+
+
+@torch.no_grad()
+def intention_points(data: OfflineDataset, index: np.ndarray, cfg: Config) -> np.ndarray:
+    """MTR's intention points: k-means centres of the other agents' last valid future positions
+    (their own frames) over the training split."""
+    ends = []
+    for batch in data.batches(index, 256, None):
+        end, has = last_valid(batch["futures"][:, 1:], batch["futures_valid"][:, 1:])
+        ends.append(end[has].numpy())
+    return kmeans(np.concatenate(ends).astype(np.float64), cfg.model.modes, seed=cfg.seed)
 
 
 @torch.no_grad()

@@ -100,6 +100,11 @@ class LearnerCounters:
 class Learner:
     def __init__(self, cfg: Config, variant: Variant, networks: Networks, seed: int = 0) -> None:
         t = cfg.training
+        if variant.train_belief and cfg.model.predictor != "gmm":
+            raise ValueError(
+                f"variant {variant.name} learns the belief update, which this project defines for the GMM decoder "
+                f"only; model.predictor={cfg.model.predictor} runs with the offline variants (e.g. mcts-dqn-offline)"
+            )
         self.cfg, self.variant, self.net = cfg, variant, networks
         self.net.encoder.requires_grad_(False)  # f_theta is frozen online
         self.replay = ReplayBuffer(t.replay_capacity, cfg.model.hidden_dim)

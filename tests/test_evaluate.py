@@ -54,7 +54,7 @@ def test_expert_scores_perfectly_on_its_own_suite(smoke_args: list[str], tmp_pat
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["--policy", "magic"], "unknown policy 'magic' (known: constant, expert, idm, mcts)"),
+        (["--policy", "magic"], "unknown policy 'magic' (known: constant, dipp, expert, idm, mcts)"),
         (["--policy", "idm", "--suite", "nosuch"], "no such suite"),
         (["--policy", "idm", "--set", "planner.gamma=2"], "'planner.gamma' = 2.0 is outside"),
     ],

@@ -40,8 +40,9 @@ class GMMDecoder(nn.Module):
         self.score = mlp([hidden_dim, hidden_dim, modes])
         self.register_buffer("times", dt * torch.arange(1, future_steps + 1, dtype=torch.float32), persistent=False)
 
-    def forward(self, latent: Tensor, speed: Tensor) -> GMMOutput:
-        """latent (..., D), speed (...,) m/s along the agent's heading."""
+    def forward(self, latent: Tensor, speed: Tensor, ctx: object = None, tokens: Tensor | None = None) -> GMMOutput:
+        """latent (..., D), speed (...,) m/s along the agent's heading; an agent's latent alone is
+        enough (the scene context and token indices the attention decoders take are ignored)."""
         out = self.traj(latent).view(*latent.shape[:-1], self.m, self.t, 4)
         anchor = torch.stack(
             [speed[..., None] * self.times, torch.zeros_like(speed)[..., None].expand(*speed.shape, self.t)], -1
@@ -49,3 +50,11 @@ class GMMDecoder(nn.Module):
         mean = anchor[..., None, :, :] + RESIDUAL_SCALE * out[..., :2]
         sigma = SIGMA_SCALE * F.softplus(out[..., 2:]) + MIN_SIGMA
         return GMMOutput(mean, sigma, self.score(latent))
+
+    def loss(
+        self, latent: Tensor, speed: Tensor, target: Tensor, valid: Tensor, ctx: object, tokens: Tensor
+    ) -> tuple[Tensor, GMMOutput]:
+        from learner.losses import gmm_loss  # losses imports this module
+
+        out = self(latent, speed)
+        return gmm_loss(out, target, valid)[0], out

@@ -11,8 +11,11 @@ from torch import Tensor, nn
 
 from common.config import Config
 from learner.models.belief import BeliefUpdate
+from learner.models.context import SceneContext
 from learner.models.decoder import GMMDecoder, GMMOutput
 from learner.models.encoder import SceneEncoder
+from learner.models.gameformer import GameFormerDecoder
+from learner.models.mtr import MTRDecoder
 from learner.models.qnet import TwinQ
 
 OBS_KEYS = ("agents", "agents_mask", "polylines", "polylines_mask", "rel_pose")
@@ -26,7 +29,13 @@ class Networks(nn.Module):
         super().__init__()
         m, o = cfg.model, cfg.observation
         self.encoder = SceneEncoder(m)
-        self.decoder = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
+        self.decoder: GMMDecoder | MTRDecoder | GameFormerDecoder
+        if m.predictor == "mtr":
+            self.decoder = MTRDecoder(cfg)
+        elif m.predictor == "gameformer":
+            self.decoder = GameFormerDecoder(cfg)
+        else:
+            self.decoder = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
         self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
         self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps)
         self.q = TwinQ(m.hidden_dim, m.num_actions)
@@ -39,7 +48,13 @@ class Networks(nn.Module):
         z, mask = self.encode(batch)
         na = batch["agents"].shape[1]
         speed = current_speed(batch["agents"])
-        return self.decoder(z[:, 1:na], speed[:, 1:]), self.ego_head(z[:, :1], speed[:, :1]), mask[:, :na]
+        others = self.decoder(z[:, 1:na], speed[:, 1:], SceneContext(z, mask, batch["rel_pose"]), other_tokens(z, na))
+        return others, self.ego_head(z[:, :1], speed[:, :1]), mask[:, :na]
+
+
+def other_tokens(z: Tensor, num_agents: int) -> Tensor:
+    """(B, N_a - 1) token indices of the non-ego agents."""
+    return torch.arange(1, num_agents, device=z.device).expand(z.shape[0], -1)
 
 
 def current_speed(agents: Tensor) -> Tensor:

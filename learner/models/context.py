@@ -1,0 +1,81 @@
+"""What the attention-based predictors (MTR-style, GameFormer-style) decode from: the encoder's
+tokens plus the relative poses between them, and the cross-attention block they share."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from learner.models.decoder import MIN_SIGMA, RESIDUAL_SCALE, SIGMA_SCALE, GMMOutput
+from learner.models.encoder import mlp, pose_features
+
+
+@dataclass
+class SceneContext:
+    z: Tensor
+    """(B, T, D) token encodings from f_theta (agents first, then polylines)."""
+    mask: Tensor
+    """(B, T) valid tokens."""
+    rel_pose: Tensor
+    """(B, T, T, 3) pose (dx, dy, dheading) of token j in the frame of token i."""
+
+    def keys_for(self, tokens: Tensor, pe: nn.Module) -> tuple[Tensor, Tensor]:
+        """Keys/values z_j + PE(pose of j in agent a's frame) for agents `tokens` (B, A):
+        (B, A, T, D), and the key mask (B, A, T). Query-centric, like the encoder."""
+        b, a = tokens.shape
+        idx = tokens[..., None, None].expand(b, a, *self.rel_pose.shape[2:])
+        rel = self.rel_pose.gather(1, idx)  # (B, A, T, 3)
+        kv = self.z[:, None] + pe(pose_features(rel))
+        return kv, self.mask[:, None].expand(b, a, -1)
+
+
+class QueryBlock(nn.Module):
+    """Mode queries of each agent: cross-attention to keys, self-attention among the modes, FFN."""
+
+    def __init__(self, d: int, heads: int, ffn: int) -> None:
+        super().__init__()
+        self.cross = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.self_attn = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
+
+    def forward(self, q: Tensor, kv: Tensor, key_mask: Tensor) -> Tensor:
+        """q (N, M, D), kv (N, K, D), key_mask (N, K) True where valid."""
+        # a row with no valid key would give NaN; let it attend to everything (its output is masked later)
+        pad = ~key_mask & key_mask.any(-1, keepdim=True)
+        h = self.n1(q)
+        q = q + self.cross(h, kv, kv, key_padding_mask=pad, need_weights=False)[0]
+        h = self.n2(q)
+        q = q + self.self_attn(h, h, h, need_weights=False)[0]
+        return q + self.ffn(self.n3(q))
+
+
+class TrajectoryHead(nn.Module):
+    """Per mode query: T_f x (x, y, sigma_x, sigma_y) as residuals on the constant-velocity anchor
+    (as in `GMMDecoder`) and a score."""
+
+    times: Tensor
+
+    def __init__(self, d: int, future_steps: int, dt: float) -> None:
+        super().__init__()
+        self.t = future_steps
+        self.traj = mlp([d, 2 * d, future_steps * 4])
+        self.score = mlp([d, d, 1])
+        self.register_buffer("times", dt * torch.arange(1, future_steps + 1, dtype=torch.float32), persistent=False)
+
+    def forward(self, q: Tensor, speed: Tensor) -> GMMOutput:
+        """q (..., M, D), speed (...,) -> GMMOutput (..., M, T_f, 2)."""
+        out = self.traj(q).view(*q.shape[:-1], self.t, 4)
+        zero = torch.zeros_like(speed)[..., None].expand(*speed.shape, self.t)
+        anchor = torch.stack([speed[..., None] * self.times, zero], -1)[..., None, :, :]
+        mean = anchor + RESIDUAL_SCALE * out[..., :2]
+        sigma = SIGMA_SCALE * nn.functional.softplus(out[..., 2:]) + MIN_SIGMA
+        return GMMOutput(mean, sigma, self.score(q).squeeze(-1))
+
+
+def require_context(ctx: SceneContext | None, tokens: Tensor | None, who: str) -> tuple[SceneContext, Tensor]:
+    if ctx is None or tokens is None:
+        raise ValueError(f"the {who} decoder attends to the scene: pass ctx and tokens")
+    return ctx, tokens
