@@ -10,10 +10,11 @@ nothing) and DIR/report.md (summary plus one row per episode).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from tqdm import tqdm
@@ -31,7 +32,9 @@ from learner.checkpoint import CheckpointError, load_checkpoint
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
 from learner.models.networks import InferenceSettings, Networks
 
-PREDICTORS = ("oracle", "cv", "checkpoint")
+PREDICTORS = ("oracle", "cv", "checkpoint", "mtr", "gameformer")
+ATTENTION_PREDICTORS = ("mtr", "gameformer")
+"""Checkpoints whose f_phi is the MTR-style or GameFormer-style decoder (model.predictor)."""
 
 
 def load_networks(cfg: Config, checkpoint: Path | bytes) -> Networks:
@@ -104,6 +107,16 @@ def build_policy(
     cfg: Config, policy_name: str, predictor_name: str | None, checkpoint: Path | bytes | None
 ) -> tuple[Policy, Predictor | None, str | None]:
     """The policy, its predictor, and what the report calls the predictions (None: none reported)."""
+    if predictor_name in ATTENTION_PREDICTORS:
+        # `--predictor mtr` reads a checkpoint whose decoder is MTR-style; a variant plans with it
+        if checkpoint is None:
+            raise ConfigError(f"--predictor {predictor_name} needs --checkpoint PATH (trained with model.predictor)")
+        decoder: Literal["mtr", "gameformer"] = "mtr" if predictor_name == "mtr" else "gameformer"
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, predictor=decoder))
+        if policy_name in VARIANTS:
+            policy, predictor, _ = build_policy(cfg, policy_name, None, checkpoint)
+            return policy, predictor, predictor_name
+        predictor_name = "checkpoint"
     if policy_name in VARIANTS:
         # a learned variant predicts (beliefs) and acts with one set of weights
         if checkpoint is None:
@@ -197,7 +210,11 @@ def build_policy_label(policy_name: str, predictor_name: str | None) -> str | No
     if policy_name in VARIANTS:
         variant = get_variant(policy_name)
         # the DQN agent only reads Q off the encoder and predicts no trajectories (the paper's "--")
-        return None if not variant.search else ("model" if variant.belief == "offline" else "belief")
+        if not variant.search:
+            return None
+        if predictor_name in ATTENTION_PREDICTORS:
+            return predictor_name
+        return "model" if variant.belief == "offline" else "belief"
     return predictor_name
 
 
