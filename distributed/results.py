@@ -25,20 +25,16 @@ import numpy as np
 
 from common.config import ConfigError
 from distributed.experiments import Row, Spec, eval_dir, load_spec, row_seeds
+from learner.metrics import PREDICTION_KEYS, TASK_KEYS
 
-METRICS = (
-    "success_rate",
-    "task_time",
-    "log_divergence",
-    "episode_reward",
-    "minADE",
-    "consistency",
-    "score_accuracy",
-    "decision_ms_median",
-    "decision_ms_p95",
-)
-EPISODE_FIELDS = {"success_rate": "success", "task_time": "steps", "log_divergence": "log_divergence"}
-EPISODE_FIELDS["episode_reward"] = "reward"
+METRICS = (*TASK_KEYS, *PREDICTION_KEYS, "decision_ms_median", "decision_ms_p95")
+EPISODE_FIELDS = {
+    "success_rate": "success",
+    "task_time": "steps",
+    "log_divergence": "log_divergence",
+    "episode_reward": "reward",
+}
+"""Report metrics that are means of a per-episode field (`scenarios` rows), and that field."""
 
 
 def raw_name(row: Row, seed: int) -> str:
@@ -215,15 +211,7 @@ def check_findings(tables: dict[str, dict[str, Any]], results: Path) -> list[dic
 # ---- markdown -------------------------------------------------------------------------------
 
 COLUMNS = {
-    "table1": (
-        "success_rate",
-        "task_time",
-        "log_divergence",
-        "episode_reward",
-        "minADE",
-        "consistency",
-        "score_accuracy",
-    ),
+    "table1": (*TASK_KEYS, *PREDICTION_KEYS),
     "table2": ("success_rate", "episode_reward", "log_divergence", "decision_ms_median"),
     "table3": ("success_rate", "episode_reward", "log_divergence"),
 }

@@ -8,6 +8,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+TASK_KEYS = ("success_rate", "task_time", "log_divergence", "episode_reward")
 PREDICTION_KEYS = ("minADE", "consistency", "score_accuracy")
 
 

@@ -75,7 +75,19 @@ class TrajectoryHead(nn.Module):
         return GMMOutput(mean, sigma, self.score(q).squeeze(-1))
 
 
-def require_context(ctx: SceneContext | None, tokens: Tensor | None, who: str) -> tuple[SceneContext, Tensor]:
-    if ctx is None or tokens is None:
-        raise ValueError(f"the {who} decoder attends to the scene: pass ctx and tokens")
-    return ctx, tokens
+class AttentionDecoder(nn.Module):
+    """An f_phi that attends to the scene and predicts in stages (refinement layers, reasoning
+    levels); the prediction is the last stage. Subclasses implement `stages` and `loss`."""
+
+    label = "attention"
+
+    def stages(self, latent: Tensor, speed: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
+        raise NotImplementedError
+
+    def forward(
+        self, latent: Tensor, speed: Tensor, ctx: SceneContext | None = None, tokens: Tensor | None = None
+    ) -> GMMOutput:
+        """latent (B, A, D), speed (B, A), tokens (B, A) the agents' token indices."""
+        if ctx is None or tokens is None:
+            raise ValueError(f"the {self.label} decoder attends to the scene: pass ctx and tokens")
+        return self.stages(latent, speed, ctx, tokens)[-1]

@@ -14,12 +14,14 @@ from torch import Tensor, nn
 
 from common.config import Config
 from learner.losses import gmm_loss
-from learner.models.context import QueryBlock, SceneContext, TrajectoryHead, require_context
+from learner.models.context import AttentionDecoder, QueryBlock, SceneContext, TrajectoryHead
 from learner.models.decoder import GMMOutput
 from learner.models.encoder import POSE_SCALE, mlp, pose_features
 
 
-class GameFormerDecoder(nn.Module):
+class GameFormerDecoder(AttentionDecoder):
+    label = "GameFormer"
+
     def __init__(self, cfg: Config) -> None:
         super().__init__()
         m, d = cfg.model, cfg.model.hidden_dim
@@ -32,7 +34,7 @@ class GameFormerDecoder(nn.Module):
         self.blocks = nn.ModuleList(QueryBlock(d, m.attention_heads, m.ffn_dim) for _ in range(m.decoder_layers))
         self.heads = nn.ModuleList(TrajectoryHead(d, steps, cfg.scenario.dt) for _ in range(m.decoder_layers))
 
-    def levels(self, latent: Tensor, speed: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
+    def stages(self, latent: Tensor, speed: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
         b, a, d = latent.shape
         kv, key_mask = ctx.keys_for(tokens, self.pe)  # (B, A, T, D)
         # the agents' poses in each other's frames and which of them exist, for the interaction keys
@@ -55,16 +57,9 @@ class GameFormerDecoder(nn.Module):
             outs.append(head(q.view(b, a, self.modes, d), speed))
         return outs
 
-    def forward(
-        self, latent: Tensor, speed: Tensor, ctx: SceneContext | None = None, tokens: Tensor | None = None
-    ) -> GMMOutput:
-        """latent (B, A, D), speed (B, A), tokens (B, A) the agents' token indices -> the last level."""
-        ctx, tokens = require_context(ctx, tokens, "GameFormer")
-        return self.levels(latent, speed, ctx, tokens)[-1]
-
     def loss(
         self, latent: Tensor, speed: Tensor, target: Tensor, valid: Tensor, ctx: SceneContext, tokens: Tensor
     ) -> tuple[Tensor, GMMOutput]:
         """Mean over levels of the GMM loss (positive mode: the closest to the ground truth)."""
-        outs = self.levels(latent, speed, ctx, tokens)
+        outs = self.stages(latent, speed, ctx, tokens)
         return torch.stack([gmm_loss(out, target, valid)[0] for out in outs]).mean(), outs[-1]

@@ -17,7 +17,7 @@ from torch import Tensor, nn
 
 from common.config import Config
 from learner.losses import gmm_loss
-from learner.models.context import QueryBlock, SceneContext, TrajectoryHead, require_context
+from learner.models.context import AttentionDecoder, QueryBlock, SceneContext, TrajectoryHead
 from learner.models.decoder import GMMOutput
 from learner.models.encoder import POSE_SCALE, mlp
 
@@ -47,7 +47,8 @@ def last_valid(target: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
     return end, idx >= 0
 
 
-class MTRDecoder(nn.Module):
+class MTRDecoder(AttentionDecoder):
+    label = "MTR"
     intentions: Tensor
 
     def __init__(self, cfg: Config) -> None:
@@ -69,7 +70,7 @@ class MTRDecoder(nn.Module):
             raise ValueError(f"intention points must be ({self.modes}, 2), got {points.shape}")
         self.intentions.copy_(torch.as_tensor(points, dtype=torch.float32))
 
-    def layers(self, latent: Tensor, speed: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
+    def stages(self, latent: Tensor, speed: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
         b, a, d = latent.shape
         kv, key_mask = ctx.keys_for(tokens, self.pe)
         kv, key_mask = kv.reshape(b * a, -1, d), key_mask.reshape(b * a, -1)
@@ -83,18 +84,11 @@ class MTRDecoder(nn.Module):
             q = q + self.refine(out.mean[..., -1, :].detach().reshape(b * a, self.modes, 2) / POSE_SCALE)
         return outs
 
-    def forward(
-        self, latent: Tensor, speed: Tensor, ctx: SceneContext | None = None, tokens: Tensor | None = None
-    ) -> GMMOutput:
-        """latent (B, A, D), speed (B, A), tokens (B, A) the agents' token indices -> the last layer."""
-        ctx, tokens = require_context(ctx, tokens, "MTR")
-        return self.layers(latent, speed, ctx, tokens)[-1]
-
     def loss(
         self, latent: Tensor, speed: Tensor, target: Tensor, valid: Tensor, ctx: SceneContext, tokens: Tensor
     ) -> tuple[Tensor, GMMOutput]:
         """Mean over layers of the GMM loss on the intention nearest the true endpoint."""
-        outs = self.layers(latent, speed, ctx, tokens)
+        outs = self.stages(latent, speed, ctx, tokens)
         end, _ = last_valid(target, valid)
         best = torch.cdist(end.reshape(-1, 2), self.intentions).argmin(-1).view(end.shape[:-1])
         losses = [gmm_loss(out, target, valid, best)[0] for out in outs]
