@@ -31,6 +31,9 @@ from common.variants import VARIANTS
 
 ROOT = Path(__file__).resolve().parent.parent
 OFFLINE = "checkpoints/offline_default.pt"
+FIXED = {"idm": (), "dipp": ("--predictor", "checkpoint", "--checkpoint", str(ROOT / OFFLINE))}
+"""Policies that learn nothing online, with the evaluation arguments they need (DIPP plans on the
+offline model's predictions)."""
 
 
 @dataclass(frozen=True)
@@ -38,7 +41,7 @@ class Row:
     name: str
     """The paper's name for the row (Table I method, Table II option length, Table III threshold)."""
     policy: str
-    """A variant name (common/variants.py) or a fixed policy (`idm`)."""
+    """A variant name (common/variants.py) or a fixed policy (FIXED: `idm`, `dipp`)."""
     set: tuple[str, ...] = ()
     """Config overrides for this row's evaluation (planner settings); training never sees them."""
 
@@ -73,8 +76,9 @@ def load_spec(path: Path) -> Spec:
     for i, r in enumerate(data.get("rows") or []):
         if not isinstance(r, dict) or (extra := set(r) - ROW_KEYS) or not {"row", "policy"} <= set(r):
             raise ConfigError(f"{path}: rows[{i}] needs 'row' and 'policy' (and optionally 'set'), got {r!r}")
-        if r["policy"] not in VARIANTS and r["policy"] != "idm":
-            raise ConfigError(f"{path}: rows[{i}]: unknown policy {r['policy']!r} (known: idm, {', '.join(VARIANTS)})")
+        if r["policy"] not in VARIANTS and r["policy"] not in FIXED:
+            known = ", ".join([*FIXED, *VARIANTS])
+            raise ConfigError(f"{path}: rows[{i}]: unknown policy {r['policy']!r} (known: {known})")
         rows.append(Row(str(r["row"]), r["policy"], tuple(str(s) for s in r.get("set") or ())))
     if not rows:
         raise ConfigError(f"{path}: no rows")
@@ -131,6 +135,8 @@ def eval_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Name
     if row.policy in VARIANTS:
         ckpt = train_dir(out, row.policy, seed) / "checkpoints" / "last.pt" if row.trains else ROOT / OFFLINE
         cmd += ["--checkpoint", str(ckpt)]
+    else:
+        cmd += FIXED[row.policy]
     for s in (f"seed={seed}", *row.set):
         cmd += ["--set", s]
     cmd += ["--num-actors", str(args.num_actors), "--out", str(eval_dir(out, row, seed)), "--no-progress"]

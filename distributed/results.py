@@ -98,6 +98,7 @@ class Finding:
 
 FINDINGS = (
     Finding("(1) the DQN agent is weaker than the IDM agent", "table1", "IDM Agent", "DQN Agent", "success_rate"),
+    Finding("(1) the DQN agent is weaker than DIPP", "table1", "DIPP", "DQN Agent", "success_rate"),
     Finding(
         "(1) the DQN agent is weaker than MCTS + DQN",
         "table1",

@@ -71,9 +71,9 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     assert len(resumed) == 1 and resumed[0][resumed[0].index("--resume") + 1].endswith("mcts-online-s0")
     evals = [target for what, _, target in todo if what.startswith("evaluate")]
     assert len(evals) == len(set(evals))
-    # Table I: 3 fixed rows once + 6 learning rows x 3 seeds; Tables II and III add their
+    # Table I: 4 fixed rows once + 6 learning rows x 3 seeds; Tables II and III add their
     # non-default rows x 3 seeds (their default rows are Table I's full method)
-    assert len(evals) == 3 + 6 * 3 + 4 * 3 + 2 * 3
+    assert len(evals) == 4 + 6 * 3 + 4 * 3 + 2 * 3
     first_six = [t.name for t in evals[:9]]
     assert all(name.endswith("-s0") for name in first_six)  # seed 0 of every row comes first
 

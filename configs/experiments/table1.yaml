@@ -1,9 +1,10 @@
 # Table I: every decision-making approach on the test scenarios (the rows this project has; the
-# MTR, GameFormer and DIPP rows come with issue 8). `paper:` holds the paper's numbers beside ours.
+# MTR and GameFormer rows come with issue 8). `paper:` holds the paper's numbers beside ours.
 config: configs/experiments/results.yaml
 seeds: [0, 1, 2]
 rows:
   - {row: IDM Agent, policy: idm}
+  - {row: DIPP, policy: dipp}
   - {row: DQN Agent, policy: dqn}
   - {row: MCTS + Offline model, policy: mcts-offline}
   - {row: MCTS + IL + Offline model, policy: mcts-il-offline}
@@ -14,6 +15,7 @@ rows:
   - {row: MCTS + DQN + Online update (w/ ego), policy: mcts-dqn-online-ego}
 paper:
   IDM Agent: {success_rate: 0.91, task_time: 132.18, log_divergence: 11.80, episode_reward: 38.59}
+  DIPP: {success_rate: 0.94, task_time: 125.65, log_divergence: 10.35, episode_reward: 43.88, minADE: 0.902, consistency: 1.631, score_accuracy: 0.260}
   DQN Agent: {success_rate: 0.53, task_time: 62.32, log_divergence: 11.87, episode_reward: 30.08}
   MCTS + Offline model: {success_rate: 0.78, task_time: 174.20, log_divergence: 10.43, episode_reward: 17.86, minADE: 1.025, consistency: 1.652, score_accuracy: 0.261}
   MCTS + IL + Offline model: {success_rate: 0.72, task_time: 175.83, log_divergence: 10.89, episode_reward: 16.84, minADE: 1.019, consistency: 1.674, score_accuracy: 0.264}
