@@ -59,10 +59,13 @@ class Spec:
     rows: tuple[Row, ...]
     paper: dict[str, dict[str, float]] = field(default_factory=dict)
     """The paper's numbers per row name, printed beside ours."""
+    curves: tuple[str, ...] = ()
+    """Variants that learn nothing but are also run through the launcher, for the training-curve
+    figure only: the same exploration schedule without learning, the control for the others."""
 
 
 ROW_KEYS = {"row", "policy", "set"}
-SPEC_KEYS = {"config", "seeds", "rows", "paper"}
+SPEC_KEYS = {"config", "seeds", "rows", "paper", "curves"}
 
 
 def load_spec(path: Path) -> Spec:
@@ -88,8 +91,11 @@ def load_spec(path: Path) -> Spec:
     paper = {str(k): {str(m): float(x) for m, x in v.items()} for k, v in (data.get("paper") or {}).items()}
     if unknown := set(paper) - {r.name for r in rows}:
         raise ConfigError(f"{path}: paper numbers for unknown rows {sorted(unknown)}")
+    curves = tuple(str(c) for c in data.get("curves") or ())
+    if bad := [c for c in curves if c not in VARIANTS]:
+        raise ConfigError(f"{path}: curves: unknown variant(s) {bad} (known: {', '.join(VARIANTS)})")
     config = Path(data.get("config", "configs/experiments/results.yaml"))
-    return Spec(path.stem, config if config.is_absolute() else ROOT / config, seeds, tuple(rows), paper)
+    return Spec(path.stem, config if config.is_absolute() else ROOT / config, seeds, tuple(rows), paper, curves)
 
 
 def spec_config(spec: Spec) -> Config:
@@ -99,6 +105,11 @@ def spec_config(spec: Spec) -> Config:
 def row_seeds(spec: Spec, row: Row) -> tuple[int, ...]:
     """Seeds only change what learns; a row that learns nothing is played once."""
     return spec.seeds if row.trains else spec.seeds[:1]
+
+
+def trained_policies(spec: Spec) -> list[str]:
+    """The variants of the spec's rows that learn, once each, in row order."""
+    return list(dict.fromkeys(r.policy for r in spec.rows if r.trains))
 
 
 def train_dir(out: Path, policy: str, seed: int) -> Path:
@@ -152,12 +163,12 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
     for seed in sorted({s for spec in specs for s in spec.seeds}):
         for spec in specs:
             target = spec_config(spec).training.online_steps
-            for row in spec.rows:
-                run = train_dir(out, row.policy, seed)
-                if not row.trains or seed not in spec.seeds or run in seen or trained_steps(run) >= target:
+            for policy in [*trained_policies(spec), *spec.curves]:
+                run = train_dir(out, policy, seed)
+                if seed not in spec.seeds or run in seen or trained_steps(run) >= target:
                     continue
                 seen.add(run)
-                todo.append((f"train {row.policy} seed {seed}", train_command(spec, row.policy, seed, out, args), run))
+                todo.append((f"train {policy} seed {seed}", train_command(spec, policy, seed, out, args), run))
     # seed by seed, so that a partial set already holds every row once
     for seed in sorted({s for spec in specs for s in spec.seeds}):
         for spec in specs:

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from common.config import ConfigError
-from distributed.experiments import Row, Spec, eval_dir, load_spec, row_seeds
+from distributed.experiments import Row, Spec, eval_dir, load_spec, row_seeds, trained_policies
 from learner.metrics import PREDICTION_KEYS, TASK_KEYS
 
 METRICS = (*TASK_KEYS, *PREDICTION_KEYS, "decision_ms_median", "decision_ms_p95")
@@ -297,8 +297,8 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_plots:
             from distributed.plots import training_curves
 
-            trained = [r.policy for r in specs[0].rows if r.trains]
-            curves = training_curves(args.runs, trained, specs[0].seeds, args.out / "fig4.png")
+            policies = [*trained_policies(specs[0]), *specs[0].curves]
+            curves = training_curves(args.runs, policies, specs[0].seeds, args.out / "fig4.png")
             (args.out / "curves.json").write_text(json.dumps(curves, indent=1))
         if args.doc.is_file():
             fill_markers(args.doc, blocks)

@@ -44,6 +44,7 @@ def test_shipped_specs_load_and_name_the_paper_numbers(spec: Path) -> None:
         ({"rows": [{"row": "a", "policy": "idm"}, {"row": "a", "policy": "dqn"}]}, "duplicate row names"),
         ({"rows": []}, "no rows"),
         ({"rows": [{"row": "a", "policy": "idm"}], "paper": {"b": {"success_rate": 1}}}, "unknown rows ['b']"),
+        ({"rows": [{"row": "a", "policy": "idm"}], "curves": ["idm"]}, "curves: unknown variant(s) ['idm']"),
     ],
 )
 def test_bad_specs_are_clear_errors(tmp_path: Path, data: dict[str, Any], needle: str) -> None:
@@ -66,7 +67,7 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     fake_finished_run(experiments.train_dir(out, "mcts-online", 0), target // 2)  # stopped: resumed
     todo = plan(specs, out, runner_args())
     trains = [cmd for what, cmd, _ in todo if what.startswith("train")]
-    assert len(trains) == 6 * 3 - 1  # six learning rows, three seeds, one finished
+    assert len(trains) == (6 + 1) * 3 - 1  # six learning rows and the Fig. 4 control, three seeds, one finished
     resumed = [cmd for cmd in trains if "--resume" in cmd]
     assert len(resumed) == 1 and resumed[0][resumed[0].index("--resume") + 1].endswith("mcts-online-s0")
     evals = [target for what, _, target in todo if what.startswith("evaluate")]

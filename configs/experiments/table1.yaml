@@ -13,6 +13,9 @@ rows:
   - {row: MCTS + DQN + Offline model, policy: mcts-dqn-offline}
   - {row: MCTS + DQN + Online update, policy: mcts-dqn-online}
   - {row: MCTS + DQN + Online update (w/ ego), policy: mcts-dqn-online-ego}
+# Also trained, for Fig. 4 only: MCTS with the offline model under the same exploration schedule,
+# learning nothing. Its curve is what exploration decay and the scenario order alone do.
+curves: [mcts-offline]
 paper:
   IDM Agent: {success_rate: 0.91, task_time: 132.18, log_divergence: 11.80, episode_reward: 38.59}
   DIPP: {success_rate: 0.94, task_time: 125.65, log_divergence: 10.35, episode_reward: 43.88, minADE: 0.902, consistency: 1.631, score_accuracy: 0.260}
