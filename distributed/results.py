@@ -41,7 +41,9 @@ def raw_name(row: Row, seed: int) -> str:
     return eval_dir(Path(), row, seed).name
 
 
-def row_entry(spec: Spec, row: Row, reports: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
+def row_entry(
+    spec: Spec, row: Row, reports: list[dict[str, Any]], names: list[str], seeds: list[int]
+) -> dict[str, Any]:
     """Mean and sample std over seeds of each metric (None where the row predicts nothing)."""
     entry: dict[str, Any] = {"policy": row.policy, "set": list(row.set)}
     std: dict[str, float | None] = {}
@@ -51,7 +53,7 @@ def row_entry(spec: Spec, row: Row, reports: list[dict[str, Any]], names: list[s
         std[k] = float(np.std(vals, ddof=1)) if len(vals) > 1 else (0.0 if vals else None)
     entry.update(
         std=std,
-        seeds=list(row_seeds(spec, row)),
+        seeds=seeds,
         deterministic=not row.trains,
         episodes=reports[0]["episodes"],
         suite=reports[0]["suite"],
@@ -61,21 +63,27 @@ def row_entry(spec: Spec, row: Row, reports: list[dict[str, Any]], names: list[s
     return entry
 
 
-def collect(spec: Spec, runs: Path, out: Path) -> dict[str, Any]:
-    """The spec's table from runs/; raises if an evaluation is missing."""
+def collect(spec: Spec, runs: Path, out: Path, allow_missing: bool = False) -> dict[str, Any]:
+    """The spec's table from runs/; a missing evaluation is an error, or with `allow_missing` left
+    out (the row's `seeds` then say which it has; a row with none is still an error)."""
     table: dict[str, Any] = {}
     (out / "raw").mkdir(parents=True, exist_ok=True)
     for row in spec.rows:
-        reports, names = [], []
+        reports, names, seeds = [], [], []
         for seed in row_seeds(spec, row):
             f = eval_dir(runs, row, seed) / "report.json"
             if not f.is_file():
+                if allow_missing:
+                    continue
                 raise FileNotFoundError(f"{f} is missing: run python -m distributed.experiments {spec.name}")
             report = json.loads(f.read_text())
             reports.append(report)
             names.append(raw_name(row, seed))
+            seeds.append(seed)
             (out / "raw" / f"{names[-1]}.json").write_text(json.dumps(report, indent=1))
-        table[row.name] = row_entry(spec, row, reports, names)
+        if not reports:
+            raise FileNotFoundError(f"{spec.name} '{row.name}': no evaluation in {runs / 'eval'}")
+        table[row.name] = row_entry(spec, row, reports, names, seeds)
     return table
 
 
@@ -283,12 +291,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("docs/results"))
     p.add_argument("--doc", type=Path, default=Path("docs/RESULTS.md"), help="markdown with blocks to fill")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--allow-missing", action="store_true", help="tables from the evaluations that exist")
     args = p.parse_args(argv)
     try:
         specs = [load_spec(s) for s in args.specs]
         tables = {}
         for spec in specs:
-            tables[spec.name] = collect(spec, args.runs, args.out)
+            tables[spec.name] = collect(spec, args.runs, args.out, args.allow_missing)
             (args.out / f"{spec.name}.json").write_text(json.dumps(tables[spec.name], indent=2))
         found = check_findings(tables, args.out)
         (args.out / "findings.json").write_text(json.dumps(found, indent=2))

@@ -184,3 +184,17 @@ def test_shipped_checkpoints_fit_the_results_config(name: str) -> None:
     cfg = experiments.spec_config(load_spec(SPECS[0]))
     ckpt = load_checkpoint(ROOT / "checkpoints" / name, expect=cfg)  # raises on any shape mismatch
     assert ckpt.config.model == cfg.model and ckpt.config.observation == cfg.observation
+
+
+def test_collect_refuses_missing_evaluations_unless_told(tmp_path: Path) -> None:
+    spec = load_spec(write_spec(tmp_path, {"rows": [{"row": "DQN", "policy": "dqn"}], "seeds": [0, 1]}))
+    runs = tmp_path / "runs"
+    d = experiments.eval_dir(runs, spec.rows[0], 0)
+    d.mkdir(parents=True)
+    fields = {k: 0.5 for k in results.METRICS}
+    (d / "report.json").write_text(json.dumps({**fields, "episodes": 3, "suite": "test", "scenarios": []}))
+    with pytest.raises(FileNotFoundError, match="dqn-s1"):
+        results.collect(spec, runs, tmp_path / "docs")
+    table = results.collect(spec, runs, tmp_path / "docs", allow_missing=True)
+    assert table["DQN"]["seeds"] == [0] and table["DQN"]["success_rate"] == 0.5
+    assert (tmp_path / "docs" / "raw" / "dqn-s0.json").is_file()
