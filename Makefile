@@ -37,7 +37,7 @@ eval: $(STAMP)
 # re-running resumes what stopped and skips what is done. RESULTS_ARGS=--address auto uses a cluster.
 SPECS := configs/experiments/table1.yaml configs/experiments/table2.yaml configs/experiments/table3.yaml
 RESULTS_RUNS := runs/results
-FIG5_ARGS := --scenario intersection:900000 --steps 30 40 50
+FIG5_ARGS := --scenario roundabout:900038 --steps 50 60 70
 results: $(STAMP)
 	$(PY) -m distributed.experiments $(SPECS) --out $(RESULTS_RUNS) $(RESULTS_ARGS)
 	$(PY) -m distributed.results $(SPECS) --runs $(RESULTS_RUNS) --out docs/results

@@ -183,10 +183,16 @@ def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]], metric: 
     return float(va.mean() - vb.mean()), se, f"seed means ({len(va)} vs {len(vb)} evaluations)"
 
 
+VERDICTS = ("holds", "within noise", "reversed", "no spread")
+
+
 def verdict(diff: float, se: float, higher_is_better: bool) -> str:
-    """'holds' / 'reversed' when the difference exceeds two standard errors, else 'within noise'."""
+    """'holds' / 'reversed' when the difference exceeds two standard errors, else 'within noise';
+    'no spread' when a difference has no standard error to be judged by (one evaluation a side)."""
     signed = diff if higher_is_better else -diff
-    if abs(diff) <= 2 * se or diff == 0:
+    if se == 0 and diff != 0:
+        return "no spread"
+    if abs(diff) <= 2 * se:
         return "within noise"
     return "holds" if signed > 0 else "reversed"
 
@@ -320,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
         json.dumps(
             {
                 "tables": sorted(tables),
-                "findings": {v: sum(f["verdict"] == v for f in found) for v in ("holds", "within noise", "reversed")},
+                "findings": {v: sum(f["verdict"] == v for f in found) for v in VERDICTS},
             }
         )
     )

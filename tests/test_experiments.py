@@ -102,7 +102,7 @@ def test_eval_dir_encodes_overrides_and_seed() -> None:
         (-0.10, 0.02, False, "holds"),
         (0.03, 0.02, True, "within noise"),
         (0.0, 0.0, True, "within noise"),
-        (0.01, 0.0, True, "holds"),
+        (0.01, 0.0, True, "no spread"),
     ],
 )
 def test_verdict(diff: float, se: float, higher: bool, expected: str) -> None:
