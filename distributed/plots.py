@@ -64,7 +64,8 @@ def training_curves(
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
             out[p][key] = {"mean": mean.tolist(), "std": std.tolist()}
-            ax.plot(centres, mean, label=get_variant(p).row)
+            v = get_variant(p)
+            ax.plot(centres, mean, label=v.row + ("" if v.train_q or v.train_belief else " (control: learns nothing)"))
             ax.fill_between(centres, mean - std, mean + std, alpha=0.2)
     for ax, title in zip(axes, ("average episodic reward", "average success rate"), strict=True):
         ax.set_xlabel("environment steps")
