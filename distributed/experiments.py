@@ -8,7 +8,7 @@ or `idm`) plus `--set` overrides for its evaluation. Rows whose policy learns ar
 distributed launcher once per seed into OUT/train/POLICY-sSEED, shared by every table that names the
 policy; a stopped run is resumed, a finished one skipped. Each (row, seed) is then evaluated on the
 config's suite into OUT/eval/NAME/report.json, where NAME encodes the policy, the overrides and the
-seed, so the same evaluation named by two tables runs once. A row that learns nothing (IDM, MCTS
+seed, so the same evaluation named by two tables runs once. A row that learns nothing (IDM, DIPP, MCTS
 with the offline model) is deterministic for a scenario set and is evaluated once.
 
 `python -m distributed.results` turns the reports into docs/results/ (tables, findings, plots).
