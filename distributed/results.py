@@ -262,7 +262,10 @@ def markdown_table(name: str, table: dict[str, Any]) -> str:
 
 
 def markdown_findings(found: list[dict[str, Any]]) -> str:
-    lines = ["| Claim | Metric | Ours (better vs worse) | Difference ± s.e. | Verdict | Paper |", "|---" * 6 + "|"]
+    lines = [
+        "| Claim | Metric | Ours (claimed better vs claimed worse) | Difference ± s.e. | Verdict | Paper |",
+        "|---" * 6 + "|",
+    ]
     for f in found:
         a, b = f["ours"]
         pa, pb = f["paper"]
