@@ -21,7 +21,6 @@ from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
 from actors.predictors import Prediction, decode_prediction, tracked_rows
 from common.config import Config
 from common.variants import Variant
-from learner.models.context import SceneContext
 from learner.models.networks import Networks, current_speed, obs_to_batch
 
 
@@ -84,7 +83,8 @@ class LearnedAgent:
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
         rows = tracked_rows(obs)
         batch = obs_to_batch([obs])
-        z, mask = self.net.encode(batch)
+        ctx = self.net.context(batch)
+        z = ctx.z
         speed = current_speed(batch["agents"])[0]
         poses = scene.agents.pose[rows]
         ids = scene.agents.ids[rows]
@@ -99,7 +99,7 @@ class LearnedAgent:
         else:
             ego_input = torch.from_numpy(plan) if self.variant.belief == "online_ego" else None
             latent = self.tracker.update(self.net, ids, z_tr, ego_input)
-        pred = decode_prediction(self.net, z[0], latent, speed, rows, scene, SceneContext(z, mask, batch["rel_pose"]))
+        pred = decode_prediction(self.net, z[0], latent, speed, rows, scene, ctx)
         assert pred.q_values is not None
         self.last = {
             "z_ego": z[0, 0].numpy().copy(),

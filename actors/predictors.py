@@ -152,6 +152,6 @@ class ModelPredictor:
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
         rows = tracked_rows(obs)
         batch = obs_to_batch([obs])
-        z, mask = self.net.encode(batch)
-        ctx = SceneContext(z, mask, batch["rel_pose"])
+        ctx = self.net.context(batch)
+        z = ctx.z
         return decode_prediction(self.net, z[0], z[0, rows], current_speed(batch["agents"])[0], rows, scene, ctx)

@@ -122,7 +122,7 @@ def eval_dir(out: Path, row: Row, seed: int) -> Path:
 
 
 def trained_steps(run: Path) -> int:
-    """Env steps in a run's last checkpoint (0 when there is none)."""
+    """Env steps the run last reported (its status.json), 0 for a run without a checkpoint."""
     status = run / "status.json"
     if not (run / "checkpoints" / "last.pt").is_file() or not status.is_file():
         return 0

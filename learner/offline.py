@@ -25,7 +25,6 @@ from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, sav
 from learner.dataset import DatasetError, OfflineDataset
 from learner.losses import gmm_loss
 from learner.metrics import min_ade
-from learner.models.context import SceneContext
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
 from learner.models.networks import Networks, current_speed, other_tokens
 
@@ -37,11 +36,10 @@ def offline_parameters(net: Networks) -> list[torch.nn.Parameter]:
 def offline_losses(net: Networks, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """f_phi's own loss on every other agent (the GMM loss, or the MTR / GameFormer variants of
     it), the GMM loss of the IL ego head, and minADE."""
-    z, mask = net.encode(batch)
-    na = batch["agents"].shape[1]
+    ctx = net.context(batch)
+    z, na = ctx.z, batch["agents"].shape[1]
     speed = current_speed(batch["agents"])
-    fut, valid = batch["futures"], batch["futures_valid"] & mask[:, :na, None]
-    ctx = SceneContext(z, mask, batch["rel_pose"])
+    fut, valid = batch["futures"], batch["futures_valid"] & ctx.mask[:, :na, None]
     agent_loss, others = net.decoder.loss(z[:, 1:na], speed[:, 1:], fut[:, 1:], valid[:, 1:], ctx, other_tokens(z, na))
     ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], speed[:, :1]), fut[:, :1], valid[:, :1])
     with torch.no_grad():
@@ -60,7 +58,7 @@ def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True)
     ckpt_dir = out / "checkpoints"
     start_epoch, step = 0, 0
     last = ckpt_dir / "last.pt"
-    if isinstance(net.decoder, MTRDecoder):  # a resumed run restores them with the weights
+    if isinstance(net.decoder, MTRDecoder) and not last.is_file():  # a resumed run has them in its weights
         net.decoder.set_intentions(intention_points(data, train_idx, cfg))
     if last.is_file():
         ck = load_checkpoint(last, expect=cfg)

@@ -165,7 +165,6 @@ class DIPPPolicy:
     def __init__(self, cfg: PlannerConfig, dt: float) -> None:
         self.cfg, self.dt = cfg, dt
         self._u: Tensor | None = None
-        self.last: dict[str, float] = {}
 
     def reset(self, env: DrivingEnv) -> None:
         self._u = None
@@ -191,7 +190,6 @@ class DIPPPolicy:
         if self._u is not None:  # the previous plan, one step on, its last control repeated
             starts.insert(0, torch.cat([self._u[1:], self._u[-1:]]))
         with torch.enable_grad():
-            self._u, before, after = multi_start(self.problem(info["scene"], pred), starts, self.cfg.dipp_iterations)
-        self.last = {"cost_before": before, "cost_after": after}
+            self._u, _, _ = multi_start(self.problem(info["scene"], pred), starts, self.cfg.dipp_iterations)
         acc, v_l = controls(self._u[:1])
         return np.array([float(acc[0]), float(v_l[0])], dtype=np.float32)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from learner.models.decoder import MIN_SIGMA, RESIDUAL_SCALE, SIGMA_SCALE, GMMOutput
+from learner.models.decoder import GMMOutput, anchored_gmm
 from learner.models.encoder import mlp, pose_features
 
 
@@ -43,7 +43,8 @@ class QueryBlock(nn.Module):
 
     def forward(self, q: Tensor, kv: Tensor, key_mask: Tensor) -> Tensor:
         """q (N, M, D), kv (N, K, D), key_mask (N, K) True where valid."""
-        # a row with no valid key would give NaN; let it attend to everything (its output is masked later)
+        # a row with no valid key (a scene with no valid token) would give NaN: let it attend to
+        # everything instead; no loss or planner reads a padded agent's prediction
         pad = ~key_mask & key_mask.any(-1, keepdim=True)
         h = self.n1(q)
         q = q + self.cross(h, kv, kv, key_padding_mask=pad, need_weights=False)[0]
@@ -68,11 +69,7 @@ class TrajectoryHead(nn.Module):
     def forward(self, q: Tensor, speed: Tensor) -> GMMOutput:
         """q (..., M, D), speed (...,) -> GMMOutput (..., M, T_f, 2)."""
         out = self.traj(q).view(*q.shape[:-1], self.t, 4)
-        zero = torch.zeros_like(speed)[..., None].expand(*speed.shape, self.t)
-        anchor = torch.stack([speed[..., None] * self.times, zero], -1)[..., None, :, :]
-        mean = anchor + RESIDUAL_SCALE * out[..., :2]
-        sigma = SIGMA_SCALE * nn.functional.softplus(out[..., 2:]) + MIN_SIGMA
-        return GMMOutput(mean, sigma, self.score(q).squeeze(-1))
+        return anchored_gmm(out, speed, self.times, self.score(q).squeeze(-1))
 
 
 class AttentionDecoder(nn.Module):

@@ -26,6 +26,16 @@ class GMMOutput:
         return torch.softmax(self.logits, dim=-1)
 
 
+def anchored_gmm(out: Tensor, speed: Tensor, times: Tensor, logits: Tensor) -> GMMOutput:
+    """Network outputs (..., M, T_f, 4) as residuals on the constant-velocity anchor of agents with
+    `speed` (...,) at `times` (T_f,) -> means (metres) and sigmas of each mode, with `logits`."""
+    zero = torch.zeros_like(speed)[..., None].expand(*speed.shape, len(times))
+    anchor = torch.stack([speed[..., None] * times, zero], -1)[..., None, :, :]
+    mean = anchor + RESIDUAL_SCALE * out[..., :2]
+    sigma = SIGMA_SCALE * F.softplus(out[..., 2:]) + MIN_SIGMA
+    return GMMOutput(mean, sigma, logits)
+
+
 class GMMDecoder(nn.Module):
     """Modes are residuals on a constant-velocity anchor: the agent driving straight ahead at its
     current speed, in its own frame. Without the anchor an 8 s horizon means regressing positions
@@ -44,12 +54,7 @@ class GMMDecoder(nn.Module):
         """latent (..., D), speed (...,) m/s along the agent's heading; an agent's latent alone is
         enough (the scene context and token indices the attention decoders take are ignored)."""
         out = self.traj(latent).view(*latent.shape[:-1], self.m, self.t, 4)
-        anchor = torch.stack(
-            [speed[..., None] * self.times, torch.zeros_like(speed)[..., None].expand(*speed.shape, self.t)], -1
-        )
-        mean = anchor[..., None, :, :] + RESIDUAL_SCALE * out[..., :2]
-        sigma = SIGMA_SCALE * F.softplus(out[..., 2:]) + MIN_SIGMA
-        return GMMOutput(mean, sigma, self.score(latent))
+        return anchored_gmm(out, speed, self.times, self.score(latent))
 
     def loss(
         self, latent: Tensor, speed: Tensor, target: Tensor, valid: Tensor, ctx: object, tokens: Tensor

@@ -43,13 +43,18 @@ class Networks(nn.Module):
     def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         return self.encoder(*(batch[k] for k in OBS_KEYS))  # type: ignore[no-any-return]
 
+    def context(self, batch: dict[str, Tensor]) -> SceneContext:
+        """The batch encoded, with what the attention decoders also read: masks and relative poses."""
+        z, mask = self.encode(batch)
+        return SceneContext(z, mask, batch["rel_pose"])
+
     def predict_offline(self, batch: dict[str, Tensor]) -> tuple[GMMOutput, GMMOutput, Tensor]:
         """The offline model: decode every agent token (others via f_phi, the ego via the IL head)."""
-        z, mask = self.encode(batch)
-        na = batch["agents"].shape[1]
+        ctx = self.context(batch)
+        z, na = ctx.z, batch["agents"].shape[1]
         speed = current_speed(batch["agents"])
-        others = self.decoder(z[:, 1:na], speed[:, 1:], SceneContext(z, mask, batch["rel_pose"]), other_tokens(z, na))
-        return others, self.ego_head(z[:, :1], speed[:, :1]), mask[:, :na]
+        others = self.decoder(z[:, 1:na], speed[:, 1:], ctx, other_tokens(z, na))
+        return others, self.ego_head(z[:, :1], speed[:, :1]), ctx.mask[:, :na]
 
 
 def other_tokens(z: Tensor, num_agents: int) -> Tensor:
