@@ -4,11 +4,13 @@
     python -m distributed.experiments configs/experiments/*.yaml --out runs/results --dry-run
 
 A spec names a base config, the seeds and the rows of one table; a row is a policy (a variant name,
-or `idm`) plus `--set` overrides for its evaluation. Rows whose policy learns are trained with the
-distributed launcher once per seed into OUT/train/POLICY-sSEED, shared by every table that names the
-policy; a stopped run is resumed, a finished one skipped. Each (row, seed) is then evaluated on the
-config's suite into OUT/eval/NAME/report.json, where NAME encodes the policy, the overrides and the
-seed, so the same evaluation named by two tables runs once. A row that learns nothing (IDM, DIPP, MCTS
+`idm` or `dipp`), optionally an attention predictor whose offline model replaces ours (`predictor:
+mtr`: checkpoints/offline_mtr.pt), plus `--set` overrides for its evaluation. Rows that learn are
+trained with the distributed launcher once per seed into OUT/train/POLICY[-PREDICTOR]-sSEED, shared
+by every table that names the same training; a stopped run is resumed, a finished one skipped.
+Each (row, seed) is then evaluated on the config's suite into OUT/eval/NAME/report.json, where NAME
+encodes the policy, predictor, overrides and seed, so the same evaluation named by two tables runs
+once. A row that learns nothing (IDM, DIPP, MCTS
 with the offline model) is deterministic for a scenario set and is evaluated once.
 
 `python -m distributed.results` turns the reports into docs/results/ (tables, findings, plots).
@@ -30,8 +32,16 @@ from common.config import Config, ConfigError, load_config
 from common.variants import VARIANTS
 
 ROOT = Path(__file__).resolve().parent.parent
-OFFLINE = "checkpoints/offline_default.pt"
-FIXED = {"idm": (), "dipp": ("--predictor", "checkpoint", "--checkpoint", str(ROOT / OFFLINE))}
+ATTENTION = ("mtr", "gameformer")
+"""The baselines' predictors (model.predictor), each with its own offline model."""
+
+
+def offline_checkpoint(predictor: str | None = None) -> Path:
+    """The shipped offline model a row plans with (and a learning row starts from)."""
+    return ROOT / "checkpoints" / f"offline_{predictor or 'default'}.pt"
+
+
+FIXED = {"idm": (), "dipp": ("--predictor", "checkpoint", "--checkpoint", str(offline_checkpoint()))}
 """Policies that learn nothing online, with the evaluation arguments they need (DIPP plans on the
 offline model's predictions)."""
 
@@ -44,11 +54,18 @@ class Row:
     """A variant name (common/variants.py) or a fixed policy (FIXED: `idm`, `dipp`)."""
     set: tuple[str, ...] = ()
     """Config overrides for this row's evaluation (planner settings); training never sees them."""
+    predictor: str | None = None
+    """`mtr` or `gameformer`: the row predicts with that offline model (and its Q learns on top)."""
 
     @property
     def trains(self) -> bool:
         v = VARIANTS.get(self.policy)
         return v is not None and (v.train_q or v.train_belief)
+
+    @property
+    def run(self) -> str:
+        """What names its training run (and its evaluations): the policy, and the predictor if any."""
+        return self.policy + (f"-{self.predictor}" if self.predictor else "")
 
 
 @dataclass(frozen=True)
@@ -64,7 +81,7 @@ class Spec:
     figure only: the same exploration schedule without learning, the control for the others."""
 
 
-ROW_KEYS = {"row", "policy", "set"}
+ROW_KEYS = {"row", "policy", "set", "predictor"}
 SPEC_KEYS = {"config", "seeds", "rows", "paper", "curves"}
 
 
@@ -78,11 +95,23 @@ def load_spec(path: Path) -> Spec:
     rows = []
     for i, r in enumerate(data.get("rows") or []):
         if not isinstance(r, dict) or (extra := set(r) - ROW_KEYS) or not {"row", "policy"} <= set(r):
-            raise ConfigError(f"{path}: rows[{i}] needs 'row' and 'policy' (and optionally 'set'), got {r!r}")
+            raise ConfigError(
+                f"{path}: rows[{i}] needs 'row' and 'policy' (and optionally 'set', 'predictor'), got {r!r}"
+            )
         if r["policy"] not in VARIANTS and r["policy"] not in FIXED:
             known = ", ".join([*FIXED, *VARIANTS])
             raise ConfigError(f"{path}: rows[{i}]: unknown policy {r['policy']!r} (known: {known})")
-        rows.append(Row(str(r["row"]), r["policy"], tuple(str(s) for s in r.get("set") or ())))
+        row = Row(str(r["row"]), r["policy"], tuple(str(s) for s in r.get("set") or ()), r.get("predictor"))
+        if row.predictor is not None:
+            if row.predictor not in ATTENTION:
+                raise ConfigError(f"{path}: rows[{i}]: unknown predictor {row.predictor!r} (known: {ATTENTION})")
+            v = VARIANTS.get(row.policy)
+            if v is None or v.train_belief:
+                raise ConfigError(
+                    f"{path}: rows[{i}]: predictor {row.predictor!r} needs a variant that keeps the offline "
+                    f"model (online belief learning is defined for our decoder only), not {row.policy!r}"
+                )
+        rows.append(row)
     if not rows:
         raise ConfigError(f"{path}: no rows")
     if len({r.name for r in rows}) != len(rows):
@@ -108,17 +137,35 @@ def row_seeds(spec: Spec, row: Row) -> tuple[int, ...]:
 
 
 def trained_policies(spec: Spec) -> list[str]:
-    """The variants of the spec's rows that learn, once each, in row order."""
-    return list(dict.fromkeys(r.policy for r in spec.rows if r.trains))
+    """The variants of the spec's rows that learn with our predictor, once each, in row order."""
+    return list(dict.fromkeys(r.policy for r in spec.rows if r.trains and r.predictor is None))
 
 
-def train_dir(out: Path, policy: str, seed: int) -> Path:
-    return out / "train" / f"{policy}-s{seed}"
+def trainings(spec: Spec) -> list[Row]:
+    """One row per training run the spec needs (its learning rows, then the curves' controls)."""
+    learning = {r.run: r for r in spec.rows if r.trains}
+    return [*learning.values(), *(Row(c, c) for c in spec.curves if c not in learning)]
+
+
+def train_dir(out: Path, run: str, seed: int) -> Path:
+    return out / "train" / f"{run}-s{seed}"
 
 
 def eval_dir(out: Path, row: Row, seed: int) -> Path:
     sets = "".join("_" + re.sub(r"[^A-Za-z0-9.]+", "-", s.split(".", 1)[-1]) for s in row.set)
-    return out / "eval" / f"{row.policy}{sets}-s{seed}"
+    return out / "eval" / f"{row.run}{sets}-s{seed}"
+
+
+def require_offline(row: Row) -> Path:
+    """The row's offline model, or an error saying how to make it."""
+    path = offline_checkpoint(row.predictor)
+    if not path.is_file():
+        raise ConfigError(
+            f"{path.name} not found: train it with `python -m learner.offline --config configs/default.yaml "
+            f"--set model.predictor={row.predictor} --out runs/offline_{row.predictor}` and export "
+            f"checkpoints/last.pt with `python -m learner.export ... checkpoints/{path.name} --half`"
+        )
+    return path
 
 
 def trained_steps(run: Path) -> int:
@@ -129,23 +176,24 @@ def trained_steps(run: Path) -> int:
     return int(json.loads(status.read_text()).get("env_steps", 0))
 
 
-def train_command(spec: Spec, policy: str, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
-    run = train_dir(out, policy, seed)
+def train_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
+    run = train_dir(out, row.run, seed)
     cluster = ["--address", args.address] if args.address else ["--num-cpus", str(args.num_cpus)]
     common = ["--num-actors", str(args.num_actors), *cluster, "--no-progress"]
     if (run / "checkpoints" / "last.pt").is_file():
         return [sys.executable, "-m", "distributed.launch", "--resume", str(run), *common]
+    model = ["--set", f"model.predictor={row.predictor}", "--init", str(require_offline(row))] if row.predictor else []
     return [
-        sys.executable, "-m", "distributed.launch", "--config", str(spec.config), "--variant", policy,
-        "--set", f"seed={seed}", "--out", str(run), *common,
+        sys.executable, "-m", "distributed.launch", "--config", str(spec.config), "--variant", row.policy,
+        "--set", f"seed={seed}", *model, "--out", str(run), *common,
     ]  # fmt: skip
 
 
 def eval_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
     cmd = [sys.executable, "-m", "distributed.evaluate", "--config", str(spec.config), "--policy", row.policy]
     if row.policy in VARIANTS:
-        ckpt = train_dir(out, row.policy, seed) / "checkpoints" / "last.pt" if row.trains else ROOT / OFFLINE
-        cmd += ["--checkpoint", str(ckpt)]
+        ckpt = train_dir(out, row.run, seed) / "checkpoints" / "last.pt" if row.trains else require_offline(row)
+        cmd += [*(("--predictor", row.predictor) if row.predictor else ()), "--checkpoint", str(ckpt)]
     else:
         cmd += FIXED[row.policy]
     for s in (f"seed={seed}", *row.set):
@@ -163,12 +211,12 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
     for seed in sorted({s for spec in specs for s in spec.seeds}):
         for spec in specs:
             target = spec_config(spec).training.online_steps
-            for policy in [*trained_policies(spec), *spec.curves]:
-                run = train_dir(out, policy, seed)
+            for row in trainings(spec):
+                run = train_dir(out, row.run, seed)
                 if seed not in spec.seeds or run in seen or trained_steps(run) >= target:
                     continue
                 seen.add(run)
-                todo.append((f"train {policy} seed {seed}", train_command(spec, policy, seed, out, args), run))
+                todo.append((f"train {row.run} seed {seed}", train_command(spec, row, seed, out, args), run))
     # seed by seed, so that a partial set already holds every row once
     for seed in sorted({s for spec in specs for s in spec.seeds}):
         for spec in specs:

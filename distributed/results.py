@@ -102,6 +102,9 @@ class Finding:
     worse: str
     metric: str
     higher_is_better: bool = True
+    alike: bool = False
+    """The claim is that the two rows perform alike: it holds when they differ by no more than
+    2 s.e. (which only says no difference was detected at this sample size)."""
 
 
 FINDINGS = (
@@ -113,6 +116,23 @@ FINDINGS = (
         "MCTS + DQN + Offline model",
         "DQN Agent",
         "success_rate",
+    ),
+    *(
+        Finding(
+            f"(1) MCTS + DQN with {name} performs like ours offline",
+            "table1",
+            row,
+            "MCTS + DQN + Offline model",
+            metric,
+            alike=True,
+        )
+        for name, row in (("MTR", "MCTS + DQN + MTR"), ("GameFormer", "MCTS + DQN + GameFormer"))
+        for metric in ("success_rate", "episode_reward")
+    ),
+    *(
+        Finding(f"(1) the online model plans better than {name}", "table1", "MCTS + DQN + Online update", row, metric)
+        for name, row in (("MTR", "MCTS + DQN + MTR"), ("GameFormer", "MCTS + DQN + GameFormer"))
+        for metric in ("success_rate", "episode_reward")
     ),
     *(
         Finding(f"(2) DQN prior beats {name} prior ({model} model)", "table1", f"MCTS + DQN + {m}", other, metric)
@@ -128,6 +148,8 @@ FINDINGS = (
         for p, on, off in (
             ("uniform prior", "MCTS + Online update", "MCTS + Offline model"),
             ("DQN prior", "MCTS + DQN + Online update", "MCTS + DQN + Offline model"),
+            ("vs MTR", "MCTS + DQN + Online update", "MCTS + DQN + MTR"),
+            ("vs GameFormer", "MCTS + DQN + Online update", "MCTS + DQN + GameFormer"),
         )
     ),
     Finding(
@@ -183,17 +205,20 @@ def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]], metric: 
     return float(va.mean() - vb.mean()), se, f"seed means ({len(va)} vs {len(vb)} evaluations)"
 
 
-VERDICTS = ("holds", "within noise", "reversed", "no spread")
+VERDICTS = ("holds", "within noise", "reversed", "differs", "no spread")
 
 
-def verdict(diff: float, se: float, higher_is_better: bool) -> str:
+def verdict(diff: float, se: float, higher_is_better: bool, alike: bool = False) -> str:
     """'holds' / 'reversed' when the difference exceeds two standard errors, else 'within noise';
+    for a claim that two rows are alike, 'holds' within two standard errors, else 'differs'.
     'no spread' when a difference has no standard error to be judged by (one evaluation a side)."""
     signed = diff if higher_is_better else -diff
     if se == 0 and diff != 0:
         return "no spread"
     if abs(diff) <= 2 * se:
-        return "within noise"
+        return "holds" if alike else "within noise"
+    if alike:
+        return "differs"
     return "holds" if signed > 0 else "reversed"
 
 
@@ -216,7 +241,7 @@ def check_findings(tables: dict[str, dict[str, Any]], results: Path) -> list[dic
                 "difference": diff,
                 "standard_error": se,
                 "test": how,
-                "verdict": verdict(diff, se, f.higher_is_better),
+                "verdict": verdict(diff, se, f.higher_is_better, f.alike),
                 "paper": [paper_a, paper_b],
             }
         )
@@ -263,7 +288,7 @@ def markdown_table(name: str, table: dict[str, Any]) -> str:
 
 def markdown_findings(found: list[dict[str, Any]]) -> str:
     lines = [
-        "| Claim | Metric | Ours (claimed better vs claimed worse) | Difference ± s.e. | Verdict | Paper |",
+        "| Claim | Metric | Ours (claimed better, or alike, vs the other) | Difference ± s.e. | Verdict | Paper |",
         "|---" * 6 + "|",
     ]
     for f in found:

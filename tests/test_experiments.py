@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,9 @@ def test_shipped_specs_load_and_name_the_paper_numbers(spec: Path) -> None:
         ({"rows": []}, "no rows"),
         ({"rows": [{"row": "a", "policy": "idm"}], "paper": {"b": {"success_rate": 1}}}, "unknown rows ['b']"),
         ({"rows": [{"row": "a", "policy": "idm"}], "curves": ["idm"]}, "curves: unknown variant(s) ['idm']"),
+        ({"rows": [{"row": "a", "policy": "mcts-dqn-offline", "predictor": "mtrx"}]}, "unknown predictor 'mtrx'"),
+        ({"rows": [{"row": "a", "policy": "mcts-dqn-online", "predictor": "mtr"}]}, "keeps the offline model"),
+        ({"rows": [{"row": "a", "policy": "idm", "predictor": "gameformer"}]}, "not 'idm'"),
     ],
 )
 def test_bad_specs_are_clear_errors(tmp_path: Path, data: dict[str, Any], needle: str) -> None:
@@ -67,14 +71,15 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     fake_finished_run(experiments.train_dir(out, "mcts-online", 0), target // 2)  # stopped: resumed
     todo = plan(specs, out, runner_args())
     trains = [cmd for what, cmd, _ in todo if what.startswith("train")]
-    assert len(trains) == (6 + 1) * 3 - 1  # six learning rows and the Fig. 4 control, three seeds, one finished
+    # eight learning rows (two on the MTR / GameFormer models) and the Fig. 4 control, three seeds, one finished
+    assert len(trains) == (8 + 1) * 3 - 1
     resumed = [cmd for cmd in trains if "--resume" in cmd]
     assert len(resumed) == 1 and resumed[0][resumed[0].index("--resume") + 1].endswith("mcts-online-s0")
     evals = [target for what, _, target in todo if what.startswith("evaluate")]
     assert len(evals) == len(set(evals))
-    # Table I: 4 fixed rows once + 6 learning rows x 3 seeds; Tables II and III add their
+    # Table I: 4 fixed rows once + 8 learning rows x 3 seeds; Tables II and III add their
     # non-default rows x 3 seeds (their default rows are Table I's full method)
-    assert len(evals) == 4 + 6 * 3 + 4 * 3 + 2 * 3
+    assert len(evals) == 4 + 8 * 3 + 4 * 3 + 2 * 3
     first_six = [t.name for t in evals[:9]]
     assert all(name.endswith("-s0") for name in first_six)  # seed 0 of every row comes first
 
@@ -89,24 +94,56 @@ def test_plan_skips_finished_evaluations(tmp_path: Path) -> None:
     assert plan([spec], out, runner_args()) == []
 
 
+def test_a_predictor_row_learns_on_its_own_offline_model(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    shipped = tmp_path / "checkpoints"
+    shipped.mkdir()
+    monkeypatch.setattr(experiments, "offline_checkpoint", lambda p=None: shipped / f"offline_{p or 'default'}.pt")
+    rows = [
+        {"row": "MTR", "policy": "mcts-dqn-offline", "predictor": "mtr"},
+        {"row": "ours", "policy": "mcts-dqn-offline"},
+        {"row": "MTR, no Q", "policy": "mcts-offline", "predictor": "mtr"},
+    ]
+    spec = load_spec(write_spec(tmp_path, {"rows": rows, "seeds": [0]}))
+    out = tmp_path / "runs"
+    with pytest.raises(ConfigError, match="offline_mtr.pt not found: train it with .*model.predictor=mtr"):
+        plan([spec], out, runner_args())
+    (shipped / "offline_mtr.pt").write_bytes(b"")
+    todo = plan([spec], out, runner_args())
+    trains = {target.name: cmd for what, cmd, target in todo if what.startswith("train")}
+    assert set(trains) == {"mcts-dqn-offline-mtr-s0", "mcts-dqn-offline-s0"}  # the fixed MTR row trains nothing
+    mtr, ours = trains["mcts-dqn-offline-mtr-s0"], trains["mcts-dqn-offline-s0"]
+    assert "model.predictor=mtr" in mtr and mtr[mtr.index("--init") + 1] == str(shipped / "offline_mtr.pt")
+    assert "--init" not in ours and "model.predictor=mtr" not in ours
+    evals = {target.name: cmd for what, cmd, target in todo if what.startswith("evaluate")}
+    assert set(evals) == {"mcts-dqn-offline-mtr-s0", "mcts-dqn-offline-s0", "mcts-offline-mtr-s0"}
+    learned, fixed = evals["mcts-dqn-offline-mtr-s0"], evals["mcts-offline-mtr-s0"]
+    assert learned[learned.index("--predictor") + 1] == "mtr"
+    assert learned[learned.index("--checkpoint") + 1].endswith("train/mcts-dqn-offline-mtr-s0/checkpoints/last.pt")
+    assert fixed[fixed.index("--checkpoint") + 1] == str(shipped / "offline_mtr.pt")
+    assert experiments.trained_policies(spec) == ["mcts-dqn-offline"]  # Fig. 4 compares our predictor's rows
+
+
 def test_eval_dir_encodes_overrides_and_seed() -> None:
     row = Row("1", "mcts-dqn-online-ego", ("planner.option_length=1",))
     assert experiments.eval_dir(Path("r"), row, 2) == Path("r/eval/mcts-dqn-online-ego_option-length-1-s2")
 
 
 @pytest.mark.parametrize(
-    ("diff", "se", "higher", "expected"),
+    ("diff", "se", "higher", "alike", "expected"),
     [
-        (0.10, 0.02, True, "holds"),
-        (-0.10, 0.02, True, "reversed"),
-        (-0.10, 0.02, False, "holds"),
-        (0.03, 0.02, True, "within noise"),
-        (0.0, 0.0, True, "within noise"),
-        (0.01, 0.0, True, "no spread"),
+        (0.10, 0.02, True, False, "holds"),
+        (-0.10, 0.02, True, False, "reversed"),
+        (-0.10, 0.02, False, False, "holds"),
+        (0.03, 0.02, True, False, "within noise"),
+        (0.0, 0.0, True, False, "within noise"),
+        (0.01, 0.0, True, False, "no spread"),
+        (0.03, 0.02, True, True, "holds"),  # "performs alike": no difference beyond 2 s.e.
+        (-0.10, 0.02, True, True, "differs"),
+        (0.10, 0.02, True, True, "differs"),
     ],
 )
-def test_verdict(diff: float, se: float, higher: bool, expected: str) -> None:
-    assert results.verdict(diff, se, higher) == expected
+def test_verdict(diff: float, se: float, higher: bool, alike: bool, expected: str) -> None:
+    assert results.verdict(diff, se, higher, alike) == expected
 
 
 def report(success: list[bool], consistency: float) -> dict[str, Any]:
@@ -177,11 +214,20 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
     assert len(curves["dqn"]["success"]["mean"]) == len(curves["env_steps"])
 
 
-@pytest.mark.parametrize("name", ["offline_default.pt", "full_method.pt"])
-def test_shipped_checkpoints_fit_the_results_config(name: str) -> None:
+@pytest.mark.parametrize(
+    ("name", "predictor"),
+    [
+        ("offline_default.pt", "gmm"),
+        ("full_method.pt", "gmm"),
+        ("offline_mtr.pt", "mtr"),
+        ("offline_gameformer.pt", "gameformer"),
+    ],
+)
+def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: str) -> None:
     from learner.checkpoint import load_checkpoint
 
     cfg = experiments.spec_config(load_spec(SPECS[0]))
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, predictor=predictor))
     ckpt = load_checkpoint(ROOT / "checkpoints" / name, expect=cfg)  # raises on any shape mismatch
     assert ckpt.config.model == cfg.model and ckpt.config.observation == cfg.observation
 

@@ -133,6 +133,7 @@ def test_offline_training_and_evaluation_in_mcts_dqn(
     name: str, smoke_cfg: Config, smoke_args: list[str], tmp_path: Path
 ) -> None:
     from distributed.evaluate import main as evaluate
+    from distributed.launch import main as launch
     from learner.checkpoint import load_checkpoint
     from learner.offline import main as offline_main
 
@@ -142,15 +143,17 @@ def test_offline_training_and_evaluation_in_mcts_dqn(
     assert ckpt.config.model.predictor == name
     if name == "mtr":
         assert ckpt.model["decoder.intentions"].abs().sum() > 0  # the k-means points travel with the weights
+    # Table I's row: Q-learning (MCTS + DQN) on top of the fixed offline predictor, then its evaluation
+    learned = tmp_path / "q"
+    train = ["--variant", "mcts-dqn-offline", "--init", str(tmp_path / "checkpoints" / "last.pt")]
+    assert launch([*args, *train, "--local", "--out", str(learned), "--episodes", "1", "--no-progress"]) == 0
+    q = load_checkpoint(learned / "checkpoints" / "last.pt")
+    assert q.config.model.predictor == name
+    for k in (k for k in ckpt.model if k.startswith("decoder.")):  # the predictor stays as trained offline
+        torch.testing.assert_close(q.model[k], ckpt.model[k])
     out = tmp_path / "eval"
-    run = [
-        "--policy",
-        "mcts-dqn-offline",
-        "--predictor",
-        name,
-        "--checkpoint",
-        str(tmp_path / "checkpoints" / "last.pt"),
-    ]
+    ckpt_q = str(learned / "checkpoints" / "last.pt")
+    run = ["--policy", "mcts-dqn-offline", "--predictor", name, "--checkpoint", ckpt_q]
     assert evaluate([*smoke_args, *run, "--episodes", "1", "--no-progress", "--out", str(out)]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["minADE"] > 0 and report["policy"] == "mcts-dqn-offline"

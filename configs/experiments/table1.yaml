@@ -1,5 +1,6 @@
-# Table I: every decision-making approach on the test scenarios (the rows this project has; the
-# MTR and GameFormer rows come with issue 8). `paper:` holds the paper's numbers beside ours.
+# Table I: every decision-making approach on the test scenarios. `paper:` holds the paper's numbers
+# beside ours. The MTR and GameFormer rows plan with those predictors' own offline models
+# (checkpoints/offline_mtr.pt, offline_gameformer.pt) and learn their Q on top, as MCTS + DQN does.
 config: configs/experiments/results.yaml
 seeds: [0, 1, 2]
 rows:
@@ -11,6 +12,8 @@ rows:
   - {row: MCTS + Online update, policy: mcts-online}
   - {row: MCTS + IL + Online update, policy: mcts-il-online}
   - {row: MCTS + DQN + Offline model, policy: mcts-dqn-offline}
+  - {row: MCTS + DQN + MTR, policy: mcts-dqn-offline, predictor: mtr}
+  - {row: MCTS + DQN + GameFormer, policy: mcts-dqn-offline, predictor: gameformer}
   - {row: MCTS + DQN + Online update, policy: mcts-dqn-online}
   - {row: MCTS + DQN + Online update (w/ ego), policy: mcts-dqn-online-ego}
 # Also trained, for Fig. 4 only: MCTS with the offline model under the same exploration schedule,
@@ -25,5 +28,7 @@ paper:
   MCTS + Online update: {success_rate: 0.82, task_time: 168.29, log_divergence: 10.59, episode_reward: 21.28, minADE: 1.047, consistency: 0.574, score_accuracy: 0.314}
   MCTS + IL + Online update: {success_rate: 0.87, task_time: 141.06, log_divergence: 10.57, episode_reward: 31.86, minADE: 0.984, consistency: 0.573, score_accuracy: 0.315}
   MCTS + DQN + Offline model: {success_rate: 0.94, task_time: 119.58, log_divergence: 10.43, episode_reward: 45.31, minADE: 0.847, consistency: 1.712, score_accuracy: 0.266}
+  MCTS + DQN + MTR: {success_rate: 0.94, task_time: 120.15, log_divergence: 10.48, episode_reward: 45.55, minADE: 0.841, consistency: 1.405, score_accuracy: 0.281}
+  MCTS + DQN + GameFormer: {success_rate: 0.94, task_time: 119.85, log_divergence: 10.47, episode_reward: 45.68, minADE: 0.833, consistency: 1.682, score_accuracy: 0.265}
   MCTS + DQN + Online update: {success_rate: 0.98, task_time: 122.24, log_divergence: 10.35, episode_reward: 46.21, minADE: 0.829, consistency: 0.570, score_accuracy: 0.320}
   MCTS + DQN + Online update (w/ ego): {success_rate: 0.98, task_time: 119.50, log_divergence: 10.27, episode_reward: 46.62, minADE: 0.878, consistency: 0.562, score_accuracy: 0.323}
