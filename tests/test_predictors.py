@@ -49,6 +49,17 @@ def test_output_shapes_and_probabilities(cfg: Config, name: str) -> None:
     torch.testing.assert_close(others.probs.sum(-1), torch.ones(2, o.num_agents - 1))
 
 
+@pytest.mark.parametrize("name", ["gmm", *ATTENTION])
+def test_a_scene_with_no_tracked_agent_decodes_to_nothing(cfg: Config, name: str) -> None:
+    # what an actor sees on a step where no other vehicle is in range (a crash mid-training before)
+    net = Networks(with_predictor(cfg, name)).eval()
+    batch = make_batch(cfg, b=1)
+    ctx = net.context(batch)
+    d = cfg.model.hidden_dim
+    out = net.decoder(torch.zeros(1, 0, d), torch.zeros(1, 0), ctx, torch.zeros(1, 0, dtype=torch.long))
+    assert out.mean.shape == (1, 0, cfg.model.modes, cfg.observation.future_steps, 2)
+
+
 @pytest.mark.parametrize("name", ATTENTION)
 def test_they_need_the_scene(cfg: Config, name: str) -> None:
     net = Networks(with_predictor(cfg, name))

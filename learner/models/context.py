@@ -77,6 +77,9 @@ class AttentionDecoder(nn.Module):
     levels); the prediction is the last stage. Subclasses implement `stages` and `loss`."""
 
     label = "attention"
+    modes: int
+    heads: nn.ModuleList
+    """One TrajectoryHead per stage."""
 
     def stages(self, latent: Tensor, speed: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
         raise NotImplementedError
@@ -87,4 +90,6 @@ class AttentionDecoder(nn.Module):
         """latent (B, A, D), speed (B, A), tokens (B, A) the agents' token indices."""
         if ctx is None or tokens is None:
             raise ValueError(f"the {self.label} decoder attends to the scene: pass ctx and tokens")
+        if tokens.shape[1] == 0:  # no tracked agent this step: torch's attention refuses an empty batch
+            return self.heads[-1](latent.new_zeros(latent.shape[0], 0, self.modes, latent.shape[-1]), speed)
         return self.stages(latent, speed, ctx, tokens)[-1]
