@@ -1,6 +1,6 @@
 """Prediction latency per decision at batch 1 on one thread: encoder + belief update + decoder.
 
-    python benchmarks/model.py [--config configs/paper.yaml] [--decisions 200]
+    python benchmarks/model.py [--config configs/paper.yaml] [--set model.predictor=mtr] [--decisions 200]
 
 Uses the paper's sizes by default (D = 256, 3 layers, 16 agents x 20 steps, 50 polylines x 20
 points, M = 6, T_f = 80, N = 8 tracked agents) in `torch.inference_mode`. Each decision encodes one
@@ -25,9 +25,10 @@ from learner.models.networks import InferenceSettings, Networks, relative_poses_
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--config", type=Path, default=Path("configs/paper.yaml"))
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     p.add_argument("--decisions", type=int, default=200)
     args = p.parse_args()
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.set)
     InferenceSettings(threads=1).apply()
     net = Networks(cfg).eval()
     o, m = cfg.observation, cfg.model
@@ -46,12 +47,13 @@ def main() -> None:
     with torch.inference_mode():
         for i in range(args.decisions + 10):
             t0 = time.perf_counter()
-            z, _ = net.encode(batch)
+            ctx = net.context(batch)  # the encoder, plus what the attention decoders read
+            z = ctx.z
             t1 = time.perf_counter()
             b = net.belief(z[0, tracked], belief, plan)
             t2 = time.perf_counter()
             speed = batch["agents"][0, :, -1, 4]
-            net.decoder(b, speed[tracked])
+            net.decoder(b[None], speed[tracked][None], ctx, tracked[None])
             net.ego_head(z[0, 0], speed[0])
             net.q.q1(z[0, 0])
             t3 = time.perf_counter()
