@@ -148,8 +148,8 @@ FINDINGS = (
         for p, on, off in (
             ("uniform prior", "MCTS + Online update", "MCTS + Offline model"),
             ("DQN prior", "MCTS + DQN + Online update", "MCTS + DQN + Offline model"),
-            ("vs MTR", "MCTS + DQN + Online update", "MCTS + DQN + MTR"),
-            ("vs GameFormer", "MCTS + DQN + Online update", "MCTS + DQN + GameFormer"),
+            ("MTR model", "MCTS + DQN + Online update", "MCTS + DQN + MTR"),
+            ("GameFormer model", "MCTS + DQN + Online update", "MCTS + DQN + GameFormer"),
         )
     ),
     Finding(
