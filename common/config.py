@@ -81,6 +81,10 @@ class ObservationConfig:
     """Agents and polylines farther than this from the ego are not observed."""
 
 
+ATTENTION_PREDICTORS = ("mtr", "gameformer")
+"""model.predictor values whose f_phi is an attention decoder (the MTR- and GameFormer-style baselines)."""
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     hidden_dim: int = bounded(256, 8, 4096)

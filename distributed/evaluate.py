@@ -26,15 +26,13 @@ from actors.learned_agent import LearnedAgent
 from actors.policies import POLICIES, Policy, make_policy
 from actors.predictors import ConstantVelocityPredictor, ModelPredictor, OraclePredictor, Predictor
 from actors.scenarios import Scenario, load_suite
-from common.config import Config, ConfigError, load_config
+from common.config import ATTENTION_PREDICTORS, Config, ConfigError, load_config
 from common.variants import VARIANTS, get_variant
 from learner.checkpoint import CheckpointError, load_checkpoint
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
 from learner.models.networks import InferenceSettings, Networks
 
-PREDICTORS = ("oracle", "cv", "checkpoint", "mtr", "gameformer")
-ATTENTION_PREDICTORS = ("mtr", "gameformer")
-"""Checkpoints whose f_phi is the MTR-style or GameFormer-style decoder (model.predictor)."""
+PREDICTORS = ("oracle", "cv", "checkpoint", *ATTENTION_PREDICTORS)
 
 
 def load_networks(cfg: Config, checkpoint: Path | bytes) -> Networks:

@@ -28,12 +28,10 @@ from pathlib import Path
 
 import yaml
 
-from common.config import Config, ConfigError, load_config
+from common.config import ATTENTION_PREDICTORS, Config, ConfigError, load_config
 from common.variants import VARIANTS
 
 ROOT = Path(__file__).resolve().parent.parent
-ATTENTION = ("mtr", "gameformer")
-"""The baselines' predictors (model.predictor), each with its own offline model."""
 
 
 def offline_checkpoint(predictor: str | None = None) -> Path:
@@ -103,8 +101,10 @@ def load_spec(path: Path) -> Spec:
             raise ConfigError(f"{path}: rows[{i}]: unknown policy {r['policy']!r} (known: {known})")
         row = Row(str(r["row"]), r["policy"], tuple(str(s) for s in r.get("set") or ()), r.get("predictor"))
         if row.predictor is not None:
-            if row.predictor not in ATTENTION:
-                raise ConfigError(f"{path}: rows[{i}]: unknown predictor {row.predictor!r} (known: {ATTENTION})")
+            if row.predictor not in ATTENTION_PREDICTORS:
+                raise ConfigError(
+                    f"{path}: rows[{i}]: unknown predictor {row.predictor!r} (known: {ATTENTION_PREDICTORS})"
+                )
             v = VARIANTS.get(row.policy)
             if v is None or v.train_belief:
                 raise ConfigError(
