@@ -107,6 +107,9 @@ class Finding:
     2 s.e. (which only says no difference was detected at this sample size)."""
 
 
+BASELINES = ("MTR", "GameFormer")
+"""The established predictors Table I plans with in MCTS + DQN (rows "MCTS + DQN + NAME")."""
+
 FINDINGS = (
     Finding("(1) the DQN agent is weaker than the IDM agent", "table1", "IDM Agent", "DQN Agent", "success_rate"),
     Finding("(1) the DQN agent is weaker than DIPP", "table1", "DIPP", "DQN Agent", "success_rate"),
@@ -121,17 +124,23 @@ FINDINGS = (
         Finding(
             f"(1) MCTS + DQN with {name} performs like ours offline",
             "table1",
-            row,
+            f"MCTS + DQN + {name}",
             "MCTS + DQN + Offline model",
             metric,
             alike=True,
         )
-        for name, row in (("MTR", "MCTS + DQN + MTR"), ("GameFormer", "MCTS + DQN + GameFormer"))
+        for name in BASELINES
         for metric in ("success_rate", "episode_reward")
     ),
     *(
-        Finding(f"(1) the online model plans better than {name}", "table1", "MCTS + DQN + Online update", row, metric)
-        for name, row in (("MTR", "MCTS + DQN + MTR"), ("GameFormer", "MCTS + DQN + GameFormer"))
+        Finding(
+            f"(1) the online model plans better than {name}",
+            "table1",
+            "MCTS + DQN + Online update",
+            f"MCTS + DQN + {name}",
+            metric,
+        )
+        for name in BASELINES
         for metric in ("success_rate", "episode_reward")
     ),
     *(
@@ -148,8 +157,7 @@ FINDINGS = (
         for p, on, off in (
             ("uniform prior", "MCTS + Online update", "MCTS + Offline model"),
             ("DQN prior", "MCTS + DQN + Online update", "MCTS + DQN + Offline model"),
-            ("MTR model", "MCTS + DQN + Online update", "MCTS + DQN + MTR"),
-            ("GameFormer model", "MCTS + DQN + Online update", "MCTS + DQN + GameFormer"),
+            *((f"{name} model", "MCTS + DQN + Online update", f"MCTS + DQN + {name}") for name in BASELINES),
         )
     ),
     Finding(
