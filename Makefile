@@ -33,7 +33,7 @@ run: $(STAMP)
 eval: $(STAMP)
 	$(PY) -m distributed.evaluate --config configs/experiments/results.yaml --policy mcts-dqn-online-ego --checkpoint checkpoints/full_method.pt --suite test --episodes 50 --num-actors 2 --out runs/eval-full-method
 
-# docs/RESULTS.md from scratch: 27 training runs and 46 evaluations (about 2.5 hours on 2 cores);
+# docs/RESULTS.md from scratch: 27 training runs and 46 evaluations (about three hours on 2 cores);
 # re-running resumes what stopped and skips what is done. RESULTS_ARGS=--address auto uses a cluster.
 SPECS := configs/experiments/table1.yaml configs/experiments/table2.yaml configs/experiments/table3.yaml
 RESULTS_RUNS := runs/results
