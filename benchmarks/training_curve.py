@@ -4,7 +4,8 @@
 
 Prints, per equal slice of the run's episodes, the mean success rate, episode reward, epsilon and
 hindsight GMM loss of the training episodes (TensorBoard train/*), then every greedy probe on the
-fixed held-out scenarios (probes.jsonl, when training.probe_every_steps > 0). Last line: one JSON
+fixed held-out scenarios (probes.jsonl, when training.probe_every_steps > 0; q_success / q_reward:
+the run's Q acted on greedily, without search, for variants with a Q prior). Last line: one JSON
 object {"train": [...], "probes": [...]}.
 """
 
@@ -48,7 +49,7 @@ def main() -> None:
     probes_file = args.run / "probes.jsonl"
     probes = [json.loads(line) for line in probes_file.read_text().splitlines()] if probes_file.is_file() else []
     for pr in probes:
-        extra = "".join(f" {k} {pr[k]:.2f}" for k in ("minADE", "consistency") if k in pr)
+        extra = "".join(f" {k} {pr[k]:.2f}" for k in ("minADE", "consistency", "q_success", "q_reward") if k in pr)
         print(
             f"probe at step {pr['env_steps']:6d}: success {pr['success']:.2f} reward {pr['reward']:7.1f}"
             f" task_time {pr['task_time']:.0f}{extra}"

@@ -4,6 +4,10 @@ Training episodes are noisy as a curve: each one is a different scenario under e
 probe replays the same held-out scenarios (the `online` candidates after those training draws
 from) with epsilon = 0, so two probes differ only by the weights. It shares the actor's frozen
 networks and touches no RNG the training loop uses, so probing does not change training.
+
+A variant that searches with a learned Q prior is also probed with that Q acted on greedily, with
+no search (`q_success`, `q_reward`): where the search alone already solves the scenarios, its
+success cannot show what Q has learned, and Q alone can.
 """
 
 from __future__ import annotations
@@ -42,6 +46,9 @@ class Probe:
         self.env = DrivingEnv(cfg, suite, expert_cache=cache)
         self.scenarios = admitted_scenarios(suite, t.probe_episodes, cache, start=t.online_scenarios)
         self.predicts = variant.search
+        # the same networks under the DQN agent's policy: what the Q prior knows without the search
+        with_q = variant.search and variant.prior == "q"
+        self.q_agent = LearnedAgent(cfg, get_variant("dqn"), networks) if with_q else None
 
     def due(self, steps_before: int, steps_after: int) -> bool:
         """Whether training crossed a multiple of `probe_every_steps` (the runner also probes at step 0)."""
@@ -54,6 +61,9 @@ class Probe:
         if self.predicts:
             found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
             out.update({k: v for k, v in found.items() if not np.isnan(v)})
+        if self.q_agent is not None:
+            greedy = task_metrics([run_episode(self.env, self.q_agent, s, self.q_agent) for s in self.scenarios])
+            out.update(q_success=greedy["success_rate"], q_reward=greedy["episode_reward"])
         return out
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from actors.expert import ExpertCache
 from actors.learned_agent import BeliefTracker
 from actors.online_actor import OnlineActor
 from actors.scenarios import Scenario
@@ -18,6 +19,7 @@ from common.experience import EpisodeBuffer, Transitions
 from common.variants import VARIANTS, get_variant
 from distributed.launch import main as launch_main
 from distributed.local import LocalRunner
+from distributed.probe import Probe
 from learner.models.networks import Networks
 from learner.online import Learner, ReplayBuffer, clipped_double_q_target, epsilon_at
 from tests.conftest import ROOT
@@ -138,6 +140,18 @@ def test_every_variant_runs_in_local_mode(smoke_cfg: Config, tmp_path: Path, var
     )
     assert runner.learner.counters.belief_updates == int(v.train_belief)
     assert runner.actor.version == (2 if (v.train_q or v.train_belief) else 1)
+
+
+def test_a_probe_reports_what_the_q_prior_knows_without_search(smoke_cfg: Config) -> None:
+    cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, probe_episodes=2))
+    torch.manual_seed(0)
+    net = Networks(cfg)
+    cache = ExpertCache(cfg.scenario)
+    full = Probe(cfg, get_variant("mcts-dqn-online-ego"), net, cache).run()
+    greedy = Probe(cfg, get_variant("dqn"), net, cache).run()
+    # the same networks and scenarios under the DQN agent's policy
+    assert (full["q_success"], full["q_reward"]) == (greedy["success"], greedy["reward"])
+    assert "q_success" not in Probe(cfg, get_variant("mcts-online"), net, cache).run()
 
 
 def _runner(cfg: Config, out: Path) -> LocalRunner:
