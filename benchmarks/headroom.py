@@ -28,10 +28,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from common.config import load_config  # noqa: E402
 from distributed.evaluate import evaluate  # noqa: E402
+from distributed.launch import offline_checkpoint  # noqa: E402
 from learner.models.networks import InferenceSettings  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-OFFLINE = ROOT / "checkpoints" / "offline_default.pt"
+OFFLINE = offline_checkpoint()
 # scenario overrides; "default" is the suites' own traffic (common/config.py ScenarioConfig)
 TRAFFIC: dict[str, list[str]] = {
     "default": [],

@@ -30,13 +30,9 @@ import yaml
 
 from common.config import ATTENTION_PREDICTORS, Config, ConfigError, load_config
 from common.variants import VARIANTS
+from distributed.launch import offline_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def offline_checkpoint(predictor: str | None = None) -> Path:
-    """The shipped offline model a row plans with (and a learning row starts from)."""
-    return ROOT / "checkpoints" / f"offline_{predictor or 'default'}.pt"
 
 
 FIXED = {"idm": (), "dipp": ("--predictor", "checkpoint", "--checkpoint", str(offline_checkpoint()))}

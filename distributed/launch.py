@@ -18,7 +18,15 @@ from pathlib import Path
 from common.config import Config, ConfigError, apply_overrides, config_from_dict, load_config
 from common.variants import VARIANTS, Variant, get_variant
 
-DEFAULT_INIT = Path(__file__).resolve().parent.parent / "checkpoints" / "offline_default.pt"
+CHECKPOINTS = Path(__file__).resolve().parent.parent / "checkpoints"
+
+
+def offline_checkpoint(predictor: str | None = None) -> Path:
+    """The shipped offline model of an attention predictor (`mtr`, `gameformer`), or ours for None."""
+    return CHECKPOINTS / f"offline_{predictor or 'default'}.pt"
+
+
+DEFAULT_INIT = offline_checkpoint()
 
 
 def default_init(cfg: Config) -> Path | None:
