@@ -32,9 +32,11 @@ class EpisodeResult:
     """Per step, when a predictor ran: what it predicted for the tracked agents."""
     hindsight: dict[str, NDArray[Any]] | None = field(default=None, repr=False)
     """The env's ground-truth futures of the tracked agents for every step."""
+    influenced: list[int] = field(default_factory=list, repr=False)
+    """Ids of the agents whose decisions read the ego during the episode (`actors.traffic`)."""
 
     def row(self) -> dict[str, Any]:
-        d = {k: v for k, v in asdict(self).items() if k not in ("predictions", "hindsight")}
+        d = {k: v for k, v in asdict(self).items() if k not in ("predictions", "hindsight", "influenced")}
         ms = d.pop("decision_ms")
         d["decision_ms_median"] = float(np.median(ms)) if ms else None
         return d
@@ -101,4 +103,5 @@ def run_episode(
         decision_ms=ms,
         predictions=records,
         hindsight=info["hindsight"] if predictor is not None else None,
+        influenced=sorted(env.sim.influenced_ids()),
     )

@@ -7,26 +7,16 @@ log-divergence metric, and the static-scenario filter (expert must finish and tr
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import json
-import logging
-import os
-import zipfile
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from actors.cache import ScenarioCache
 from actors.idm import IDMParams, conflict_idm
 from actors.scenarios import Scenario, Suite
 from actors.simulator import Simulator, resolve_route
-from common.config import ScenarioConfig
-
-log = logging.getLogger(__name__)
-EXPERT_VERSION = 1  # bump when the expert's behaviour changes: old cache entries are then ignored
 FORESIGHT_TIMES = np.arange(0.0, 4.01, 0.2)
 
 
@@ -105,40 +95,20 @@ def ego_pose(sim: Simulator) -> NDArray[np.float64]:
     return np.array([sim.ego.position[0], sim.ego.position[1], sim.ego.heading])
 
 
-class ExpertCache:
-    """Expert logs on disk, keyed by scenario, the scenario config and EXPERT_VERSION."""
+class ExpertCache(ScenarioCache[ExpertLog]):
+    """Expert logs on disk, keyed by scenario, the scenario config and the expert's version."""
 
-    def __init__(self, cfg: ScenarioConfig, sim: Simulator | None = None) -> None:
-        self.cfg = cfg
-        self.sim = sim or Simulator(cfg)
-        keyed = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "cache_dir"}
-        digest = hashlib.sha256(json.dumps(keyed, sort_keys=True).encode()).hexdigest()[:12]
-        self.dir = Path(cfg.cache_dir) / f"expert-v{EXPERT_VERSION}-{digest}"
-        self._memo: dict[Scenario, ExpertLog] = {}
+    kind = "expert"
+    version = 2  # 2: ids by appearance step, traffic modes
 
-    def path(self, scenario: Scenario) -> Path:
-        return self.dir / f"{scenario.template}-{scenario.seed}.npz"
+    def compute(self, scenario: Scenario) -> ExpertLog:
+        return run_expert(self.sim, scenario, self.cfg.max_steps)
 
-    def get(self, scenario: Scenario) -> ExpertLog:
-        if scenario in self._memo:
-            return self._memo[scenario]
-        f = self.path(scenario)
-        result: ExpertLog | None = None
-        if f.is_file():
-            try:
-                with np.load(f) as z:
-                    result = ExpertLog(z["pose"], z["speed"], z["s"], str(z["reason"]))
-            except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-                # a cache entry is derived data: recompute it rather than fail the run
-                log.warning("expert cache entry %s is unreadable (%s); recomputing", f, exc)
-        if result is None:
-            result = run_expert(self.sim, scenario, self.cfg.max_steps)
-            self.dir.mkdir(parents=True, exist_ok=True)
-            tmp = f.with_suffix(f".{os.getpid()}.tmp.npz")
-            np.savez(tmp, pose=result.pose, speed=result.speed, s=result.s, reason=result.reason)
-            os.replace(tmp, f)
-        self._memo[scenario] = result
-        return result
+    def encode(self, value: ExpertLog) -> dict[str, NDArray[Any]]:
+        return {"pose": value.pose, "speed": value.speed, "s": value.s, "reason": np.array(value.reason)}
+
+    def decode(self, arrays: Any) -> ExpertLog:
+        return ExpertLog(arrays["pose"], arrays["speed"], arrays["s"], str(arrays["reason"]))
 
     def admits(self, scenario: Scenario) -> bool:
         """The static-scenario filter: the expert finishes without failure and travels far enough."""

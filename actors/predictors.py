@@ -1,8 +1,8 @@
 """Predictors: what the planner believes the tracked agents will do, as multi-modal trajectories.
 
-- `oracle` (privileged, for tests): each vehicle's *true* route (a hidden intention) at its current
-  speed. The true future of a reactive agent depends on what the ego will do, so no online
-  predictor, this one included, can know it exactly.
+- `log` (privileged): the scenario's log, the agents' ego-free roll-out. In `replay` traffic it is
+  exact for every agent the ego has not influenced; one mode, probability 1.
+- `route` (privileged): each vehicle's *true* route (a hidden intention) at its current speed.
 - `cv`: constant velocity, one mode.
 - `model`: the learned offline model (f_theta + f_phi), or the online belief model (issue 5).
 """
@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from actors.env import DrivingEnv, Scene
 from actors.expert import privileged_futures
 from actors.geometry import to_global, to_local
+from actors.scenario_log import LogCache, ScenarioLog
 from learner.models.context import SceneContext
 from learner.models.decoder import GMMOutput
 from learner.models.networks import Networks, current_speed, obs_to_batch
@@ -81,10 +82,10 @@ class ConstantVelocityPredictor:
         )
 
 
-class OraclePredictor:
-    """Privileged: reads true routes from the simulator."""
+class RoutePredictor:
+    """Privileged: each vehicle's true route at its current speed, read from the simulator."""
 
-    name = "oracle"
+    name = "route"
     privileged = True
 
     def __init__(self, future_steps: int, dt: float) -> None:
@@ -102,6 +103,49 @@ class OraclePredictor:
         fut = privileged_futures([by_id[int(i)] for i in ids], self.times)[:, None, 1:]
         pose = scene.agents.pose[rows]
         return Prediction(ids, fut, np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose)
+
+
+class LogPredictor:
+    """Privileged: the scenario's logged futures (cached; recorded on a simulator of its own).
+
+    Where the log has no future for an agent (not logged at this step, or it left the road), the
+    prediction continues at constant velocity from the agent's last logged state."""
+
+    name = "log"
+    privileged = True
+
+    def __init__(self, cache: LogCache, future_steps: int, dt: float) -> None:
+        self.cache = cache
+        self.steps = future_steps
+        self.dt = dt
+        self.log: ScenarioLog | None = None
+
+    def reset(self, env: DrivingEnv) -> None:
+        assert env.scenario is not None, "reset the env first"
+        self.log = self.cache.get(env.scenario)
+
+    def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
+        assert self.log is not None, "reset() first"
+        rows = tracked_rows(obs)
+        ids, pose, speed = scene.agents.ids[rows], scene.agents.pose[rows], scene.agents.speed[rows]
+        fut, ok = self.log.futures(ids, scene.step, self.steps)
+        for a in np.flatnonzero(~ok.all(axis=1)):
+            fut[a] = self._extrapolate(fut[a], ok[a], pose[a], speed[a], scene.step, int(ids[a]))
+        return Prediction(ids, fut[:, None], np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose)
+
+    def _extrapolate(self, fut: F, ok: NDArray[np.bool_], pose: F, speed: float, t: int, agent: int) -> F:
+        """Constant velocity past the last logged step (from the observed state if none is logged)."""
+        assert self.log is not None
+        n = int(np.argmin(ok)) if not ok.all() else len(ok)  # logged steps are a prefix
+        if n:
+            k = int(np.flatnonzero(self.log.ids == agent)[0])
+            last = t + n
+            pose = self.log.pose[last, k]
+            speed = float(self.log.speed[last, k])
+        out = fut.copy()
+        d = speed * self.dt * np.arange(1, len(fut) - n + 1)
+        out[n:] = pose[:2] + d[:, None] * np.array([np.cos(pose[2]), np.sin(pose[2])])
+        return out
 
 
 def decode_prediction(

@@ -3,7 +3,13 @@
 `reset` builds the scene with highway-env's own `reset(seed)` (its spawn logic, its RNG), then swaps
 its ego for a `KinematicEgo` on the same pose and route. `step` advances the road the way
 `AbstractEnv.step` does at simulation_frequency == policy_frequency, without computing
-highway-env's observation and reward, which we do not use.
+highway-env's observation and reward, which we do not use. With `scenario.traffic = replay` the
+road gets the ego-blind perception of `actors.traffic`; `detach_ego` takes the ego off the road
+altogether, which is how a scenario's ego-free log is recorded (`actors.scenario_log`).
+
+Agent ids depend only on when a vehicle appears: the k-th vehicle present at reset gets k, the k-th
+to appear after step t gets ID_STRIDE * t + k. So a spawn that happens in one run of a scenario and
+not in another (a blocked spawn point) never renumbers the vehicles after it.
 """
 
 from __future__ import annotations
@@ -18,10 +24,12 @@ from numpy.typing import NDArray
 
 from actors.geometry import ReferencePath, values_equal
 from actors.scenarios import TEMPLATES, Scenario
+from actors.traffic import ego_hidden, make_ego_blind
 from actors.vehicles import IntentionVehicle, KinematicEgo
 from common.config import ScenarioConfig
 
 EGO_ID = 0
+ID_STRIDE = 1000  # more vehicles than this never appear in one step
 PATH_EXTENSION_M = 400.0  # route continues straight past its end so an 8 s plan never runs off it
 
 
@@ -71,7 +79,6 @@ class Simulator:
         self.goal_s = 0.0
         self.route: list[tuple[str, str, int]] = []
         self.steps = 0
-        self._next_id = 1
         self.template = ""
 
     # ---- scene construction -------------------------------------------------------------
@@ -94,10 +101,15 @@ class Simulator:
         road_vehicles = env.road.vehicles
         road_vehicles[road_vehicles.index(stock_ego)] = ego
         env.controlled_vehicles = [ego]
+        if self.cfg.traffic == "replay":
+            make_ego_blind(env.road, ego)
         self.ego = ego
         self.steps = 0
-        self._next_id = 1
         self._assign_ids()
+
+    def detach_ego(self) -> None:
+        """Take the ego off the road: the other vehicles drive as if it did not exist."""
+        self.env.road.vehicles = [v for v in self.env.road.vehicles if v is not self.ego]
 
     def _plan_route(self, vehicle: Any) -> list[tuple[str, str, int]]:
         net = self.env.road.network
@@ -179,16 +191,22 @@ class Simulator:
         if self.template == "intersection":
             # IntersectionEnv.step does this after the simulation step: vehicles leave and spawn
             env._clear_vehicles()
-            env._spawn_vehicle(spawn_probability=env.config["spawn_probability"])
+            if self.cfg.traffic == "replay":
+                # highway-env refuses a spawn within 15 m of any vehicle; a log knows no ego
+                with ego_hidden(env.road):
+                    env._spawn_vehicle(spawn_probability=env.config["spawn_probability"])
+            else:
+                env._spawn_vehicle(spawn_probability=env.config["spawn_probability"])
         self.steps += 1
         self._assign_ids()
 
     def _assign_ids(self) -> None:
         # road.vehicles order is deterministic, so ids are reproducible per scenario seed
-        for v in self.env.road.vehicles:
-            if getattr(v, "agent_id", None) is None:
-                v.agent_id = self._next_id
-                self._next_id += 1
+        new = [v for v in self.env.road.vehicles if getattr(v, "agent_id", None) is None]
+        if len(new) >= ID_STRIDE:
+            raise RuntimeError(f"{len(new)} vehicles appeared in one step; ids allow {ID_STRIDE - 1}")
+        for k, v in enumerate(new, start=1):
+            v.agent_id = ID_STRIDE * self.steps + k
 
     # ---- state queries ------------------------------------------------------------------
     def lanes(self) -> list[tuple[Any, bool]]:
@@ -213,6 +231,10 @@ class Simulator:
             speed=np.array([v.speed for v in vehicles], dtype=np.float64),
             size=np.array([[v.LENGTH, v.WIDTH] for v in vehicles], dtype=np.float64),
         )
+
+    def influenced_ids(self) -> set[int]:
+        """Ids of the vehicles whose decisions have read the ego (directly or through another)."""
+        return {int(v.agent_id) for v in self.others if getattr(v, "ego_influenced", False)}
 
     @property
     def crashed(self) -> bool:

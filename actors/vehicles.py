@@ -55,6 +55,15 @@ class IntentionVehicle(IDMVehicle):
         base = self.target_speed
         self._speed_factor = float(rng.uniform(*profile.desired_speed_factor))
         self.target_speed = base
+        # drawn here, applied if highway-env calls randomize_behavior: a spawn it then refuses (too
+        # close to a vehicle) consumes the same random numbers as one it accepts, so one blocked
+        # spawn point does not change every later vehicle of the scenario
+        self._delta = float(rng.uniform(*self.DELTA_RANGE))
+        self.ego_influenced = False
+        """Whether this vehicle's decisions have read the ego (set by `actors.traffic`)."""
+
+    def randomize_behavior(self) -> None:
+        self.DELTA = self._delta
 
     @property  # type: ignore[override]
     def target_speed(self) -> float:

@@ -1,17 +1,17 @@
-"""Is there room for online learning? What search alone achieves, by search budget and traffic.
+"""Does prediction decide outcomes here? Search with each predictor, in each traffic mode, by budget.
 
-    python benchmarks/headroom.py [--config configs/experiments/results.yaml] [--episodes 30]
-        [--iterations 5 20 100] [--q-checkpoint CKPT] [--num-actors 2]
+    python benchmarks/headroom.py [--config configs/experiments/results.yaml] [--episodes 50]
+        [--traffic replay reactive] [--iterations 5 20 100] [--num-actors 2]
+        [--out docs/results/headroom.json] [--doc docs/RESULTS.md]
 
-Online learning can lift the full method only above where it starts: MCTS with the offline model
-and an untrained, so almost uniform, root prior. This evaluates that start ("mcts-offline") on the
-same `test` scenarios at several search budgets (planner.iterations; the prior first changes a
-decision at the third iteration) and, at the largest budget, in three kinds of traffic of rising
-aggression (the hidden intentions' politeness, time headway and desired speed, and the vehicle
-density), with the IDM agent beside it. With `--q-checkpoint` (a run of `mcts-dqn-offline`), the
-search with that learned Q prior is evaluated at each budget too. A success rate near 1 everywhere
-means the curves of a learning run can rise only through exploration decay. One line per row; last
-line: one JSON object.
+On the first `--episodes` admitted `test` scenarios of each traffic mode: the IDM agent, and MCTS
+with a uniform root prior planning on constant-velocity predictions (`cv`), the scenario's exact
+log (`log`, privileged) and the shipped offline model, at each search budget (planner.iterations).
+Where the log wins clearly over constant velocity, a better belief has room to win. Rows are
+written to `--out` as they finish and a re-run skips the rows it already has (for the same config,
+episodes and offline model), so the benchmark resumes; the table in `--doc` between the
+`<!-- headroom -->` markers is regenerated from that file. One line per row; last line: one JSON
+object (all rows).
 """
 
 from __future__ import annotations
@@ -26,86 +26,110 @@ from typing import Any
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from common.files import sha256  # noqa: E402
 from common.config import load_config  # noqa: E402
 from distributed.evaluate import evaluate  # noqa: E402
 from distributed.launch import offline_checkpoint  # noqa: E402
+from distributed.results import fill_markers  # noqa: E402
 from learner.models.networks import InferenceSettings  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-OFFLINE = offline_checkpoint()
-# scenario overrides; "default" is the suites' own traffic (common/config.py ScenarioConfig)
-TRAFFIC: dict[str, list[str]] = {
-    "default": [],
-    "aggressive": [
-        "scenario.politeness=[0.0,0.2]",
-        "scenario.time_headway_s=[0.5,1.2]",
-        "scenario.desired_speed_factor=[0.9,1.3]",
-        "scenario.intersection_vehicles=20",
-        "scenario.intersection_spawn_probability=0.9",
-        "scenario.highway_vehicles=40",
-    ],
-    "harsher": [
-        "scenario.politeness=[0.0,0.0]",
-        "scenario.time_headway_s=[0.3,0.8]",
-        "scenario.desired_speed_factor=[1.0,1.5]",
-        "scenario.intersection_vehicles=30",
-        "scenario.intersection_spawn_probability=1.0",
-        "scenario.highway_vehicles=60",
-    ],
-}
+PREDICTORS = ("cv", "log", "checkpoint")
+LABELS = {"idm": "IDM agent", "cv": "MCTS + constant velocity", "log": "MCTS + exact log", "checkpoint": "MCTS + offline model"}
 
 
-def row(
-    args: argparse.Namespace, policy: str, checkpoint: Path | None, iterations: int, traffic: str
-) -> dict[str, Any]:
-    cfg = load_config(args.config, [f"planner.iterations={iterations}", *TRAFFIC[traffic]])
-    report = evaluate(cfg, policy, "test", args.episodes, False, None, checkpoint, args.num_actors)
-    found = {
-        "policy": policy,
-        "iterations": iterations,
+def key(traffic: str, policy: str, iterations: int | None) -> str:
+    return f"{traffic}/{policy}/{iterations if iterations is not None else '-'}"
+
+
+def run_row(args: argparse.Namespace, traffic: str, predictor: str | None, iterations: int | None) -> dict[str, Any]:
+    overrides = [f"scenario.traffic={traffic}", "planner.prior=uniform"]
+    if iterations is not None:
+        overrides.append(f"planner.iterations={iterations}")
+    cfg = load_config(args.config, overrides)
+    checkpoint = args.checkpoint if predictor == "checkpoint" else None
+    policy = "idm" if predictor is None else "mcts"
+    report = evaluate(cfg, policy, "test", args.episodes, False, predictor, checkpoint, args.num_actors)
+    return {
         "traffic": traffic,
+        "policy": predictor or "idm",
+        "iterations": iterations,
+        "episodes": report["episodes"],
         "success_rate": report["success_rate"],
         "episode_reward": report["episode_reward"],
         "minADE": report["minADE"],
+        "minADE_uninfluenced": report.get("minADE_uninfluenced"),
         "failures": sorted({r["reason"] for r in report["scenarios"] if not r["success"]}),
     }
-    ade = "" if found["minADE"] is None else f" minADE {found['minADE']:.2f}"
-    print(
-        f"{policy:17s} iterations {iterations:3d} traffic {traffic:10s}: success {found['success_rate']:.3f} "
-        f"reward {found['episode_reward']:6.1f}{ade} failures {found['failures']}",
-        flush=True,
-    )
-    return found
+
+
+def markdown(rows: list[dict[str, Any]], traffics: list[str], iterations: list[int]) -> str:
+    by = {key(r["traffic"], r["policy"], r["iterations"]): r for r in rows}
+    head = "| policy | iterations | " + " | ".join(f"{t}: success / reward / minADE" for t in traffics) + " |"
+    lines = [head, "|---|---|" + "---|" * len(traffics)]
+    plan: list[tuple[str, int | None]] = [("idm", None)] + [(p, i) for p in PREDICTORS for i in iterations]
+    for policy, it in plan:
+        cells = []
+        for t in traffics:
+            r = by.get(key(t, policy, it))
+            if r is None:
+                cells.append("not run")
+                continue
+            ade = "–" if r["minADE"] is None else f"{r['minADE']:.2f} m"
+            if policy == "log" and r["minADE_uninfluenced"] is not None:
+                ade += f" ({r['minADE_uninfluenced']:.2f} m uninfluenced)"
+            cells.append(f"{r['success_rate']:.2f} / {r['episode_reward']:.1f} / {ade}")
+        lines.append(f"| {LABELS[policy]} | {it if it is not None else '–'} | " + " | ".join(cells) + " |")
+    n = sorted({r["episodes"] for r in rows})
+    lines += ["", f"First {', '.join(map(str, n))} admitted `test` scenarios of each mode; uniform root prior."]
+    return "\n".join(lines)
 
 
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--config", type=Path, default=ROOT / "configs" / "experiments" / "results.yaml")
-    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--traffic", nargs="+", default=["replay", "reactive"], choices=["replay", "reactive"])
     p.add_argument("--iterations", type=int, nargs="+", default=[5, 20, 100])
-    p.add_argument("--q-checkpoint", type=Path, default=None, help="a mcts-dqn-offline run's checkpoint")
+    p.add_argument("--predictors", nargs="+", default=["idm", *PREDICTORS], choices=["idm", *PREDICTORS])
+    p.add_argument("--checkpoint", type=Path, default=offline_checkpoint(), help="the offline model")
     p.add_argument("--num-actors", type=int, default=2, help="Ray actors (0: this process)")
+    p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "headroom.json")
+    p.add_argument("--doc", type=Path, default=ROOT / "docs" / "RESULTS.md")
     args = p.parse_args()
     InferenceSettings(threads=1).apply()
+    # a row is reused only if it was measured under the same config, episodes and offline model
+    stamp = {
+        "config": load_config(args.config).digest(),
+        "episodes": args.episodes,
+        "offline_model": sha256(args.checkpoint)[:16],
+    }
+    old = json.loads(args.out.read_text()) if args.out.is_file() else {}
+    rows: list[dict[str, Any]] = old.get("rows", []) if old.get("stamp") == stamp else []
+    done = {key(r["traffic"], r["policy"], r["iterations"]) for r in rows}
     if args.num_actors > 0:
         from distributed.cluster import connect
 
         connect(None, None)
-    rows = []
     try:
-        for it in args.iterations:
-            rows.append(row(args, "mcts-offline", OFFLINE, it, "default"))
-            if args.q_checkpoint is not None:
-                rows.append(row(args, "mcts-dqn-offline", args.q_checkpoint, it, "default"))
-        for traffic in TRAFFIC:
-            if traffic != "default":
-                rows.append(row(args, "mcts-offline", OFFLINE, max(args.iterations), traffic))
-            rows.append(row(args, "idm", None, max(args.iterations), traffic))
+        for traffic in args.traffic:
+            plan: list[tuple[str | None, int | None]] = [(None, None)] if "idm" in args.predictors else []
+            plan += [(q, i) for q in PREDICTORS if q in args.predictors for i in args.iterations]
+            for predictor, it in plan:
+                if key(traffic, predictor or "idm", it) in done:
+                    continue
+                found = run_row(args, traffic, predictor, it)
+                rows.append(found)
+                args.out.parent.mkdir(parents=True, exist_ok=True)
+                args.out.write_text(json.dumps({"stamp": stamp, "rows": rows}, indent=1))
+                print(json.dumps(found), flush=True)
     finally:
         if args.num_actors > 0:
             import ray
 
             ray.shutdown()
+    if args.doc.is_file():
+        fill_markers(args.doc, {"headroom": markdown(rows, ["replay", "reactive"], args.iterations)})
     print(json.dumps(rows))
 
 

@@ -31,6 +31,11 @@ def bounded(default: Any, lo: float | None = None, hi: float | None = None) -> A
 
 @dataclass(frozen=True)
 class ScenarioConfig:
+    traffic: Literal["replay", "reactive"] = "replay"
+    """How other vehicles treat the ego. 'replay' (the paper's log replay): they do not perceive it,
+    except that one whose leader in its own lane is the ego follows it, so it does not rear-end it;
+    their ego-free roll-out is the scenario's log. 'reactive': highway-env's IDM/MOBIL and
+    right-of-way rules count the ego like any vehicle, so traffic yields to it."""
     dt: float = bounded(0.1, 0.01, 1.0)
     """Simulation and decision interval in seconds (the paper: 0.1 s, 10 Hz)."""
     max_steps: int = bounded(200, 10, 10_000)

@@ -24,7 +24,8 @@ from actors.episode import EpisodeResult, run_episode
 from actors.expert import ExpertCache, admitted_scenarios
 from actors.learned_agent import LearnedAgent
 from actors.policies import POLICIES, Policy, make_policy
-from actors.predictors import ConstantVelocityPredictor, ModelPredictor, OraclePredictor, Predictor
+from actors.predictors import ConstantVelocityPredictor, LogPredictor, ModelPredictor, Predictor, RoutePredictor
+from actors.scenario_log import LogCache
 from actors.scenarios import Scenario, load_suite
 from common.config import ATTENTION_PREDICTORS, Config, ConfigError, load_config
 from common.variants import VARIANTS, get_variant
@@ -32,7 +33,7 @@ from learner.checkpoint import CheckpointError, load_checkpoint
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
 from learner.models.networks import InferenceSettings, Networks
 
-PREDICTORS = ("oracle", "cv", "checkpoint", *ATTENTION_PREDICTORS)
+PREDICTORS = ("log", "route", "cv", "checkpoint", *ATTENTION_PREDICTORS)
 
 
 def load_networks(cfg: Config, checkpoint: Path | bytes) -> Networks:
@@ -44,8 +45,10 @@ def load_networks(cfg: Config, checkpoint: Path | bytes) -> Networks:
 def make_predictor(name: str | None, cfg: Config, checkpoint: Path | bytes | None) -> Predictor | None:
     if name is None:
         return None
-    if name == "oracle":
-        return OraclePredictor(cfg.observation.future_steps, cfg.scenario.dt)
+    if name == "log":
+        return LogPredictor(LogCache(cfg.scenario, cfg.observation.future_steps), cfg.observation.future_steps, cfg.scenario.dt)
+    if name == "route":
+        return RoutePredictor(cfg.observation.future_steps, cfg.scenario.dt)
     if name == "cv":
         return ConstantVelocityPredictor(cfg.observation.future_steps, cfg.scenario.dt)
     if name == "checkpoint":
@@ -127,7 +130,7 @@ def build_policy(
     policy = make_policy(policy_name, cfg)
     predictor = make_predictor(predictor_name, cfg, checkpoint)
     if policy_name in ("mcts", "dipp") and predictor is None:
-        raise ConfigError(f"--policy {policy_name} needs --predictor (oracle, cv or checkpoint)")
+        raise ConfigError(f"--policy {policy_name} needs --predictor (log, route, cv or checkpoint)")
     return policy, predictor, predictor_name
 
 
@@ -155,15 +158,31 @@ def evaluate(
         runner = EpisodeRunner(cfg, policy_name, suite_name, predictor_name, checkpoint)
         desc = f"{policy_name} on {suite.name}"
         results, reported = runner.run(scenarios, progress, desc, render, render_episodes), runner.reported
-    report: dict[str, Any] = {"policy": policy_name, "suite": suite.name}
+    report: dict[str, Any] = {"policy": policy_name, "suite": suite.name, "traffic": cfg.scenario.traffic}
+    if checkpoint is not None:
+        trained = load_checkpoint(checkpoint).config.scenario.traffic
+        report["checkpoint_traffic"] = trained
+        if trained != cfg.scenario.traffic:
+            report["warning"] = (
+                f"the checkpoint was trained in '{trained}' traffic and is evaluated in '{cfg.scenario.traffic}'"
+            )
     report.update(task_metrics(results))
     report.update({k: None for k in PREDICTION_KEYS})
     if reported is not None:
         report["predictor"] = reported
         found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
         report.update({k: (None if np.isnan(v) else v) for k, v in found.items()})
+        # the log is exact only for agents the ego has not influenced: the error over those alone
+        alone = prediction_metrics([(r.predictions, without(r.hindsight, r.influenced)) for r in results if r.hindsight is not None])
+        report["minADE_uninfluenced"] = None if np.isnan(alone["minADE"]) else alone["minADE"]
     report["scenarios"] = [r.row() for r in results]
     return report
+
+
+def without(hindsight: dict[str, Any], ids: list[int]) -> dict[str, Any]:
+    """Hindsight futures with the given agents' futures marked unknown."""
+    drop = np.isin(hindsight["ids"], ids)
+    return {**hindsight, "valid": hindsight["valid"] & ~drop[..., None]}
 
 
 def _evaluate_on_ray(
@@ -220,7 +239,10 @@ def write_report(report: dict[str, Any], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2))
     summary = [k for k in report if k not in ("scenarios",)]
-    lines = [f"# Evaluation: {report['policy']} on {report['suite']}", "", "| metric | value |", "|---|---|"]
+    lines = [f"# Evaluation: {report['policy']} on {report['suite']}", ""]
+    if "warning" in report:
+        lines += [f"**Warning: {report['warning']}.**", ""]
+    lines += ["| metric | value |", "|---|---|"]
     lines += [f"| {k} | {_fmt(report[k])} |" for k in summary]
     rows = report["scenarios"]
     if rows:
@@ -300,6 +322,8 @@ def main(argv: list[str] | None = None) -> int:
             import ray
 
             ray.shutdown()
+    if "warning" in report:
+        print(f"warning: {report['warning']}", file=sys.stderr)
     write_report(report, args.out)
     keys = ("success_rate", "task_time", "log_divergence", "episode_reward", "decision_ms_median", *PREDICTION_KEYS)
     print(json.dumps({k: report[k] for k in ("policy", "suite", "episodes", *keys)}))

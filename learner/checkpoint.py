@@ -86,8 +86,12 @@ def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Check
         raise CheckpointError(
             f"{path}: checkpoint format version {raw['format_version']}, this code reads version {FORMAT_VERSION}"
         )
+    stored = raw["config"]
+    if isinstance(stored, dict) and isinstance(stored.get("scenario"), dict):
+        # checkpoints from before traffic modes existed were all trained in today's 'reactive' traffic
+        stored["scenario"].setdefault("traffic", "reactive")
     try:
-        cfg = config_from_dict(raw["config"], f"{path} (stored config)")
+        cfg = config_from_dict(stored, f"{path} (stored config)")
     except ConfigError as exc:
         raise CheckpointError(str(exc)) from exc
     ckpt = Checkpoint(cfg, raw["model"], raw.get("optimizer"), raw.get("state") or {}, raw.get("metadata") or {})

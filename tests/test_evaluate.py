@@ -67,7 +67,7 @@ def test_bad_arguments_are_clear_errors(
     assert not (tmp_path / "report.json").exists()
 
 
-@pytest.mark.parametrize("predictor", ["oracle", "cv"])
+@pytest.mark.parametrize("predictor", ["log", "route", "cv"])
 def test_mcts_reports_prediction_metrics(smoke_args: list[str], tmp_path: Path, predictor: str) -> None:
     args = ["--policy", "mcts", "--predictor", predictor, "--set", "planner.prior=uniform", "--episodes", "2"]
     assert run(smoke_args, *args, "--out", str(tmp_path)) == 0
@@ -86,6 +86,27 @@ def test_mcts_with_a_checkpoint_predictor(smoke_cfg: Config, smoke_args: list[st
     assert run(smoke_args, *args, "--out", str(tmp_path / "out")) == 0  # prior 'q' from the checkpoint
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert 0.0 <= report["score_accuracy"] <= 1.0 and report["minADE"] > 0
+    assert report["traffic"] == report["checkpoint_traffic"] == "replay" and "warning" not in report
+
+
+def test_a_checkpoint_evaluated_in_the_other_traffic_mode_says_so(
+    smoke_cfg: Config, smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import dataclasses
+
+    from learner.checkpoint import Checkpoint, save_checkpoint
+    from learner.models.networks import Networks
+
+    reactive = dataclasses.replace(smoke_cfg, scenario=dataclasses.replace(smoke_cfg.scenario, traffic="reactive"))
+    ckpt = tmp_path / "model.pt"
+    save_checkpoint(ckpt, Checkpoint(reactive, Networks(reactive).state_dict()))
+    args = ["--policy", "mcts", "--predictor", "checkpoint", "--checkpoint", str(ckpt), "--episodes", "1"]
+    assert run(smoke_args, *args, "--out", str(tmp_path / "out")) == 0
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert (report["traffic"], report["checkpoint_traffic"]) == ("replay", "reactive")
+    assert "trained in 'reactive' traffic and is evaluated in 'replay'" in report["warning"]
+    assert "Warning" in (tmp_path / "out" / "report.md").read_text()
+    assert "warning:" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

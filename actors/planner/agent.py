@@ -80,6 +80,6 @@ class MCTSPolicy:
     def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:
         pred: Prediction | None = info.get("prediction")
         if pred is None:
-            raise ValueError("the MCTS policy needs a predictor (--predictor oracle|cv|checkpoint)")
+            raise ValueError("the MCTS policy needs a predictor (--predictor log|route|cv|checkpoint)")
         self.last = self.plan(info["scene"], pred)
         return OPTIONS[self.last.option].astype(np.float32)

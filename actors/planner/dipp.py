@@ -184,7 +184,7 @@ class DIPPPolicy:
     def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:
         pred: Prediction | None = info.get("prediction")
         if pred is None:
-            raise ValueError("the DIPP policy needs a predictor (--predictor oracle|cv|checkpoint)")
+            raise ValueError("the DIPP policy needs a predictor (--predictor log|route|cv|checkpoint)")
         t = self.horizon(pred)
         starts = [torch.as_tensor(unsquash(np.full(t, a), np.full(t, v))) for a, v in STARTS]
         if self._u is not None:  # the previous plan, one step on, its last control repeated

@@ -1,0 +1,170 @@
+"""The `replay` traffic: agents ignore the ego except to avoid rear-ending it; the scenario log; the log oracle."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from actors.env import DrivingEnv
+from actors.episode import run_episode
+from actors.expert import ExpertCache
+from actors.policies import IDMPolicy
+from actors.predictors import LogPredictor
+from actors.scenario_log import LogCache, ScenarioLog, record_log
+from actors.scenarios import Scenario, load_suite
+from actors.simulator import Simulator
+from common.config import Config, ConfigError, ScenarioConfig, load_config
+from tests.conftest import ROOT
+
+STEPS = 120
+
+
+@pytest.fixture(scope="module")
+def scfg(smoke_cfg: Config) -> ScenarioConfig:
+    return dataclasses.replace(smoke_cfg.scenario, max_steps=STEPS, traffic="replay")
+
+
+def place_ego(sim: Simulator, s: float, lateral: float = 0.0) -> None:
+    """Put the ego at rest at arc length s (and lateral offset) of its route."""
+    ego = sim.ego
+    ego.s, ego.l, ego.v = s, lateral, 0.0
+    ego._sync_pose()
+
+
+def stand_still(sim: Simulator, steps: int) -> list[dict[int, tuple[float, float, float]]]:
+    """Step with the ego at rest; each step's (x, y, speed) of every other vehicle by id."""
+    out = []
+    for _ in range(steps):
+        sim.step(0.0, 0.0)
+        out.append({int(v.agent_id): (v.position[0], v.position[1], v.speed) for v in sim.others})
+    return out
+
+
+def logged(log: ScenarioLog, agent: int, t: int) -> np.ndarray:
+    k = int(np.flatnonzero(log.ids == agent)[0])
+    return np.r_[log.pose[t, k, :2], log.speed[t, k]]
+
+
+def find_meeting(sim: Simulator, log: ScenarioLog, crossing: bool) -> tuple[int, float, int] | None:
+    """An agent whose logged path passes over the ego's route: (agent id, route s, step), either
+    across it (heading differs by more than 60 degrees) or along it from behind, on the ego's
+    entry lane behind its start (where no other traffic passes)."""
+    path = sim.path
+    start = sim.ego.s
+    for t in range(30, STEPS - 20):
+        for k, agent in enumerate(log.ids):
+            x, y, h = log.pose[t, k]
+            if not np.isfinite(x):
+                continue
+            s, lat = path.project(np.array([x, y]))
+            if abs(lat) > 0.5 or s < 5.0:
+                continue
+            gap = abs(np.angle(np.exp(1j * (h - path.heading(s)))))
+            first = np.flatnonzero(np.isfinite(log.pose[:, k, 0]))[0]
+            if crossing and gap > np.pi / 3:
+                return int(agent), float(s), t
+            if not crossing and gap < 0.2 and first > 0 and t - first > 20 and s < start:
+                return int(agent), float(s), t
+    return None
+
+
+def intersection_meeting(scfg: ScenarioConfig, crossing: bool) -> tuple[Scenario, int, float, int, ScenarioLog]:
+    sim = Simulator(scfg)
+    suite = load_suite("test")
+    for k in range(40):
+        scenario = suite.candidate(k)
+        if scenario.template != "intersection":
+            continue
+        log = record_log(sim, scenario, STEPS)
+        sim.reset(scenario)
+        found = find_meeting(sim, log, crossing)
+        if found is not None:
+            return (scenario, *found, log)
+    raise AssertionError("no intersection scenario with such a meeting in the first 40 test candidates")
+
+
+def test_a_crossing_vehicle_does_not_slow_for_an_ego_stopped_in_its_path(scfg: ScenarioConfig) -> None:
+    scenario, agent, s, t_meet, log = intersection_meeting(scfg, crossing=True)
+    speeds = {}
+    for traffic in ("replay", "reactive"):
+        sim = Simulator(dataclasses.replace(scfg, traffic=traffic))
+        sim.reset(scenario)
+        place_ego(sim, s)
+        frames = stand_still(sim, t_meet)
+        # up to a second before it reaches the ego's position
+        speeds[traffic] = np.array([f[agent][2] for f in frames[: t_meet - 10] if agent in f])
+    expected = np.array([logged(log, agent, t + 1)[2] for t in range(len(speeds["replay"]))])
+    np.testing.assert_array_equal(speeds["replay"], expected)
+    assert (speeds["reactive"] < expected[: len(speeds["reactive"])] - 1.0).any(), "reactive traffic yields"
+
+
+def test_a_vehicle_behind_the_ego_brakes_and_does_not_hit_it(scfg: ScenarioConfig) -> None:
+    scenario, agent, s, t_meet, log = intersection_meeting(scfg, crossing=False)
+    sim = Simulator(scfg)
+    sim.reset(scenario)
+    place_ego(sim, s)
+    frames = stand_still(sim, STEPS)
+    assert not sim.crashed
+    ego_xy = sim.ego.position
+    gaps = [np.hypot(f[agent][0] - ego_xy[0], f[agent][1] - ego_xy[1]) for f in frames if agent in f]
+    assert min(gaps) > 1.5, "the follower keeps a gap"
+    assert frames[-1][agent][2] < 0.5, "and waits behind the ego"
+    assert agent in sim.influenced_ids()
+
+
+@pytest.mark.parametrize("template", ["intersection", "roundabout", "merge", "highway"])
+def test_with_the_ego_far_away_the_agents_drive_their_log(scfg: ScenarioConfig, template: str) -> None:
+    suite = load_suite("test")
+    scenario = next(c for c in map(suite.candidate, range(100)) if c.template == template)
+    cache = LogCache(scfg, 0)
+    log = cache.get(scenario)
+    sim = Simulator(scfg)
+    sim.reset(scenario)
+    place_ego(sim, 0.0, lateral=500.0)
+    for t, frame in enumerate(stand_still(sim, STEPS), start=1):
+        present = {int(i) for i in log.ids[log.present[t]]}
+        assert set(frame) == present, f"step {t}"
+        for agent, state in frame.items():
+            np.testing.assert_array_equal(np.array(state), logged(log, agent, t), err_msg=f"step {t} agent {agent}")
+    assert not sim.influenced_ids()
+
+
+def test_the_log_oracle_predicts_exactly_what_uninfluenced_agents_do(smoke_cfg: Config) -> None:
+    cfg = dataclasses.replace(smoke_cfg, scenario=dataclasses.replace(smoke_cfg.scenario, traffic="replay"))
+    o = cfg.observation
+    env = DrivingEnv(cfg, None, expert_cache=ExpertCache(cfg.scenario))
+    predictor = LogPredictor(LogCache(cfg.scenario, o.future_steps), o.future_steps, cfg.scenario.dt)
+    compared = 0
+    for scenario in (Scenario("intersection", 900000), Scenario("roundabout", 900006), Scenario("highway", 900003)):
+        result = run_episode(env, IDMPolicy(), scenario, predictor)
+        assert result.hindsight is not None
+        truth = result.hindsight
+        for t, rec in enumerate(result.predictions):
+            for a, agent in enumerate(rec.ids):
+                if int(agent) in result.influenced:
+                    continue
+                valid = truth["valid"][t, a]
+                np.testing.assert_allclose(rec.local[a, 0][valid], truth["futures"][t, a][valid], atol=1e-3)
+                compared += int(valid.sum())
+    assert compared > 500
+
+
+def test_cache_entries_of_the_two_modes_never_mix(scfg: ScenarioConfig) -> None:
+    scenario = Scenario("intersection", 900000)
+    caches = {t: ExpertCache(dataclasses.replace(scfg, traffic=t)) for t in ("replay", "reactive")}
+    logs = {t: LogCache(dataclasses.replace(scfg, traffic=t), 20) for t in ("replay", "reactive")}
+    assert caches["replay"].path(scenario) != caches["reactive"].path(scenario)
+    assert logs["replay"].path(scenario) != logs["reactive"].path(scenario)
+    experts = {t: c.get(scenario) for t, c in caches.items()}
+    for t, c in caches.items():
+        with np.load(c.path(scenario)) as z:
+            np.testing.assert_array_equal(z["pose"], experts[t].pose)
+    # the expert drives differently when traffic yields to it
+    assert not np.array_equal(experts["replay"].pose, experts["reactive"].pose)
+
+
+def test_an_unknown_traffic_mode_is_a_clear_error() -> None:
+    with pytest.raises(ConfigError, match=r"scenario.traffic.*\['replay', 'reactive'\].*nonsense"):
+        load_config(ROOT / "configs" / "smoke.yaml", ["scenario.traffic=nonsense"])
