@@ -99,7 +99,7 @@ class ExpertCache(ScenarioCache[ExpertLog]):
     """Expert logs on disk, keyed by scenario, the scenario config and the expert's version."""
 
     kind = "expert"
-    version = 2  # 2: ids by appearance step, traffic modes
+    version = 3  # 2: ids by appearance step, traffic modes; 3: replay followers watch their target lane
 
     def compute(self, scenario: Scenario) -> ExpertLog:
         return run_expert(self.sim, scenario, self.cfg.max_steps)

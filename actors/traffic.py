@@ -4,7 +4,7 @@ The paper replays logged agents (WOMD in MetaDrive) that react to the ego only t
 it. `replay` gives highway-env the same rule without touching its classes process-wide: the road
 of one scenario becomes an instance of a subclass of its own class (`Road` or `RegulatedRoad`)
 whose neighbour queries leave the ego out, except where the ego is the querying vehicle's leader in
-its own lane and travels along it; whose right-of-way rules never pair a vehicle with the ego; and
+its own lane (or in the lane it is changing into) and travels along it; whose right-of-way rules never pair a vehicle with the ego; and
 whose spawn check (`ego_hidden`) does not see the ego. Among themselves the vehicles drive exactly
 as before, so until a vehicle perceives the ego its trajectory is the scenario's ego-free log.
 
@@ -34,10 +34,12 @@ def _mark(vehicle: Any, ego: Any, *seen: Any) -> None:
 
 
 def _leads_in_lane(road: Any, vehicle: Any, lane_index: Any, ego: Any) -> bool:
-    """The ego is ahead of `vehicle` in the vehicle's own lane, heading along it."""
-    if lane_index is not None and lane_index != vehicle.lane_index:
+    """The ego is ahead of `vehicle` in the vehicle's own lane (or the lane it is moving into),
+    heading along it."""
+    lane_index = lane_index or vehicle.lane_index
+    if lane_index not in (vehicle.lane_index, getattr(vehicle, "target_lane_index", None)):
         return False
-    lane = road.network.get_lane(vehicle.lane_index)
+    lane = road.network.get_lane(lane_index)
     s, _ = lane.local_coordinates(ego.position)
     gap = float(np.angle(np.exp(1j * (ego.heading - lane.heading_at(s)))))
     return abs(gap) < LEADER_MAX_HEADING_RAD

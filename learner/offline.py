@@ -87,7 +87,7 @@ def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True)
                 writer.add_scalar(f"train/{k}", float(v.detach()), step)
             bar.set_postfix(loss=f"{losses['loss'].item():.3f}", ade=f"{losses['minADE'].item():.2f}")
         sched.step()
-        val = evaluate_offline(net, data, val_idx, t.offline_batch_size)
+        val = evaluate_offline(net, data, val_idx, t.offline_batch_size, cfg.scenario.dt)
         for name, value in val.items():
             writer.add_scalar(f"val/{name}", value, step)
         writer.add_scalar("lr", opt.param_groups[0]["lr"], step)
@@ -112,17 +112,40 @@ def intention_points(data: OfflineDataset, index: np.ndarray, cfg: Config) -> np
     return kmeans(np.concatenate(ends).astype(np.float64), cfg.model.modes, seed=cfg.seed)
 
 
+def constant_velocity_ade(batch: dict[str, torch.Tensor], dt: float) -> torch.Tensor:
+    """minADE of constant-velocity predictions (each agent's current speed along its own heading)
+    for the other agents of a batch, the same agents and futures `offline_losses` scores."""
+    fut, valid = batch["futures"][:, 1:], batch["futures_valid"][:, 1:]
+    times = dt * torch.arange(1, fut.shape[-2] + 1, dtype=fut.dtype)
+    mean = torch.zeros(*fut.shape[:-2], 1, fut.shape[-2], 2, dtype=fut.dtype)
+    mean[..., 0] = current_speed(batch["agents"])[:, 1:, None, None] * times
+    return min_ade(mean, fut, valid)
+
+
 @torch.no_grad()
-def evaluate_offline(net: Networks, data: OfflineDataset, index: np.ndarray, batch_size: int) -> dict[str, float]:
+def evaluate_offline(
+    net: Networks, data: OfflineDataset, index: np.ndarray, batch_size: int, dt: float
+) -> dict[str, float]:
+    """Validation losses and minADE, and constant velocity's minADE on the same samples."""
     net.eval()
     sums: dict[str, float] = {}
     n = 0
     for batch in data.batches(index, batch_size, None):
         b = len(batch["agents"])
-        for k, v in offline_losses(net, batch).items():
+        found = {**offline_losses(net, batch), "cv_minADE": constant_velocity_ade(batch, dt)}
+        for k, v in found.items():
             sums[k] = sums.get(k, 0.0) + float(v) * b
         n += b
     return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def validate(cfg: Config, out: Path) -> dict[str, float]:
+    """The validation metrics of OUT/checkpoints/last.pt on the run's own validation split."""
+    data = OfflineDataset(out / "dataset")
+    _, val_idx = data.split(cfg.training.offline_val_fraction, cfg.seed)
+    net = Networks(cfg)
+    net.load_state_dict(load_checkpoint(out / "checkpoints" / "last.pt", expect=cfg).model)
+    return evaluate_offline(net, data, val_idx, cfg.training.offline_batch_size, cfg.scenario.dt)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -131,12 +154,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--no-train", action="store_true", help="only log the dataset")
+    p.add_argument(
+        "--validate", action="store_true", help="print the last checkpoint's validation metrics (with constant velocity's)"
+    )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
         cfg = load_config(args.config, args.set)
         from actors.dataset import log_offline_dataset  # the one place learner drives the simulator
 
+        if args.validate:
+            print(json.dumps(validate(cfg, args.out)))
+            return 0
         log_offline_dataset(cfg, args.out / "dataset", progress=not args.no_progress)
         if not args.no_train:
             path = train_offline(cfg, args.out / "dataset", args.out, progress=not args.no_progress)
