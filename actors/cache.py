@@ -68,7 +68,7 @@ class ScenarioCache(ABC, Generic[T]):
             result = self.compute(scenario)
             self.dir.mkdir(parents=True, exist_ok=True)
             tmp = f.with_suffix(f".{os.getpid()}.tmp.npz")
-            np.savez(tmp, **self.encode(result))
+            np.savez(tmp, **self.encode(result))  # type: ignore[arg-type]
             os.replace(tmp, f)
         self._memo[scenario] = result
         return result

@@ -17,6 +17,7 @@ from actors.cache import ScenarioCache
 from actors.idm import IDMParams, conflict_idm
 from actors.scenarios import Scenario, Suite
 from actors.simulator import Simulator, resolve_route
+
 FORESIGHT_TIMES = np.arange(0.0, 4.01, 0.2)
 
 

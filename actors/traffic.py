@@ -4,19 +4,21 @@ The paper replays logged agents (WOMD in MetaDrive) that react to the ego only t
 it. `replay` gives highway-env the same rule without touching its classes process-wide: the road
 of one scenario becomes an instance of a subclass of its own class (`Road` or `RegulatedRoad`)
 whose neighbour queries leave the ego out, except where the ego is the querying vehicle's leader in
-its own lane (or in the lane it is changing into) and travels along it; whose right-of-way rules never pair a vehicle with the ego; and
-whose spawn check (`ego_hidden`) does not see the ego. Among themselves the vehicles drive exactly
-as before, so until a vehicle perceives the ego its trajectory is the scenario's ego-free log.
+its own lane (or in the lane it is changing into) and travels along it; whose right-of-way rules
+never pair a vehicle with the ego; and whose spawn check (`ego_hidden`) does not see the ego.
+Among themselves the vehicles drive exactly as before, so until a vehicle perceives the ego its
+trajectory is the scenario's ego-free log.
 
-Every vehicle whose decisions read the ego, or read a vehicle that did, is marked `ego_influenced`:
-the log is exact for every other vehicle, and tests check it on that mark.
+Every vehicle whose decisions read the ego, or read a vehicle that did (as a neighbour, or as the
+other party of a right-of-way test within reach), is marked `ego_influenced`: the log is exact for
+every other vehicle, and tests check it on that mark. One coupling stays unmarked: a spawn that the
+log had and an episode's queue behind the ego blocks (or the reverse) changes who is on the road.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from functools import cache
 from typing import Any
 
 import numpy as np
@@ -77,15 +79,16 @@ class EgoBlindRoad:
         return conflict
 
 
-@cache
-def _blind_class(road_cls: type) -> type:
-    return type(f"EgoBlind{road_cls.__name__}", (EgoBlindRoad, road_cls), {})
+_BLIND: dict[type, type] = {}
 
 
 def make_ego_blind(road: Any, ego: Any) -> None:
     """Give this one road instance the `replay` perception of `ego` (its class stays untouched)."""
     if not isinstance(road, EgoBlindRoad):
-        road.__class__ = _blind_class(type(road))
+        cls = type(road)
+        if cls not in _BLIND:
+            _BLIND[cls] = type(f"EgoBlind{cls.__name__}", (EgoBlindRoad, cls), {})
+        road.__class__ = _BLIND[cls]
     road.ego = ego
 
 

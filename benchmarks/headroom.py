@@ -26,8 +26,8 @@ from typing import Any
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from common.files import sha256  # noqa: E402
 from common.config import load_config  # noqa: E402
+from common.files import sha256  # noqa: E402
 from distributed.evaluate import evaluate  # noqa: E402
 from distributed.launch import offline_checkpoint  # noqa: E402
 from distributed.results import fill_markers  # noqa: E402
@@ -35,7 +35,12 @@ from learner.models.networks import InferenceSettings  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PREDICTORS = ("cv", "log", "checkpoint")
-LABELS = {"idm": "IDM agent", "cv": "MCTS + constant velocity", "log": "MCTS + exact log", "checkpoint": "MCTS + offline model"}
+LABELS = {
+    "idm": "IDM agent",
+    "cv": "MCTS + constant velocity",
+    "log": "MCTS + exact log",
+    "checkpoint": "MCTS + offline model",
+}
 
 
 def key(traffic: str, policy: str, iterations: int | None) -> str:

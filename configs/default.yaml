@@ -4,6 +4,7 @@
 # Every key and its meaning: common/config.py. Values not listed take the defaults there.
 seed: 0
 scenario:
+  traffic: replay   # the paper's setting; 'reactive' = highway-env's traffic that yields to the ego
   max_steps: 200
 observation:
   num_agents: 16

@@ -2,6 +2,7 @@
 # 20,000 offline / 2,000 online / 200 test WOMD scenarios; here these are highway-env suite sizes.
 seed: 0
 scenario:
+  traffic: replay             # log replay; agents react only to avoid rear-ending the ego
   dt: 0.1                     # 10 Hz
   min_expert_travel_m: 20.0   # static scenarios excluded
   collision_reward: -10.0     # r_col

@@ -1,6 +1,7 @@
 # Tests and quick checks: everything tiny so a run takes seconds. Not meant to learn anything.
 seed: 0
 scenario:
+  traffic: replay   # the paper's setting; 'reactive' = highway-env's traffic that yields to the ego
   max_steps: 60
   intersection_vehicles: 6
   highway_vehicles: 8

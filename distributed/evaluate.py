@@ -46,7 +46,9 @@ def make_predictor(name: str | None, cfg: Config, checkpoint: Path | bytes | Non
     if name is None:
         return None
     if name == "log":
-        return LogPredictor(LogCache(cfg.scenario, cfg.observation.future_steps), cfg.observation.future_steps, cfg.scenario.dt)
+        return LogPredictor(
+            LogCache(cfg.scenario, cfg.observation.future_steps), cfg.observation.future_steps, cfg.scenario.dt
+        )
     if name == "route":
         return RoutePredictor(cfg.observation.future_steps, cfg.scenario.dt)
     if name == "cv":
@@ -173,7 +175,9 @@ def evaluate(
         found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
         report.update({k: (None if np.isnan(v) else v) for k, v in found.items()})
         # the log is exact only for agents the ego has not influenced: the error over those alone
-        alone = prediction_metrics([(r.predictions, without(r.hindsight, r.influenced)) for r in results if r.hindsight is not None])
+        alone = prediction_metrics(
+            [(r.predictions, without(r.hindsight, r.influenced)) for r in results if r.hindsight is not None]
+        )
         report["minADE_uninfluenced"] = None if np.isnan(alone["minADE"]) else alone["minADE"]
     report["scenarios"] = [r.row() for r in results]
     return report

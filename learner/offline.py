@@ -155,7 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--no-train", action="store_true", help="only log the dataset")
     p.add_argument(
-        "--validate", action="store_true", help="print the last checkpoint's validation metrics (with constant velocity's)"
+        "--validate",
+        action="store_true",
+        help="print the last checkpoint's validation metrics (with constant velocity's)",
     )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)

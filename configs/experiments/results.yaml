@@ -3,6 +3,7 @@
 # 50 test scenarios per evaluation. Every key and its meaning: common/config.py.
 seed: 0
 scenario:
+  traffic: replay   # the paper's setting; 'reactive' = highway-env's traffic that yields to the ego
   max_steps: 200
 observation:
   num_agents: 16
