@@ -3,7 +3,8 @@
     python -m distributed.evaluate --policy idm --suite test --episodes N --out DIR [--num-actors K]
 
 
-Writes DIR/report.json (keys in DESIGN.md; prediction metrics null for policies that predict
+Writes DIR/report.json (keys in DESIGN.md, plus `traffic`, and with a checkpoint `checkpoint_traffic`
+and a `warning` if the two differ; prediction metrics null for policies that predict
 nothing) and DIR/report.md (summary plus one row per episode).
 """
 

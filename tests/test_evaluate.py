@@ -11,6 +11,7 @@ from common.config import Config
 from distributed.evaluate import main
 
 REPORT_KEYS = {
+    "traffic",
     "policy",
     "suite",
     "episodes",
@@ -57,6 +58,10 @@ def test_expert_scores_perfectly_on_its_own_suite(smoke_args: list[str], tmp_pat
         (["--policy", "magic"], "unknown policy 'magic' (known: constant, dipp, expert, idm, mcts)"),
         (["--policy", "idm", "--suite", "nosuch"], "no such suite"),
         (["--policy", "idm", "--set", "planner.gamma=2"], "'planner.gamma' = 2.0 is outside"),
+        (
+            ["--policy", "idm", "--set", "scenario.traffic=nonsense"],
+            "'scenario.traffic' must be one of ['replay', 'reactive'], got 'nonsense'",
+        ),
     ],
 )
 def test_bad_arguments_are_clear_errors(
