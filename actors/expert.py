@@ -100,7 +100,7 @@ class ExpertCache(ScenarioCache[ExpertLog]):
     """Expert logs on disk, keyed by scenario, the scenario config and the expert's version."""
 
     kind = "expert"
-    version = 3  # 2: ids by appearance step, traffic modes; 3: replay followers watch their target lane
+    version = 4  # 2: ids by appearance step, traffic modes; 3: followers watch their target lane; 4: impacts crash the ego
 
     def compute(self, scenario: Scenario) -> ExpertLog:
         return run_expert(self.sim, scenario, self.cfg.max_steps)

@@ -4,7 +4,7 @@
   exact for every agent the ego has not influenced; one mode, probability 1.
 - `route` (privileged): each vehicle's *true* route (a hidden intention) at its current speed.
 - `cv`: constant velocity, one mode.
-- `model`: the learned offline model (f_theta + f_phi), or the online belief model (issue 5).
+- `model`: the learned offline model (f_theta + f_phi), or the online belief model.
 """
 
 from __future__ import annotations

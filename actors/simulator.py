@@ -80,6 +80,7 @@ class Simulator:
         self.route: list[tuple[str, str, int]] = []
         self.steps = 0
         self.template = ""
+        self._influenced: set[int] = set()
 
     # ---- scene construction -------------------------------------------------------------
     def reset(self, scenario: Scenario) -> None:
@@ -105,6 +106,7 @@ class Simulator:
             make_ego_blind(env.road, ego)
         self.ego = ego
         self.steps = 0
+        self._influenced = set()
         self._assign_ids()
 
     def detach_ego(self) -> None:
@@ -199,6 +201,8 @@ class Simulator:
                 env._spawn_vehicle(spawn_probability=env.config["spawn_probability"])
         self.steps += 1
         self._assign_ids()
+        # kept for the whole episode: a vehicle that leaves the road stays influenced
+        self._influenced |= {int(v.agent_id) for v in self.others if getattr(v, "ego_influenced", False)}
 
     def _assign_ids(self) -> None:
         # road.vehicles order is deterministic, so ids are reproducible per scenario seed
@@ -233,8 +237,9 @@ class Simulator:
         )
 
     def influenced_ids(self) -> set[int]:
-        """Ids of the vehicles whose decisions have read the ego (directly or through another)."""
-        return {int(v.agent_id) for v in self.others if getattr(v, "ego_influenced", False)}
+        """Ids of the vehicles whose decisions have read the ego (directly or through another) so
+        far this episode, those that have since left the road included."""
+        return set(self._influenced)
 
     @property
     def crashed(self) -> bool:

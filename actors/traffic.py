@@ -11,8 +11,9 @@ trajectory is the scenario's ego-free log.
 
 Every vehicle whose decisions read the ego, or read a vehicle that did (as a neighbour, or as the
 other party of a right-of-way test within reach), is marked `ego_influenced`: the log is exact for
-every other vehicle, and tests check it on that mark. One coupling stays unmarked: a spawn that the
-log had and an episode's queue behind the ego blocks (or the reverse) changes who is on the road.
+every other vehicle, and tests check it on that mark. So is a vehicle that collides with a marked
+one. What stays unmarked needs the log to see: a spawn that the log had and an episode's queue
+behind the ego blocks (or the reverse), or a collision the log had and the episode avoids.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def _leads_in_lane(road: Any, vehicle: Any, lane_index: Any, ego: Any) -> bool:
     return abs(gap) < LEADER_MAX_HEADING_RAD
 
 
-class EgoBlindRoad:
+class EgoBlindPerception:
     """Mixin over a highway-env road class: the `replay` perception (see the module docstring)."""
 
     ego: Any
@@ -63,6 +64,15 @@ class EgoBlindRoad:
             rear = hidden_rear if rear is ego else rear
         _mark(vehicle, ego, front, rear)
         return front, rear
+
+    def step(self, dt: float) -> None:
+        """The road's step; a vehicle that collides with an influenced one is influenced too."""
+        before = {id(v) for v in self.vehicles if v.crashed}  # type: ignore[attr-defined]
+        super().step(dt)  # type: ignore[misc]
+        hit = [v for v in self.vehicles if v.crashed and id(v) not in before]  # type: ignore[attr-defined]
+        for v in hit:
+            near = [u for u in hit if u is not v and np.linalg.norm(u.position - v.position) < 2 * v.LENGTH]
+            _mark(v, self.ego, *near)
 
     def is_conflict_possible(self, v1: Any, v2: Any, horizon: int = 3, step: float = 0.25) -> bool:
         """RegulatedRoad's right-of-way test (a static method there), never against the ego."""
@@ -84,10 +94,10 @@ _BLIND: dict[type, type] = {}
 
 def make_ego_blind(road: Any, ego: Any) -> None:
     """Give this one road instance the `replay` perception of `ego` (its class stays untouched)."""
-    if not isinstance(road, EgoBlindRoad):
+    if not isinstance(road, EgoBlindPerception):
         cls = type(road)
         if cls not in _BLIND:
-            _BLIND[cls] = type(f"EgoBlind{cls.__name__}", (EgoBlindRoad, cls), {})
+            _BLIND[cls] = type(f"EgoBlind{cls.__name__}", (EgoBlindPerception, cls), {})
         road.__class__ = _BLIND[cls]
     road.ego = ego
 

@@ -176,10 +176,12 @@ def evaluate(
         found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
         report.update({k: (None if np.isnan(v) else v) for k, v in found.items()})
         # the log is exact only for agents the ego has not influenced: the error over those alone
+        # (in reactive traffic every agent perceives the ego, so there are none)
         alone = prediction_metrics(
             [(r.predictions, without(r.hindsight, r.influenced)) for r in results if r.hindsight is not None]
         )
-        report["minADE_uninfluenced"] = None if np.isnan(alone["minADE"]) else alone["minADE"]
+        replay = cfg.scenario.traffic == "replay"
+        report["minADE_uninfluenced"] = None if np.isnan(alone["minADE"]) or not replay else alone["minADE"]
     report["scenarios"] = [r.row() for r in results]
     return report
 

@@ -85,6 +85,16 @@ def test_a_collision_terminates_with_r_col(smoke_cfg: Config) -> None:
     assert r == pytest.approx(-10.0 + info["r_prog"] - 0.01 * info["r_expert"])
 
 
+def test_a_foreseen_contact_crashes_the_ego_as_it_crashes_any_vehicle(smoke_cfg: Config) -> None:
+    # highway-env pushes both vehicles of a contact it foresees apart and crashes them on their
+    # next step; the ego must not drive on while the other vehicle is pushed clear of it
+    env = DrivingEnv(smoke_cfg, "test")
+    env.reset(options={"scenario": SCENARIOS[3]})
+    env.sim.ego.impact = np.array([0.0, 0.1])
+    _, _, terminated, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+    assert terminated and info["reason"] == "collision"
+
+
 def test_driving_off_the_road_terminates(smoke_cfg: Config) -> None:
     env = DrivingEnv(smoke_cfg, "test")
     env.reset(options={"scenario": SCENARIOS[1]})

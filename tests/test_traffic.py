@@ -10,7 +10,7 @@ import pytest
 from actors.env import DrivingEnv
 from actors.episode import run_episode
 from actors.expert import ExpertCache
-from actors.policies import IDMPolicy
+from actors.policies import IDMPolicy, make_policy
 from actors.predictors import LogPredictor
 from actors.scenario_log import LogCache, ScenarioLog, record_log
 from actors.scenarios import Scenario, load_suite
@@ -131,19 +131,37 @@ def test_with_the_ego_far_away_the_agents_drive_their_log(scfg: ScenarioConfig, 
     assert not sim.influenced_ids()
 
 
-def test_the_log_oracle_predicts_exactly_what_uninfluenced_agents_do(smoke_cfg: Config) -> None:
-    cfg = dataclasses.replace(smoke_cfg, scenario=dataclasses.replace(smoke_cfg.scenario, traffic="replay"))
+SMOKE_SCENARIOS = [Scenario("intersection", 900000), Scenario("roundabout", 900006), Scenario("highway", 900003)]
+
+
+@pytest.mark.parametrize(
+    ("config", "policy", "scenarios"),
+    [
+        ("smoke.yaml", "idm", SMOKE_SCENARIOS),
+        ("smoke.yaml", "mcts", SMOKE_SCENARIOS),
+        # MCTS on the log brushes past a vehicle here: one that collides with the ego is influenced
+        ("experiments/results.yaml", "mcts", [Scenario("highway", 900003)]),
+    ],
+)
+def test_the_log_oracle_predicts_exactly_what_uninfluenced_agents_do(
+    smoke_cfg: Config, config: str, policy: str, scenarios: list[Scenario]
+) -> None:
+    cfg = load_config(
+        ROOT / "configs" / config,
+        [f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}", "planner.prior=uniform", "planner.iterations=5"],
+    )
     o = cfg.observation
     env = DrivingEnv(cfg, None, expert_cache=ExpertCache(cfg.scenario))
     predictor = LogPredictor(LogCache(cfg.scenario, o.future_steps), o.future_steps, cfg.scenario.dt)
+    agent = IDMPolicy() if policy == "idm" else make_policy("mcts", cfg)
     compared = 0
-    for scenario in (Scenario("intersection", 900000), Scenario("roundabout", 900006), Scenario("highway", 900003)):
-        result = run_episode(env, IDMPolicy(), scenario, predictor)
+    for scenario in scenarios:
+        result = run_episode(env, agent, scenario, predictor)
         assert result.hindsight is not None
         truth = result.hindsight
         for t, rec in enumerate(result.predictions):
-            for a, agent in enumerate(rec.ids):
-                if int(agent) in result.influenced:
+            for a, agent_id in enumerate(rec.ids):
+                if int(agent_id) in result.influenced:
                     continue
                 valid = truth["valid"][t, a]
                 np.testing.assert_allclose(rec.local[a, 0][valid], truth["futures"][t, a][valid], atol=1e-3)
