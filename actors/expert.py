@@ -100,7 +100,8 @@ class ExpertCache(ScenarioCache[ExpertLog]):
     """Expert logs on disk, keyed by scenario, the scenario config and the expert's version."""
 
     kind = "expert"
-    version = 4  # 2: ids by appearance step, traffic modes; 3: followers watch their target lane; 4: impacts crash the ego
+    # 2: ids by appearance step, traffic modes; 3: followers watch their target lane; 4: impacts crash the ego
+    version = 4
 
     def compute(self, scenario: Scenario) -> ExpertLog:
         return run_expert(self.sim, scenario, self.cfg.max_steps)
