@@ -95,6 +95,13 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
             cfg, variant, out = load_config(args.config, args.set), get_variant(args.variant), args.out
         init = args.init if args.init is not None else default_init(cfg)
+        if init is not None and not args.resume:
+            trained = load_checkpoint(init).config.scenario.traffic
+            if trained != cfg.scenario.traffic:
+                print(
+                    f"note: {init} was trained in '{trained}' traffic; this run is in '{cfg.scenario.traffic}'",
+                    file=sys.stderr,
+                )
         if args.local:
             return _local(cfg, variant, out, init, args, last if args.resume else None)
         return _ray(cfg, variant, out, init, args, last if args.resume else None)

@@ -36,6 +36,51 @@ def test_clipped_double_q_target_is_the_formula() -> None:
     torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 4.0, -1.0]))
 
 
+def fixed_transitions(cfg: Config, n: int, seed: int = 0) -> Transitions:
+    rng = np.random.default_rng(seed)
+    d = cfg.model.hidden_dim
+    return Transitions(
+        rng.normal(size=(n, d)).astype(np.float32),
+        rng.integers(cfg.model.num_actions, size=n),
+        rng.normal(size=n).astype(np.float32),
+        rng.normal(size=(n, d)).astype(np.float32),
+        rng.random(n) < 0.1,
+        np.zeros(n, np.int64),
+    )
+
+
+def test_q_learning_on_a_fixed_batch_lowers_the_td_loss_and_moves_every_q_net(smoke_cfg: Config) -> None:
+    torch.manual_seed(0)
+    learner = Learner(smoke_cfg, get_variant("mcts-dqn-offline"), Networks(smoke_cfg))
+    q = learner.net.q
+    before = {name: copy.deepcopy(m.state_dict()) for name, m in q.named_children()}
+    learner.add_transitions(fixed_transitions(smoke_cfg, smoke_cfg.training.batch_size))
+    batch = learner.replay.sample(smoke_cfg.training.batch_size, np.random.default_rng(1))
+    losses = [learner.q_update(batch)["q_loss"] for _ in range(200)]
+    assert np.mean(losses[-20:]) < 0.5 * np.mean(losses[:20])
+    for name, m in q.named_children():  # q1, q2 by gradient; their targets by Polyak averaging
+        moved = [not torch.equal(v, before[name][k]) for k, v in m.state_dict().items()]
+        assert all(moved), f"{name} did not move"
+    assert learner.counters.updates == 200
+
+
+@pytest.mark.parametrize("ratio", [0.5, 1.0, 2.0])
+def test_the_learner_runs_the_updates_the_update_to_data_ratio_credits(smoke_cfg: Config, ratio: float) -> None:
+    cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, update_to_data=ratio))
+    learner = Learner(cfg, get_variant("mcts-dqn-offline"), Networks(cfg))
+    b = cfg.training.batch_size
+    learner.add_transitions(fixed_transitions(cfg, b - 1))
+    learner.step()
+    assert learner.counters.updates == 0, "no update before the replay holds a batch"
+    sent = b - 1
+    for k in range(5):
+        learner.add_transitions(fixed_transitions(cfg, 7, seed=k + 1))
+        sent += 7
+        learner.step()
+    # the credit accrues from the first transition on and is spent once a batch can be drawn
+    assert learner.counters.updates == int(sent * ratio)
+
+
 def test_replay_buffer_round_trip_and_wraparound() -> None:
     buf = ReplayBuffer(capacity=5, dim=2)
     for k in range(3):
