@@ -397,24 +397,62 @@ def config_from_dict(data: dict[str, Any], src: str = "<dict>") -> Config:
     return result
 
 
+def read_config_data(path: str | Path | None) -> tuple[dict[str, Any], str]:
+    """The nested dict a YAML config holds (empty for None) and its name for messages."""
+    if path is None:
+        return {}, "<defaults>"
+    src = str(path)
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ConfigError(f"{src}: cannot read config ({exc.strerror})") from exc
+    try:
+        loaded = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{src}: invalid YAML: {exc}") from exc
+    data = loaded if loaded is not None else {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{src}: top level must be a mapping")
+    return data, src
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
     """Load a YAML config (None: all defaults) and apply `key.sub=value` overrides (YAML values)."""
-    data: dict[str, Any] = {}
-    src = "<defaults>"
-    if path is not None:
-        src = str(path)
-        try:
-            text = Path(path).read_text()
-        except OSError as exc:
-            raise ConfigError(f"{src}: cannot read config ({exc.strerror})") from exc
-        try:
-            loaded = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{src}: invalid YAML: {exc}") from exc
-        data = loaded if loaded is not None else {}
-        if not isinstance(data, dict):
-            raise ConfigError(f"{src}: top level must be a mapping")
+    data, src = read_config_data(path)
     apply_overrides(data, overrides)
     if overrides:
         src = f"{src} (with --set overrides)"
     return config_from_dict(data, src)
+
+
+SIZED = ("model", "observation")
+"""The sections a trained model fixes: its architecture and the observation it reads."""
+
+
+def load_config_for(
+    stored: Config,
+    name: str,
+    path: str | Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+    free: tuple[str, ...] = (),
+) -> Config:
+    """A config to run a stored model under: like `load_config`, but every `model.*` and
+    `observation.*` key that the file and overrides leave unset is the stored model's, and one they
+    set to another value is an error naming the key and both values (keys in `free` excepted)."""
+    data, src = read_config_data(path)
+    apply_overrides(data, overrides)
+    if overrides:
+        src = f"{src} (with --set overrides)"
+    given = [(sec, key) for sec in SIZED if isinstance(data.get(sec), dict) for key in data[sec]]
+    stored_data = stored.to_dict()
+    for sec in SIZED:
+        mine = data.get(sec, {})
+        data[sec] = {**stored_data[sec], **(mine if isinstance(mine, dict) else {})}
+    cfg = config_from_dict(data, src)
+    for sec, key in given:
+        if f"{sec}.{key}" in free:
+            continue
+        want, have = getattr(getattr(stored, sec), key), getattr(getattr(cfg, sec), key)
+        if want != have:
+            raise ConfigError(f"{src}: '{sec}.{key}' is {have!r}, but {name} was trained with {want!r}")
+    return cfg

@@ -28,7 +28,7 @@ from actors.policies import POLICIES, Policy, make_policy
 from actors.predictors import ConstantVelocityPredictor, LogPredictor, ModelPredictor, Predictor, RoutePredictor
 from actors.scenario_log import LogCache
 from actors.scenarios import Scenario, load_suite
-from common.config import ATTENTION_PREDICTORS, Config, ConfigError, load_config
+from common.config import ATTENTION_PREDICTORS, Config, ConfigError, load_config, load_config_for
 from common.variants import VARIANTS, get_variant
 from learner.checkpoint import CheckpointError, load_checkpoint
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
@@ -294,7 +294,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
     try:
-        cfg = load_config(args.config, args.set)
+        if args.checkpoint is not None:
+            # the checkpoint fixes the model and observation sizes; a config need not repeat them
+            stored = load_checkpoint(args.checkpoint).config
+            cfg = load_config_for(stored, str(args.checkpoint), args.config, args.set, free=("model.predictor",))
+        else:
+            cfg = load_config(args.config, args.set)
         suite = args.suite or cfg.evaluation.suite
         episodes = args.episodes or cfg.evaluation.episodes
         if episodes < 1:

@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from common.config import Config, ConfigError, apply_overrides, config_from_dict, load_config
+from common.config import Config, ConfigError, apply_overrides, config_from_dict, load_config, load_config_for
 from common.variants import VARIANTS, Variant, get_variant
 
 CHECKPOINTS = Path(__file__).resolve().parent.parent / "checkpoints"
@@ -93,7 +93,12 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError("--out is required for a new run")
             if (args.out / "checkpoints" / "last.pt").exists():
                 raise ConfigError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
-            cfg, variant, out = load_config(args.config, args.set), get_variant(args.variant), args.out
+            if args.init is not None:
+                # the offline model fixes the model and observation sizes; a config need not repeat them
+                cfg = load_config_for(load_checkpoint(args.init).config, str(args.init), args.config, args.set)
+            else:
+                cfg = load_config(args.config, args.set)
+            variant, out = get_variant(args.variant), args.out
         init = args.init if args.init is not None else default_init(cfg)
         if init is not None and not args.resume:
             trained = load_checkpoint(init).config.scenario.traffic

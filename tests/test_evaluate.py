@@ -9,6 +9,7 @@ import pytest
 
 from common.config import Config
 from distributed.evaluate import main
+from tests.conftest import ROOT
 
 REPORT_KEYS = {
     "traffic",
@@ -92,6 +93,30 @@ def test_mcts_with_a_checkpoint_predictor(smoke_cfg: Config, smoke_args: list[st
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert 0.0 <= report["score_accuracy"] <= 1.0 and report["minADE"] > 0
     assert report["traffic"] == report["checkpoint_traffic"] == "replay" and "warning" not in report
+
+
+def test_a_checkpoint_is_enough_and_a_contradicting_config_is_a_clear_error(
+    smoke_cfg: Config, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from learner.checkpoint import Checkpoint, save_checkpoint
+    from learner.models.networks import Networks
+
+    ckpt = tmp_path / "model.pt"
+    save_checkpoint(ckpt, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict()))
+    args = ["--policy", "mcts", "--predictor", "checkpoint", "--checkpoint", str(ckpt), "--no-progress"]
+    cache = f"scenario.cache_dir={smoke_cfg.scenario.cache_dir}"
+    # no --config: the smoke model's sizes come from the checkpoint, everything else is the default
+    scenario = {k: list(v) if isinstance(v, tuple) else v for k, v in vars(smoke_cfg.scenario).items()}
+    smoke_scenarios = [f"scenario.{k}={json.dumps(v)}" for k, v in scenario.items()]
+    planner = ["planner.iterations=5", "planner.horizon=20", "planner.option_length=5", *smoke_scenarios]
+    quick = ["--set", cache, *(a for kv in planner for a in ("--set", kv))]
+    assert main([*args, *quick, "--episodes", "1", "--out", str(tmp_path / "a")]) == 0
+    # a config that sets a size to another value names the key and both values
+    paper = ["--config", str(ROOT / "configs" / "paper.yaml"), "--set", cache]
+    assert main([*args, *paper, "--episodes", "1", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert f"'model.hidden_dim' is 256, but {ckpt} was trained with 32" in err
+    assert not (tmp_path / "b").exists()
 
 
 def test_a_checkpoint_evaluated_in_the_other_traffic_mode_says_so(
