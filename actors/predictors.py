@@ -108,8 +108,10 @@ class RoutePredictor:
 class LogPredictor:
     """Privileged: the scenario's logged futures (cached; recorded on a simulator of its own).
 
-    Where the log has no future for an agent (not logged at this step, or it left the road), the
-    prediction continues at constant velocity from the agent's last logged state."""
+    An agent that has reacted to the ego, and so is no longer where its log has it, is predicted
+    along its logged path from the logged point nearest to it (see `ScenarioLog.futures`). Where
+    the log has no future for an agent (not logged, or it left the road), the prediction continues
+    at constant velocity from the agent's last logged state."""
 
     name = "log"
     privileged = True
@@ -128,18 +130,18 @@ class LogPredictor:
         assert self.log is not None, "reset() first"
         rows = tracked_rows(obs)
         ids, pose, speed = scene.agents.ids[rows], scene.agents.pose[rows], scene.agents.speed[rows]
-        fut, ok = self.log.futures(ids, scene.step, self.steps)
+        fut, ok, start = self.log.futures(ids, scene.step, self.steps, pose[:, :2])
         for a in np.flatnonzero(~ok.all(axis=1)):
-            fut[a] = self._extrapolate(fut[a], ok[a], pose[a], speed[a], scene.step, int(ids[a]))
+            fut[a] = self._extrapolate(fut[a], ok[a], pose[a], speed[a], int(start[a]), int(ids[a]))
         return Prediction(ids, fut[:, None], np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose)
 
-    def _extrapolate(self, fut: F, ok: NDArray[np.bool_], pose: F, speed: float, t: int, agent: int) -> F:
+    def _extrapolate(self, fut: F, ok: NDArray[np.bool_], pose: F, speed: float, start: int, agent: int) -> F:
         """Constant velocity past the last logged step (from the observed state if none is logged)."""
         assert self.log is not None
         n = int(np.argmin(ok)) if not ok.all() else len(ok)  # logged steps are a prefix
         if n:
             k = int(np.flatnonzero(self.log.ids == agent)[0])
-            last = t + n
+            last = start + n
             pose = self.log.pose[last, k]
             speed = float(self.log.speed[last, k])
         out = fut.copy()

@@ -31,23 +31,40 @@ class ScenarioLog:
     def present(self) -> NDArray[np.bool_]:
         return np.isfinite(self.pose[..., 0])
 
-    def futures(self, ids: NDArray[np.int64], t: int, steps: int) -> tuple[F, NDArray[np.bool_]]:
-        """Positions at steps t+1 .. t+steps, (A, steps, 2), and whether each was logged.
+    def futures(
+        self, ids: NDArray[np.int64], t: int, steps: int, where: F | None = None
+    ) -> tuple[F, NDArray[np.bool_], NDArray[np.int64]]:
+        """Positions at the `steps` logged steps after step t, (A, steps, 2), whether each was logged,
+        and the log step each agent's future starts from.
 
-        An agent absent from the log at step t (or past the log's end) has no logged future."""
+        With `where` (A, 2), the agents' positions now: an agent that is not where its log has it
+        at step t (it has reacted to the ego) continues along its logged path from the logged
+        point nearest to it, so a vehicle held up behind the ego is predicted to follow its own
+        path late rather than to jump ahead of where it is. An agent absent from the log has no
+        logged future."""
         col = {int(i): k for k, i in enumerate(self.ids)}
         out = np.zeros((len(ids), steps, 2))
         ok = np.zeros((len(ids), steps), dtype=bool)
-        window = self.pose[t + 1 : t + 1 + steps, :, :2]
+        start = np.full(len(ids), t, dtype=np.int64)
         for a, agent in enumerate(ids):
             k = col.get(int(agent))
-            if k is None or t >= len(self.pose) or not np.isfinite(self.pose[t, k, 0]):
+            if k is None:
                 continue
-            seg = window[:, k]
+            track = self.pose[:, k, :2]
+            s = t
+            if where is not None and not (t < len(track) and np.array_equal(track[t], where[a])):
+                d = np.linalg.norm(track - where[a], axis=1)
+                if not np.isfinite(d).any():
+                    continue
+                s = int(np.nanargmin(d))
+            elif t >= len(track) or not np.isfinite(track[t, 0]):
+                continue
+            seg = track[s + 1 : s + 1 + steps]
             valid = np.isfinite(seg[:, 0])
             out[a, : len(seg)][valid] = seg[valid]
             ok[a, : len(seg)] = valid
-        return out, ok
+            start[a] = s
+        return out, ok, start
 
 
 def record_log(sim: Simulator, scenario: Scenario, steps: int) -> ScenarioLog:

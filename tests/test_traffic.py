@@ -186,3 +186,17 @@ def test_cache_entries_of_the_two_modes_never_mix(scfg: ScenarioConfig) -> None:
 def test_an_unknown_traffic_mode_is_a_clear_error() -> None:
     with pytest.raises(ConfigError, match=r"scenario.traffic.*\['replay', 'reactive'\].*nonsense"):
         load_config(ROOT / "configs" / "smoke.yaml", ["scenario.traffic=nonsense"])
+
+
+def test_an_agent_that_left_its_log_is_predicted_along_its_logged_path_from_where_it_is() -> None:
+    track = np.stack([np.arange(10.0), np.zeros(10), np.zeros(10)], axis=1)  # 1 m per step along x
+    log = ScenarioLog(np.array([7]), track[:, None, :], np.ones((10, 1)))
+    on_log, ok, start = log.futures(np.array([7]), 6, 3, where=track[6:7, :2])
+    np.testing.assert_array_equal(on_log[0], track[7:10, :2])
+    assert ok.all() and start[0] == 6
+    # held up: at step 6 it is where its log had it at step 2
+    late, ok, start = log.futures(np.array([7]), 6, 3, where=np.array([[2.1, 0.0]]))
+    np.testing.assert_array_equal(late[0], track[3:6, :2])
+    assert ok.all() and start[0] == 2
+    # an agent the log never saw has no logged future
+    assert not log.futures(np.array([8]), 6, 3, where=np.zeros((1, 2)))[1].any()
