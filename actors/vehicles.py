@@ -108,11 +108,11 @@ class KinematicEgo(Vehicle):
         """highway-env's action types call this; the ego only follows `command`."""
 
     def step(self, dt: float) -> None:
-        if self.impact is not None:
+        if getattr(self, "impact", None) is not None:
             # highway-env marks a contact it foresees within the next step as an impact, which
             # crashes any vehicle on its next step; the ego stays on its path but crashes the same
             self.crashed = True
-            self.impact = None
+            self.impact: Any = None
         a, v_l = self._command
         self.s, self.v, _ = frenet_step(self.s, self.v, a, dt)
         self.acc = a if self.v > 0.0 or a > 0.0 else 0.0
