@@ -30,6 +30,11 @@ TERMINAL = ("arrived", "collision", "offroad")
 MAX_ADMISSION_TRIES = 100
 
 
+def step_reward(r_col: float, r_prog: float, r_expert: float, expert_weight: float) -> float:
+    """Paper Eq. (11): r = r_col + r_prog - 0.01 r_expert (the weight is `scenario.expert_weight`)."""
+    return r_col + r_prog - expert_weight * r_expert
+
+
 @dataclass(eq=False)
 class Scene:
     """What a non-privileged planner may know: the ego's Frenet state, its route, observed agents."""
@@ -126,7 +131,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         r_prog = float(self.sim.ego.s - s_before)
         r_expert = float(np.linalg.norm(self.sim.ego.position - expert_state[:2]))
         r_col = self.cfg.scenario.collision_reward if status == "collision" else 0.0
-        reward = r_col + r_prog - self.cfg.scenario.expert_weight * r_expert
+        reward = step_reward(r_col, r_prog, r_expert, self.cfg.scenario.expert_weight)
         info: dict[str, Any] = {
             "reason": reason,
             "expert_state": expert_state,

@@ -17,9 +17,9 @@ from numpy.typing import NDArray
 from actors.geometry import relative_poses, to_local, wrap_angle
 from actors.simulator import AgentStates
 from common.config import ObservationConfig
+from common.layout import AGENT_FEATURES, MAP_FEATURES
 
-AGENT_FEATURES = ("x", "y", "cos_h", "sin_h", "vx", "vy", "length", "width")
-MAP_FEATURES = ("x", "y", "cos_h", "sin_h", "on_route", "speed_limit")
+__all__ = ["AGENT_FEATURES", "MAP_FEATURES", "LaneMap", "ObservationBuilder", "TrajectoryLog"]
 SPEED_SCALE = 30.0  # m/s; speed limits are divided by it so features stay O(1)
 
 F = NDArray[np.float64]

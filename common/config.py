@@ -19,6 +19,8 @@ from typing import Any, Literal, Union, get_args, get_origin
 
 import yaml
 
+from common.layout import NUM_OPTIONS
+
 
 class ConfigError(ValueError):
     """A configuration file or override is invalid; the message names the key and the source."""
@@ -103,7 +105,8 @@ class ModelConfig:
     modes: int = bounded(6, 1, 64)
     """M: trajectory modes of the GMM decoder."""
     num_actions: int = bounded(11, 1, 64)
-    """Q-network outputs: one value per macro-action."""
+    """Q-network outputs: one value per macro-action, so it must equal the size of the option set
+    (`common.layout.OPTIONS`, the paper's 11)."""
     ego_plan_steps: int = bounded(20, 1, 400)
     """T_o of the belief update's ego input: planned steps relative to each agent."""
     predictor: Literal["gmm", "mtr", "gameformer"] = "gmm"
@@ -391,6 +394,11 @@ def config_from_dict(data: dict[str, Any], src: str = "<dict>") -> Config:
         raise ConfigError(
             f"{src}: 'observation.future_steps' ({result.observation.future_steps}) must cover "
             f"'planner.horizon' ({planner.horizon}): the planner reads predictions that far"
+        )
+    if result.model.num_actions != NUM_OPTIONS:
+        raise ConfigError(
+            f"{src}: 'model.num_actions' ({result.model.num_actions}) must equal the planner's "
+            f"{NUM_OPTIONS} macro-actions (common/layout.py), one Q value per option"
         )
     if result.observation.num_tracked >= result.observation.num_agents:
         raise ConfigError(f"{src}: 'observation.num_tracked' must be below 'observation.num_agents'")

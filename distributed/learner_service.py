@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from actors.planner.macro_actions import NUM_OPTIONS
 from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
+from common.layout import NUM_OPTIONS
 from distributed.codec import CodecError, Envelope, Limits, Source, Weights, decode_envelope, encode
 from learner.online import Learner, epsilon_at
 

@@ -19,7 +19,7 @@ def positive_mode(mean: Tensor, target: Tensor, valid: Tensor) -> Tensor:
 
 
 def gmm_loss(pred: GMMOutput, target: Tensor, valid: Tensor, best: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    """Paper eq.: log sx + log sy + 0.5((dx/sx)^2 + (dy/sy)^2) - log p on the positive mode.
+    """Paper Eq. (10): log sx + log sy + 0.5((dx/sx)^2 + (dy/sy)^2) - log p on the positive mode.
 
     Averaged over valid steps; the mode term once per agent with any valid step. The positive mode
     is the closest to the ground truth unless `best` (...,) names it. Returns (loss, positive modes).

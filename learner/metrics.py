@@ -65,7 +65,8 @@ def score_accuracy(mean: Any, logits: Any, target: Any, valid: Any) -> torch.Ten
 
 
 def consistency(curr: Any, prev: Any) -> torch.Tensor:
-    """The paper's consistency between consecutive frames, for agents predicted in both.
+    """The paper's prediction consistency (Sec. IV-B, "Metrics"; unnumbered) between consecutive
+    frames, for agents predicted in both.
 
     curr, prev: (N, M, T_f, 2) predictions in one common (world) frame at steps t and t-1; returns
     mean over agents and modes of (1/(T_f-1)) sum_tau ||b_t(m, tau) - b_{t-1}(m, tau + 1)||^2.

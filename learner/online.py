@@ -74,7 +74,8 @@ class ReplayBuffer:
 def clipped_double_q_target(
     q1_next: Tensor, q1_target_next: Tensor, q2_target_next: Tensor, reward: Tensor, done: Tensor, gamma: float
 ) -> Tensor:
-    """y = r + gamma (1 - done) min(Q1', Q2')(s', argmax_a Q1(s', a))."""
+    """The clipped double-Q target of the paper's Q learning (Sec. III-D, after Fujimoto et al.):
+    y = r + gamma (1 - done) min(Q1', Q2')(s', argmax_a Q1(s', a))."""
     a_star = q1_next.argmax(dim=-1, keepdim=True)
     next_q = torch.min(q1_target_next.gather(-1, a_star), q2_target_next.gather(-1, a_star)).squeeze(-1)
     return reward + gamma * (1.0 - done.float()) * next_q

@@ -74,6 +74,8 @@ def test_exponent_floats_without_a_dot_are_numbers(text: str, value: float) -> N
         ("planner:\n  option_length: 30\n", "must be a multiple of"),
         ("scenario:\n  politeness: [0.1]\n", "'scenario.politeness' must be a list of 2"),
         ("observation:\n  num_agents: 4\n  num_tracked: 4\n", "num_tracked"),
+        ("model:\n  num_actions: 5\n", "'model.num_actions' (5) must equal the planner's 11 macro-actions"),
+        ("scenario:\n  traffic: nonsense\n", "'scenario.traffic' must be one of ['replay', 'reactive']"),
         ("- a\n- b\n", "top level must be a mapping"),
         ("planner: [1, 2\n", "invalid YAML"),
     ],

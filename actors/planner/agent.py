@@ -24,8 +24,9 @@ IL_SIGMA_M = 2.0
 MAX_ACC = 3.0  # the largest option acceleration, for the reach filter
 
 
-def softmax(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    e = np.exp(x - x.max())
+def q_prior(q_values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Paper Eq. (9): Pr(a_i) = exp Q(z^e, a_i) / sum_j exp Q(z^e, a_j), the root's DQN prior."""
+    e = np.exp(q_values - q_values.max())
     return e / e.sum()
 
 
@@ -47,7 +48,7 @@ def root_prior(scene: Scene, pred: Prediction, cfg: PlannerConfig, dt: float) ->
     if cfg.prior == "q":
         if pred.q_values is None:
             raise ValueError("planner.prior 'q' needs a predictor with a Q network (a checkpoint)")
-        return softmax(pred.q_values)
+        return q_prior(pred.q_values)
     return il_prior(scene, pred, cfg, dt)
 
 

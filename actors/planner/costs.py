@@ -93,7 +93,8 @@ def prepare_obstacles(
 
 
 def collision_risk(seg: Segment, start_step: int, obs: Obstacles, ego_size: tuple[float, float]) -> F:
-    """Per rollout k: mean over its steps of sum over kept agent-modes of p * overlap. Returns (K,)."""
+    """Paper Eq. (7): per rollout k, sum over agents i and modes j with p_j >= p_th of
+    p_j * overlap(s^e(n), b^i(j, n)), averaged over the node's steps. Returns (K,)."""
     k, t = seg.s.shape
     if obs.weight.size == 0:
         return np.zeros(k)
@@ -151,7 +152,8 @@ def node_reward(
     ego_size: tuple[float, float],
     weights: F,
 ) -> F:
-    """-sum_i w_i c_i for K sibling rollouts in one pass."""
+    """One node's term of the paper's Eq. (6), -sum_i w_i c_i(n), for K sibling rollouts in one pass
+    (the discount gamma^(n T_o dt) is applied in the tree's backup)."""
     risk = collision_risk(seg, start_step, obs, ego_size)
     offroad = seg.offroad.mean(axis=1)
     return -(cfg.w_collision * risk + cfg.w_offroad * offroad + weights @ node_costs(seg, acc_before, dt))

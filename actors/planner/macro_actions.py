@@ -12,14 +12,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.geometry import ReferencePath
+from common.layout import NUM_OPTIONS, OPTIONS
 
 F = NDArray[np.float64]
-
-OPTIONS = np.array(
-    [(-4, 0), (-2, -1), (-2, 0), (-2, 1), (0, -1), (0, 0), (0, 1), (1, -1), (1, 0), (1, 1), (3, 0)],
-    dtype=np.float64,
-)
-NUM_OPTIONS = len(OPTIONS)
+__all__ = ["NUM_OPTIONS", "OPTIONS", "Segment", "option_trajectory", "rollout"]
 _A = OPTIONS[:, 0:1]
 _VL = OPTIONS[:, 1:2]
 # time to standstill = v0 * _STOP_RATE + _NO_STOP (braking options stop, the others never do)

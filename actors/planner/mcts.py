@@ -27,6 +27,19 @@ F = NDArray[np.float64]
 EGO_SIZE = (5.0, 2.0)
 
 
+def selection_score(q: F, prior_cp: F, parent_visits: int, inv_sqrt_child: F) -> F:
+    """Paper Eq. (8): Q~(s, a) + Pr(a) C_p sqrt(2 log N_p / (n_a + 1)), for all siblings at once.
+
+    `prior_cp` is Pr(a) C_p; `inv_sqrt_child` is 1 / sqrt(n_a + 1) (looked up, not computed)."""
+    scale = math.sqrt(2.0 * math.log(max(parent_visits, 1)))
+    return q + prior_cp * scale * inv_sqrt_child
+
+
+def backed_up(reward: float, discount: float, ret: float) -> float:
+    """The return one level up the trail: G = r + gamma^(T_o dt) G' (the objective of Eq. (6))."""
+    return reward + discount * ret
+
+
 @dataclass
 class EgoState:
     s: float
@@ -102,8 +115,9 @@ class MCTS:
                     self._expand(node, path, obstacles)
                 first = self.children[node]
                 kids = slice(first, first + NUM_OPTIONS)
-                scale = math.sqrt(2.0 * math.log(max(visits[node], 1)))
-                score = q[kids] + (cp_root if node == 0 else cp_below) * scale * inv_sqrt[visits[kids]]
+                score = selection_score(
+                    q[kids], cp_root if node == 0 else cp_below, visits[node], inv_sqrt[visits[kids]]
+                )
                 node = first + int(score.argmax())
                 trail.append(node)
                 if visits[node] == 0:
@@ -116,7 +130,7 @@ class MCTS:
                 self.value_sum[i] += ret
                 q[i] = self.value_sum[i] / visits[i]
                 if j:
-                    ret = self.reward[trail[j - 1]] + self.discount * ret
+                    ret = backed_up(float(self.reward[trail[j - 1]]), self.discount, ret)
         return self._result(path, prior, it)
 
     def _expand(self, node: int, path: ReferencePath, obstacles: Obstacles) -> None:

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 from common.config import Config
+from common.layout import AGENT_FEATURES
 from learner.models.belief import BeliefUpdate
 from learner.models.context import SceneContext
 from learner.models.decoder import GMMDecoder, GMMOutput
@@ -19,7 +20,7 @@ from learner.models.mtr import MTRDecoder
 from learner.models.qnet import TwinQ
 
 OBS_KEYS = ("agents", "agents_mask", "polylines", "polylines_mask", "rel_pose")
-AGENT_VX = 4  # index of vx in the agent features (actors.observation.AGENT_FEATURES)
+AGENT_VX = AGENT_FEATURES.index("vx")
 
 
 class Networks(nn.Module):
