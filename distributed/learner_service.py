@@ -241,7 +241,9 @@ class LearnerService:
     def restore(self, path: Path) -> dict[str, Any]:
         state = self.learner.restore(path)
         if "service" not in state:
-            raise ValueError(f"{path} was written by a local (--local) run; resume it with --local")
+            raise ValueError(
+                f"{path} has no learner-service state (a local run of an older version); it cannot be resumed"
+            )
         self.load_state(state["service"])
         # transitions staged when the checkpoint was written belong to episodes that never commit
         # (their actors stopped with the learner): count them, so every received one is accounted for

@@ -1,9 +1,12 @@
-"""Online learning in one process (no Ray): one actor and the learner, interleaved as in Algorithm 2.
+"""Online learning in one process (no Ray): the Ray run with the transport removed.
 
-Every environment step hands its transition to the learner, which runs the Q updates the
-update-to-data ratio allows; every finished episode feeds the hindsight belief update and then
-publishes a new weight version to the actor. Checkpoints hold everything needed to continue
-exactly: weights, optimizers, schedulers, replay, counters and every RNG state.
+One rollout actor and the same `LearnerService` the Ray learner actor wraps, called directly: the
+actor's episode goes out through the same `EpisodeStream` (msgpack messages, validated by the
+service), is staged until its prediction buffer arrives, then committed (replay, the Q updates the
+update-to-data credit allows, the hindsight belief update, a weight version every
+`publish_every_episodes`); the actor pulls newer weights between episodes. Checkpoints are the
+Ray run's format plus this runner's RNG states, so a run continues exactly with `--resume`, and
+either runner can resume the other's run.
 """
 
 from __future__ import annotations
@@ -22,12 +25,14 @@ from tqdm import tqdm
 from actors.expert import ExpertCache
 from actors.online_actor import EpisodeStats
 from common.config import Config
-from common.experience import Transitions
+from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
 from distributed.builder import build_actor, build_learner, build_pool
+from distributed.codec import Source, encode
+from distributed.learner_service import LearnerService
 from distributed.probe import Probe, record_probe
+from distributed.stream import EpisodeStream
 from learner.models.networks import InferenceSettings
-from learner.online import epsilon_at
 
 RECENT = 20  # episodes in the running success / reward averages
 
@@ -56,6 +61,8 @@ class Progress:
 
 
 class LocalRunner:
+    ACTOR = 0  # the one rollout actor's index at the learner
+
     def __init__(
         self, cfg: Config, variant: Variant, out: Path, init: Path | None = None, progress: bool = True
     ) -> None:
@@ -64,15 +71,22 @@ class LocalRunner:
         # nothing from more, and extra threads contend with other processes on a small machine
         InferenceSettings(threads=1).apply()
         self.learner = build_learner(cfg, variant, init)
+        self.service = LearnerService(cfg, self.learner)  # publishes version 1
         self.actor = build_actor(cfg, variant, self.learner.net, seed=cfg.seed + 1)
-        self.actor.update(*self.learner.publish())
+        self.incarnation = self.service.register(self.ACTOR)
+        self._pull()
         cache = ExpertCache(cfg.scenario)
         self.pool = build_pool(cfg, cache)
         self.probe = Probe(cfg, variant, self.actor.agent.net, cache) if cfg.training.probe_every_steps else None
         self.rng = np.random.default_rng(cfg.seed + 2)
         self.progress = Progress()
         self.writer: SummaryWriter | None = None
-        self._last_q: dict[str, float] = {}
+
+    def _pull(self) -> None:
+        """Load the learner's latest weight version into the actor if it is newer than the actor's."""
+        pulled = self.learner.get_weights(self.actor.version)
+        if pulled is not None:
+            self.actor.update(*pulled)
 
     # ---- checkpoints -------------------------------------------------------------------------
     @property
@@ -83,47 +97,47 @@ class LocalRunner:
         extra = {
             "actor": {"rng": self.actor.agent.rng.bit_generator.state, "version": self.actor.version},
             "runner": {"rng": self.rng.bit_generator.state, "progress": self.progress.state()},
-            "torch_rng": torch.get_rng_state(),
         }
-        return self.learner.save(self.last_path, extra)
+        return self.service.save(self.last_path, extra)
 
     def restore(self, path: Path) -> None:
-        state = self.learner.restore(path)
-        if "runner" not in state:
-            raise ValueError(f"{path} was written by a Ray run; resume it without --local")
-        # checkpoints are written right after a publish, so the actor held the learner's weights
-        pulled = self.learner.get_weights(0)
-        assert pulled is not None
+        state = self.service.restore(path)
+        self.incarnation = self.service.register(self.ACTOR)
+        # checkpoints are written between episodes, when the actor held the learner's weights
         self.actor.agent.version = 0
-        self.actor.update(*pulled)
+        self._pull()
+        torch.set_rng_state(state["torch_rng"])
+        if "runner" not in state:
+            print(f"note: {path} was written by a Ray run; this run's scenario order starts afresh", flush=True)
+            self.progress.env_steps = self.service.env_steps
+            return
         self.actor.agent.rng.bit_generator.state = state["actor"]["rng"]
         self.rng.bit_generator.state = state["runner"]["rng"]
         self.progress = Progress.from_state(state["runner"]["progress"])
-        torch.set_rng_state(state["torch_rng"])
 
     # ---- the loop ----------------------------------------------------------------------------
-    def _on_transition(self, t: Transitions) -> None:
-        self.learner.add_transitions(t)
-        self.progress.env_steps += len(t)
-        metrics = self.learner.step()
-        if metrics:
-            self._last_q = metrics
+    def _send(self, payload: Transitions | EpisodeBuffer | dict[str, float]) -> None:
+        blob = encode(payload, Source(self.ACTOR, self.incarnation, self.progress.episodes))
+        if not self.service.ingest(blob):
+            raise RuntimeError(f"the learner refused a message of its own actor: {self.service.status()}")
 
     def run_episode(self) -> tuple[EpisodeStats, dict[str, float]]:
         scenario = self.pool.draw(self.rng)
-        eps = epsilon_at(self.cfg, self.progress.env_steps)
-        stats, buffer = self.actor.run_episode(scenario, eps, self._on_transition)
-        metrics = dict(self.learner.add_episode(buffer))
-        if self.variant.train_q or self.variant.train_belief:
-            self.learner.publish()
-            pulled = self.learner.get_weights(self.actor.version)
-            if pulled is not None:
-                self.actor.update(*pulled)
+        eps = self.service.epsilon()
+        stream = EpisodeStream(self.cfg.distributed.chunk_size, self._send)
+        stats, buffer = self.actor.run_episode(scenario, eps, stream.transition)
+        stream.finish(
+            buffer,
+            lambda: {"episode_reward": stats.reward, "success": float(stats.success), "steps": float(stats.steps)},
+        )
+        self.service.drain_episodes()
+        self._pull()
         p = self.progress
+        p.env_steps = self.service.env_steps
         p.episodes += 1
         p.recent_success.append(float(stats.success))
         p.recent_reward.append(stats.reward)
-        metrics.update(self._last_q)
+        metrics = dict(self.service.last_metrics)
         metrics.update(epsilon=eps, reward=stats.reward, success=float(stats.success), steps=stats.steps)
         return stats, metrics
 

@@ -26,6 +26,7 @@ from common.experience import Transitions
 from common.variants import get_variant
 from distributed.builder import build_actor, build_pool
 from distributed.codec import Source, Weights, decode, encode
+from distributed.stream import EpisodeStream
 from learner.models.networks import InferenceSettings, Networks
 
 
@@ -127,7 +128,7 @@ class RolloutWorker:
 
     def play_episode(self) -> None:
         step_sync = self.cfg.distributed.weight_sync == "step"
-        chunk: list[Transitions] = []
+        stream = EpisodeStream(self.cfg.distributed.chunk_size, self._send)
         t0 = time.perf_counter()
         self.actor.observe_first(self.pool.draw(self.rng), self._epsilon)
         done = False
@@ -135,18 +136,13 @@ class RolloutWorker:
             if step_sync:
                 self.sync_nowait()
             transition, done = self.actor.observe(self.actor.select_action())
-            chunk.append(transition)
-            if len(chunk) >= self.cfg.distributed.chunk_size:
-                self._send(Transitions.concat(chunk))
-                chunk = []
-        if chunk:
-            self._send(Transitions.concat(chunk))
+            stream.transition(transition)
         stats, buffer = self.actor.episode_end()
-        self._send(buffer)
         elapsed = time.perf_counter() - t0
         self.counters["env_steps"] += stats.steps
-        self._send(
-            {
+        stream.finish(
+            buffer,
+            lambda: {
                 "episode_reward": stats.reward,
                 "success": float(stats.success),
                 "steps": float(stats.steps),
@@ -159,7 +155,7 @@ class RolloutWorker:
                 "incarnation": float(self.incarnation),
                 "transitions_sent": float(self.counters["transitions_sent"]),
                 "pid": float(os.getpid()),
-            }
+            },
         )
         self.episode += 1
 

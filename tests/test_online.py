@@ -184,7 +184,8 @@ def test_every_variant_runs_in_local_mode(smoke_cfg: Config, tmp_path: Path, var
         v.train_q and len(runner.learner.replay) >= smoke_cfg.training.batch_size
     )
     assert runner.learner.counters.belief_updates == int(v.train_belief)
-    assert runner.actor.version == (2 if (v.train_q or v.train_belief) else 1)
+    # the learner publishes after every committed episode (distributed.publish_every_episodes = 1)
+    assert runner.actor.version == 2
 
 
 def test_a_probe_reports_what_the_q_prior_knows_without_search(smoke_cfg: Config) -> None:

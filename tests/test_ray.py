@@ -146,3 +146,41 @@ def test_a_dead_learner_ends_the_run_with_a_clear_message(local_ray: Any, smoke_
 def test_more_actors_than_the_cluster_holds_is_a_clear_error(local_ray: Any, smoke_cfg: Config, tmp_path: Path) -> None:
     with pytest.raises(RunStopped, match="3 rollout actors x 1 CPU .* the cluster has 2"):
         RayRunner(smoke_cfg, VARIANT, tmp_path, num_actors=3, progress=False)
+
+
+def learner_schedule(s: dict[str, Any], cfg: Config) -> dict[str, int]:
+    """What the learner did per committed episode, from a runner's status."""
+    episodes, sent = s["accepted"]["episodes"], s["accepted"]["transitions"]
+    return {
+        "publishes_minus_episodes": s["version"] - 1 - episodes // cfg.distributed.publish_every_episodes,
+        "belief_updates_minus_episodes": s["belief_updates"] - episodes,
+        "updates_minus_credit": s["updates"] - int(sent * cfg.training.update_to_data),
+    }
+
+
+def test_local_and_ray_runs_apply_the_same_learner_schedule_and_resume_each_other(
+    local_ray: Any, smoke_cfg: Config, tmp_path: Path
+) -> None:
+    from distributed.local import LocalRunner
+
+    cfg = steps(smoke_cfg, 100)
+    ray_run = RayRunner(cfg, VARIANT, tmp_path / "ray", num_actors=1, progress=False)
+    ray_path = ray_run.run()
+    local = LocalRunner(cfg, VARIANT, tmp_path / "local", progress=False)
+    local_path = local.run()
+    zero = {"publishes_minus_episodes": 0, "belief_updates_minus_episodes": 0, "updates_minus_credit": 0}
+    assert learner_schedule(ray_run.status, cfg) == learner_schedule(local.service.status(), cfg) == zero
+    assert local.service.status()["accepted"]["transitions"] >= cfg.training.batch_size
+    # one checkpoint format: each runner continues the other's run
+    longer = steps(smoke_cfg, 200)
+    from_ray = LocalRunner(longer, VARIANT, tmp_path / "ray", progress=False)
+    from_ray.restore(ray_path)
+    before = from_ray.service.status()
+    from_ray.run(max_episodes=1)
+    after = from_ray.service.status()
+    assert after["accepted"]["episodes"] == before["accepted"]["episodes"] + 1
+    assert learner_schedule(after, longer) == zero
+    from_local = RayRunner(longer, VARIANT, tmp_path / "local", num_actors=1, resume=local_path, progress=False)
+    from_local.run()
+    assert from_local.status["env_steps"] >= 200
+    assert from_local.status["accepted"]["episodes"] > local.service.status()["accepted"]["episodes"]
