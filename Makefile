@@ -52,7 +52,7 @@ test-fast: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
-	$(PY) -m mypy common actors learner distributed benchmarks
+	$(PY) -m mypy common actors learner distributed benchmarks tests
 
 bench: $(STAMP)
 	$(PY) benchmarks/env_step.py

@@ -88,6 +88,7 @@ class ObservationConfig:
     """Agents and polylines farther than this from the ego are not observed."""
 
 
+PredictorName = Literal["gmm", "mtr", "gameformer"]
 ATTENTION_PREDICTORS = ("mtr", "gameformer")
 """model.predictor values whose f_phi is an attention decoder (the MTR- and GameFormer-style baselines)."""
 
@@ -109,7 +110,7 @@ class ModelConfig:
     (`common.layout.OPTIONS`, the paper's 11)."""
     ego_plan_steps: int = bounded(20, 1, 400)
     """T_o of the belief update's ego input: planned steps relative to each agent."""
-    predictor: Literal["gmm", "mtr", "gameformer"] = "gmm"
+    predictor: PredictorName = "gmm"
     """f_phi: the paper's MLP GMM decoder, or an MTR-style / GameFormer-style attention decoder."""
     decoder_layers: int = bounded(3, 1, 12)
     """MTR-style refinement layers, or GameFormer-style levels (level 0 to decoder_layers - 1)."""

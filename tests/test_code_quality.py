@@ -15,7 +15,7 @@ from tests.conftest import ROOT
     [
         ["ruff", "check", "."],
         ["ruff", "format", "--check", "."],
-        ["mypy", "common", "actors", "learner", "distributed", "benchmarks"],
+        ["mypy", "common", "actors", "learner", "distributed", "benchmarks", "tests"],
     ],
     ids=["ruff-check", "ruff-format", "mypy"],
 )

@@ -155,7 +155,8 @@ def test_intersection_class_attributes_do_not_leak_into_highway(smoke_cfg: Confi
     env = DrivingEnv(smoke_cfg, "test")
     run_episode(env, ConstantPolicy(), SCENARIOS[0])
     # highway-env's intersection wrote its IDM settings onto our class ...
-    assert IntentionVehicle.DISTANCE_WANTED == 7 and IntentionVehicle.COMFORT_ACC_MIN == -3
+    written = vars(IntentionVehicle)
+    assert written["DISTANCE_WANTED"] == 7 and written["COMFORT_ACC_MIN"] == -3
     in_process = episode_digest(env, SCENARIOS[3])
     # ... but highway vehicles carry their own template's values as instance attributes
     assert all(v.DISTANCE_WANTED == 10.0 and v.COMFORT_ACC_MIN == -5.0 for v in env.sim.others)

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 import yaml
 
-from common.config import Config, ConfigError
+from common.config import Config, ConfigError, PredictorName
 from distributed import experiments, results
 from distributed.experiments import Row, load_spec, plan
 
@@ -223,7 +223,7 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
         ("offline_gameformer.pt", "gameformer"),
     ],
 )
-def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: str) -> None:
+def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: PredictorName) -> None:
     from learner.checkpoint import load_checkpoint
 
     cfg = experiments.spec_config(load_spec(SPECS[0]))

@@ -12,7 +12,7 @@ from common.config import Config, load_config
 from learner.checkpoint import FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from learner.losses import gmm_loss, positive_mode
 from learner.models.decoder import GMMOutput
-from learner.models.encoder import naive_attention
+from learner.models.encoder import QueryCentricAttention, naive_attention
 from learner.models.networks import Networks, relative_poses_torch
 from tests.conftest import ROOT
 
@@ -54,6 +54,7 @@ def test_output_shapes(cfg: Config) -> None:
 def test_fast_attention_equals_the_direct_formula(cfg: Config) -> None:
     encoder = Networks(cfg).encoder
     layer, pe_out = encoder.layers[0], encoder.pe[2]
+    assert isinstance(layer, QueryCentricAttention) and isinstance(pe_out, torch.nn.Linear)
     x = torch.randn(2, 7, cfg.model.hidden_dim)
     g = torch.relu(torch.randn(2, 7, 7, pe_out.in_features))
     e = pe_out(g)  # what the direct formula uses: the full T x T x D pair encodings

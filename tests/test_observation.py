@@ -89,7 +89,7 @@ def test_history_keeps_agent_identity_when_order_changes(builder: ObservationBui
 
 def test_radius_and_capacity_limits(builder: ObservationBuilder) -> None:
     ids = list(range(8))
-    poses = [(0, 0, 0)] + [(3.0 * k, 0, 0) for k in range(1, 7)] + [(500, 0, 0)]
+    poses = [(0.0, 0.0, 0.0)] + [(3.0 * k, 0.0, 0.0) for k in range(1, 7)] + [(500.0, 0.0, 0.0)]
     builder.record(states(ids, poses, [1.0] * 8))
     obs = builder.build()
     assert obs["agent_ids"].tolist() == [0, 1, 2, 3]  # N_a = 4, nearest first
@@ -100,7 +100,8 @@ def test_futures_in_hindsight() -> None:
     log = TrajectoryLog()
     for t in range(4):
         ids = [0, 5] if t < 3 else [0]  # agent 5 disappears at t = 3
-        log.record(states(ids, [(t * 1.0, 0, np.pi / 2), (0, t * 2.0, 0)][: len(ids)], [1, 2][: len(ids)]))
+        poses = [(t * 1.0, 0.0, np.pi / 2), (0.0, t * 2.0, 0.0)][: len(ids)]
+        log.record(states(ids, poses, [1.0, 2.0][: len(ids)]))
     fut, valid = log.futures(0, np.array([0, 5, -1]), horizon=3)
     # the ego moved +x while facing +y: in its own frame at t=0 that is to its right (-y)
     np.testing.assert_allclose(fut[0], [[0, -1], [0, -2], [0, -3]], atol=1e-9)

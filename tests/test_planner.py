@@ -181,7 +181,7 @@ def test_a_free_road_approaches_the_speed_limit() -> None:
         first = first if first is not None else a
         s, v, _ = frenet_step(s, v, a, DT)
         l += v_l * DT
-    assert first > 0
+    assert first is not None and first > 0
     assert v == pytest.approx(15.0, abs=2.0)
     assert abs(l) < 1.0
 

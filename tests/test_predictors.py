@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from common.config import Config, load_config
+from common.config import Config, PredictorName, load_config
 from learner.models.context import SceneContext
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
 from learner.models.networks import Networks, current_speed, other_tokens
@@ -20,10 +20,10 @@ from tests.conftest import ROOT
 from tests.test_models import make_batch
 
 torch.set_num_threads(1)
-ATTENTION = ["mtr", "gameformer"]
+ATTENTION: list[PredictorName] = ["mtr", "gameformer"]
 
 
-def with_predictor(cfg: Config, name: str) -> Config:
+def with_predictor(cfg: Config, name: PredictorName) -> Config:
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, predictor=name))
 
 
@@ -40,7 +40,7 @@ def targets(cfg: Config, b: int) -> dict[str, torch.Tensor]:
 
 
 @pytest.mark.parametrize("name", ATTENTION)
-def test_output_shapes_and_probabilities(cfg: Config, name: str) -> None:
+def test_output_shapes_and_probabilities(cfg: Config, name: PredictorName) -> None:
     net = Networks(with_predictor(cfg, name))
     others, ego, _ = net.predict_offline(make_batch(cfg))
     o, m = cfg.observation, cfg.model
@@ -50,7 +50,7 @@ def test_output_shapes_and_probabilities(cfg: Config, name: str) -> None:
 
 
 @pytest.mark.parametrize("name", ["gmm", *ATTENTION])
-def test_a_scene_with_no_tracked_agent_decodes_to_nothing(cfg: Config, name: str) -> None:
+def test_a_scene_with_no_tracked_agent_decodes_to_nothing(cfg: Config, name: PredictorName) -> None:
     # what an actor sees on a step where no other vehicle is in range (a crash mid-training before)
     net = Networks(with_predictor(cfg, name)).eval()
     batch = make_batch(cfg, b=1)
@@ -61,14 +61,14 @@ def test_a_scene_with_no_tracked_agent_decodes_to_nothing(cfg: Config, name: str
 
 
 @pytest.mark.parametrize("name", ATTENTION)
-def test_they_need_the_scene(cfg: Config, name: str) -> None:
+def test_they_need_the_scene(cfg: Config, name: PredictorName) -> None:
     net = Networks(with_predictor(cfg, name))
     with pytest.raises(ValueError, match="attends to the scene"):
         net.decoder(torch.zeros(1, 2, cfg.model.hidden_dim), torch.zeros(1, 2))
 
 
 @pytest.mark.parametrize("name", ATTENTION)
-def test_a_padded_agent_changes_no_other_prediction(cfg: Config, name: str) -> None:
+def test_a_padded_agent_changes_no_other_prediction(cfg: Config, name: PredictorName) -> None:
     net = Networks(with_predictor(cfg, name)).eval()
     batch = make_batch(cfg, b=1)
     batch["agents_mask"][0, 3] = False  # agent token 3 is padding
@@ -82,7 +82,7 @@ def test_a_padded_agent_changes_no_other_prediction(cfg: Config, name: str) -> N
 
 
 @pytest.mark.parametrize("name", ["gmm", *ATTENTION])
-def test_their_own_loss_overfits_a_tiny_batch(cfg: Config, name: str) -> None:
+def test_their_own_loss_overfits_a_tiny_batch(cfg: Config, name: PredictorName) -> None:
     torch.manual_seed(0)
     net = Networks(with_predictor(cfg, name))
     batch = {**make_batch(cfg, b=4), **targets(cfg, 4)}
@@ -101,7 +101,7 @@ def test_their_own_loss_overfits_a_tiny_batch(cfg: Config, name: str) -> None:
 
 
 @pytest.mark.parametrize("name", ATTENTION)
-def test_parameter_counts_are_within_1_5x_of_our_model(name: str) -> None:
+def test_parameter_counts_are_within_1_5x_of_our_model(name: PredictorName) -> None:
     cfg = load_config(ROOT / "configs" / "experiments" / "results.yaml")
     ours = sum(p.numel() for p in Networks(cfg).parameters())
     theirs = sum(p.numel() for p in Networks(with_predictor(cfg, name)).parameters())
@@ -131,7 +131,12 @@ def test_the_context_gives_each_agent_the_scene_in_its_own_frame(cfg: Config) ->
     z, mask = net.encode(batch)
     ctx = SceneContext(z, mask, batch["rel_pose"])
     tokens = other_tokens(z, cfg.observation.num_agents)
-    kv, key_mask = ctx.keys_for(tokens, lambda f: f[..., :1].expand(*f.shape[:-1], z.shape[-1]) * 0 + f[..., :1])
+
+    class FirstFeature(torch.nn.Module):
+        def forward(self, f: torch.Tensor) -> torch.Tensor:
+            return f[..., :1].expand(*f.shape[:-1], z.shape[-1]) * 0 + f[..., :1]
+
+    kv, key_mask = ctx.keys_for(tokens, FirstFeature())
     # with PE = the scaled dx of token j in agent a's frame, kv - z_j is that dx for every j
     expected = batch["rel_pose"][0, 1 : cfg.observation.num_agents, :, 0] / 20.0
     torch.testing.assert_close((kv - z[:, None])[0, ..., 0], expected)
@@ -141,7 +146,7 @@ def test_the_context_gives_each_agent_the_scene_in_its_own_frame(cfg: Config) ->
 
 @pytest.mark.parametrize("name", ATTENTION)
 def test_offline_training_and_evaluation_in_mcts_dqn(
-    name: str, smoke_cfg: Config, smoke_args: list[str], tmp_path: Path
+    name: PredictorName, smoke_cfg: Config, smoke_args: list[str], tmp_path: Path
 ) -> None:
     from distributed.evaluate import main as evaluate
     from distributed.launch import main as launch

@@ -110,15 +110,15 @@ def test_wrong_version_and_malformed_messages_are_rejected_over_ray(
 def test_evaluation_on_two_actors_equals_the_local_evaluation(
     local_ray: Any, smoke_cfg: Config, tmp_path: Path, policy: str
 ) -> None:
+    cfg, name, predictor, ckpt = smoke_cfg, policy, None, None
     if policy == "mcts-cv":
         cfg = dataclasses.replace(smoke_cfg, planner=dataclasses.replace(smoke_cfg.planner, prior="uniform"))
-        args: tuple[Any, ...] = (cfg, "mcts", "test", 4, False, "cv", None)
+        name, predictor = "mcts", "cv"
     else:  # a learned variant: the checkpoint travels to the actors as bytes
         ckpt = tmp_path / "model.pt"
         save_checkpoint(ckpt, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict()))
-        args = (smoke_cfg, policy, "test", 4, False, None, ckpt)
-    here = evaluate(*args)
-    fanned = evaluate(*args, num_actors=2)
+    here = evaluate(cfg, name, "test", 4, False, predictor, ckpt)
+    fanned = evaluate(cfg, name, "test", 4, False, predictor, ckpt, num_actors=2)
     timing = {"decision_ms_median", "decision_ms_p95"}
     assert {k: v for k, v in here.items() if k not in timing | {"scenarios"}} == {
         k: v for k, v in fanned.items() if k not in timing | {"scenarios"}

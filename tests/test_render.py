@@ -33,7 +33,7 @@ def test_recorder_writes_a_frame_per_step_and_a_gif(smoke_cfg: Config, tmp_path:
     result = run_episode(env, make_policy("idm", smoke_cfg), scenario, predictor, recorder.on_step)
     gif = recorder.close()
     assert len(list((tmp_path / "ep").glob("frame_*.png"))) == result.steps
-    assert gif is not None and Image.open(gif).n_frames == result.steps
+    assert gif is not None and getattr(Image.open(gif), "n_frames", 1) == result.steps
 
 
 def test_each_tracked_agent_gets_its_most_likely_mode_and_probability(smoke_cfg: Config) -> None:
