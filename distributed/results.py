@@ -63,15 +63,16 @@ def row_entry(
     return entry
 
 
-def collect(spec: Spec, runs: Path, out: Path, allow_missing: bool = False) -> dict[str, Any]:
-    """The spec's table from runs/; a missing evaluation is an error, or with `allow_missing` left
-    out (the row's `seeds` then say which it has; a row with none is still an error)."""
+def collect(spec: Spec, runs: Path, out: Path, allow_missing: bool = False, raw: Path | None = None) -> dict[str, Any]:
+    """The spec's table from runs/ (or, with `raw`, from a folder of the raw reports a previous
+    collect wrote); a missing evaluation is an error, or with `allow_missing` left out (the row's
+    `seeds` then say which it has; a row with none is still an error)."""
     table: dict[str, Any] = {}
     (out / "raw").mkdir(parents=True, exist_ok=True)
     for row in spec.rows:
         reports, names, seeds = [], [], []
         for seed in row_seeds(spec, row):
-            f = eval_dir(runs, row, seed) / "report.json"
+            f = raw / f"{raw_name(row, seed)}.json" if raw is not None else eval_dir(runs, row, seed) / "report.json"
             if not f.is_file():
                 if allow_missing:
                     continue
@@ -329,17 +330,21 @@ def fill_markers(doc: Path, blocks: dict[str, str]) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m distributed.results", description=__doc__)
     p.add_argument("specs", nargs="+", type=Path)
-    p.add_argument("--runs", type=Path, required=True, help="the --out of distributed.experiments")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--runs", type=Path, help="the --out of distributed.experiments")
+    src.add_argument("--raw", type=Path, help="rebuild from the raw reports a previous run kept (docs/results/raw)")
     p.add_argument("--out", type=Path, default=Path("docs/results"))
     p.add_argument("--doc", type=Path, default=Path("docs/RESULTS.md"), help="markdown with blocks to fill")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--allow-missing", action="store_true", help="tables from the evaluations that exist")
     args = p.parse_args(argv)
     try:
+        if args.raw is not None and not args.no_plots:
+            raise ConfigError("--raw rebuilds the tables and findings; the training curves need --runs (or --no-plots)")
         specs = [load_spec(s) for s in args.specs]
         tables = {}
         for spec in specs:
-            tables[spec.name] = collect(spec, args.runs, args.out, args.allow_missing)
+            tables[spec.name] = collect(spec, args.runs, args.out, args.allow_missing, args.raw)
             (args.out / f"{spec.name}.json").write_text(json.dumps(tables[spec.name], indent=2))
         found = check_findings(tables, args.out)
         (args.out / "findings.json").write_text(json.dumps(found, indent=2))

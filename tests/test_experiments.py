@@ -244,3 +244,16 @@ def test_collect_refuses_missing_evaluations_unless_told(tmp_path: Path) -> None
     table = results.collect(spec, runs, tmp_path / "docs", allow_missing=True)
     assert table["DQN"]["seeds"] == [0] and table["DQN"]["success_rate"] == 0.5
     assert (tmp_path / "docs" / "raw" / "dqn-s0.json").is_file()
+
+
+def test_the_committed_tables_and_findings_follow_from_the_committed_raw_reports(tmp_path: Path) -> None:
+    docs = ROOT / "docs"
+    doc = tmp_path / "RESULTS.md"
+    doc.write_bytes((docs / "RESULTS.md").read_bytes())
+    out = tmp_path / "results"
+    args = [*map(str, SPECS), "--raw", str(docs / "results" / "raw"), "--out", str(out), "--doc", str(doc)]
+    assert results.main([*args, "--no-plots"]) == 0
+    for name in ("table1.json", "table2.json", "table3.json", "findings.json"):
+        assert (out / name).read_bytes() == (docs / "results" / name).read_bytes(), name
+    assert doc.read_bytes() == (docs / "RESULTS.md").read_bytes(), "a generated block of docs/RESULTS.md was edited"
+    assert results.main(args) == 2, "the training curves need the runs"
