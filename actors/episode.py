@@ -1,9 +1,15 @@
-"""The episode loop: one policy, one scenario, per-step timing of decisions."""
+"""The episode loop, the only one: one policy (and optional predictor) on one scenario.
+
+`play` yields one `StepRecord` per decision; what differs between its users is what they do with
+them. `run_episode` turns them into an evaluation's `EpisodeResult` (task metrics, decision times,
+predictions, hindsight); `actors.online_actor.OnlineActor` into transitions and the episode's
+prediction buffer, for the local runner and the Ray rollout actor alike.
+"""
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -50,6 +56,67 @@ class PredictionRecord:
     logits: NDArray[np.float32]  # (A, M) log-probabilities
 
 
+@dataclass
+class StepRecord:
+    """One decision and what the environment answered."""
+
+    obs: dict[str, NDArray[Any]]
+    info: dict[str, Any]
+    """Before the step; `info["prediction"]` when a predictor ran."""
+    action: NDArray[np.float32]
+    decision_ms: float
+    """Prediction and action selection."""
+    decided: Any
+    """What `on_decision` returned."""
+    reward: float
+    terminated: bool
+    truncated: bool
+    next_info: dict[str, Any]
+    """After the step; `next_info["prediction"]` when the next observation was predicted."""
+
+
+def _predict(predictor: Predictor | None, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> float:
+    if predictor is None:
+        return 0.0
+    t0 = time.perf_counter()
+    info["prediction"] = predictor.predict(obs, info["scene"])
+    return (time.perf_counter() - t0) * 1e3
+
+
+def play(
+    env: DrivingEnv,
+    policy: Policy,
+    scenario: Scenario,
+    predictor: Predictor | None = None,
+    before_decision: Callable[[], None] | None = None,
+    on_decision: Callable[[DrivingEnv, dict[str, Any]], Any] = lambda env, info: None,
+    predict_last: bool = False,
+) -> Iterator[StepRecord]:
+    """Reset, then per step: predict (if a predictor is given), `before_decision()`, select the
+    action, `on_decision(env, info)` (its value is kept in the record; a renderer draws here), step
+    the environment, predict the new observation, yield. The final observation is predicted only
+    with `predict_last` (a learner needs its latent as the last transition's next state)."""
+    obs, info = env.reset(options={"scenario": scenario})
+    policy.reset(env)
+    if predictor is not None:
+        predictor.reset(env)
+    predict_ms = _predict(predictor, obs, info)
+    while True:
+        if before_decision is not None:
+            before_decision()
+        t0 = time.perf_counter()
+        action = policy.select_action(obs, info)
+        ms = predict_ms + (time.perf_counter() - t0) * 1e3
+        decided = on_decision(env, info)
+        next_obs, reward, terminated, truncated, next_info = env.step(action)
+        done = terminated or truncated
+        predict_ms = _predict(predictor, next_obs, next_info) if predict_last or not done else 0.0
+        yield StepRecord(obs, info, action, ms, decided, float(reward), terminated, truncated, next_info)
+        if done:
+            return
+        obs, info = next_obs, next_info
+
+
 def run_episode(
     env: DrivingEnv,
     policy: Policy,
@@ -57,25 +124,17 @@ def run_episode(
     predictor: Predictor | None = None,
     on_step: Callable[[DrivingEnv, dict[str, Any]], None] | None = None,
 ) -> EpisodeResult:
-    """One episode; a predictor, if given, runs before the policy each step (info["prediction"]).
-
-    Decision time covers prediction and planning; `on_step(env, info)` (e.g. a renderer) sees each
-    step after the decision and before the env moves, outside the timing.
-    """
-    obs, info = env.reset(options={"scenario": scenario})
-    policy.reset(env)
-    if predictor is not None:
-        predictor.reset(env)
+    """One evaluation episode; a predictor, if given, runs before the policy each step
+    (info["prediction"]). Decision time covers prediction and planning; `on_step(env, info)` (e.g.
+    a renderer) sees each step after the decision and before the env moves, outside the timing."""
     total, dists, ms = 0.0, [], []
     records: list[PredictionRecord] = []
-    while True:
-        t0 = time.perf_counter()
+    last: StepRecord | None = None
+    hook = on_step if on_step is not None else (lambda env, info: None)
+    for last in play(env, policy, scenario, predictor, on_decision=hook):
+        ms.append(last.decision_ms)
         if predictor is not None:
-            pred = predictor.predict(obs, info["scene"])
-            info["prediction"] = pred
-        action = policy.select_action(obs, info)
-        ms.append((time.perf_counter() - t0) * 1e3)
-        if predictor is not None:
+            pred = last.info["prediction"]
             with np.errstate(divide="ignore"):
                 logits = np.log(pred.probs)
             records.append(
@@ -83,13 +142,10 @@ def run_episode(
                     pred.ids, pred.local().astype(np.float32), pred.traj.astype(np.float32), logits.astype(np.float32)
                 )
             )
-        if on_step is not None:
-            on_step(env, info)
-        obs, reward, terminated, truncated, info = env.step(action)
-        total += reward
-        dists.append(info["r_expert"])
-        if terminated or truncated:
-            break
+        total += last.reward
+        dists.append(last.next_info["r_expert"])
+    assert last is not None, "an episode has at least one step"
+    info = last.next_info
     reason = info["reason"]
     return EpisodeResult(
         scenario=str(scenario),

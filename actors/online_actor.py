@@ -1,8 +1,9 @@
 """The rollout actor of Algorithm 2: one environment, the learned agent with frozen weights.
 
-`run_episode` plays one scenario epsilon-greedily and hands every transition to `on_transition`
-as it happens (the local runner trains in between; the Ray actor batches them into chunks), and
-returns the episode's prediction buffer with the ground truth filled in hindsight.
+`run_episode` plays one scenario epsilon-greedily through the one episode loop
+(`actors.episode.play`), hands every transition to `on_transition` as it happens (both runners
+stream them to the learner in chunks), and returns the episode's prediction buffer with the
+ground truth filled in hindsight.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 import torch
 
 from actors.env import DrivingEnv
+from actors.episode import play
 from actors.learned_agent import LearnedAgent
 from actors.scenarios import Scenario
 from common.config import Config
@@ -45,53 +47,42 @@ class OnlineActor:
     def version(self) -> int:
         return self.agent.version
 
-    # ---- Acme-style actor interface ----------------------------------------------------------
-    def observe_first(self, scenario: Scenario, epsilon: float) -> None:
-        """Start an episode: reset the env and the agent, predict on the first observation."""
-        self.agent.epsilon = epsilon
-        self._obs, self._info = self.env.reset(options={"scenario": scenario})
-        self.agent.reset(self.env)
-        self._info["prediction"] = self.agent.predict(self._obs, self._info["scene"])
-        self._steps: list[dict[str, Any]] = []
-        self._scenario = str(scenario)
-        self._reward = 0.0
-
-    def select_action(self) -> np.ndarray:
-        return self.agent.select_action(self._obs, self._info)
-
-    def observe(self, action: np.ndarray) -> tuple[Transitions, bool]:
-        """Execute the action; return its transition (z^e, a, r, z^e', done, version) and whether the episode ended."""
-        record = self.agent.last
-        self._obs, reward, terminated, truncated, self._info = self.env.step(action)
-        self._steps.append(record)
-        self._info["prediction"] = self.agent.predict(self._obs, self._info["scene"])  # z^e of the next state
-        self._reward += reward
-        t = Transitions(
-            z=record["z_ego"][None],
-            action=np.array([record["option"]]),
-            reward=np.array([reward], np.float32),
-            z_next=self.agent.last["z_ego"][None],
-            done=np.array([terminated]),
-            version=np.array([self.agent.version]),
-        )
-        return t, bool(terminated or truncated)
-
-    def episode_end(self) -> tuple[EpisodeStats, EpisodeBuffer]:
-        """After the last `observe`: episode statistics and the prediction buffer, filled in hindsight."""
-        reason = self._info["reason"]
-        stats = EpisodeStats(self._scenario, len(self._steps), float(self._reward), reason == "arrived", reason)
-        return stats, self._buffer(self._steps, self._info["hindsight"], self._scenario)
-
     def run_episode(
-        self, scenario: Scenario, epsilon: float, on_transition: Callable[[Transitions], Any]
+        self,
+        scenario: Scenario,
+        epsilon: float,
+        on_transition: Callable[[Transitions], Any],
+        before_decision: Callable[[], None] | None = None,
     ) -> tuple[EpisodeStats, EpisodeBuffer]:
-        """observe_first, then select_action / observe until the episode ends."""
-        self.observe_first(scenario, epsilon)
-        done = False
-        while not done:
-            transition, done = self.observe(self.select_action())
-            on_transition(transition)
-        return self.episode_end()
+        """One episode; `before_decision()` runs before every decision (a Ray actor pulls newer
+        weights there). The agent predicts and acts; each step's transition is (z^e, a, r, z^e',
+        done, version), z^e' from the prediction of the next observation."""
+        self.agent.epsilon = epsilon
+        agent = self.agent
+        steps: list[dict[str, Any]] = []
+        total, last = 0.0, None
+
+        def decided(env: DrivingEnv, info: dict[str, Any]) -> dict[str, Any]:
+            return agent.last  # the decision's latents and option
+
+        for last in play(self.env, agent, scenario, agent, before_decision, decided, predict_last=True):
+            record = last.decided
+            steps.append(record)
+            total += last.reward
+            on_transition(
+                Transitions(
+                    z=record["z_ego"][None],
+                    action=np.array([record["option"]]),
+                    reward=np.array([last.reward], np.float32),
+                    z_next=agent.last["z_ego"][None],
+                    done=np.array([last.terminated]),
+                    version=np.array([agent.version]),
+                )
+            )
+        assert last is not None, "an episode has at least one step"
+        reason = last.next_info["reason"]
+        stats = EpisodeStats(str(scenario), len(steps), total, reason == "arrived", reason)
+        return stats, self._buffer(steps, last.next_info["hindsight"], str(scenario))
 
     def _buffer(self, steps: list[dict[str, Any]], truth: dict[str, Any], scenario: str) -> EpisodeBuffer:
         o, m = self.cfg.observation, self.cfg.model

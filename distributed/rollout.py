@@ -130,14 +130,9 @@ class RolloutWorker:
         step_sync = self.cfg.distributed.weight_sync == "step"
         stream = EpisodeStream(self.cfg.distributed.chunk_size, self._send)
         t0 = time.perf_counter()
-        self.actor.observe_first(self.pool.draw(self.rng), self._epsilon)
-        done = False
-        while not done:
-            if step_sync:
-                self.sync_nowait()
-            transition, done = self.actor.observe(self.actor.select_action())
-            stream.transition(transition)
-        stats, buffer = self.actor.episode_end()
+        scenario = self.pool.draw(self.rng)
+        sync = self.sync_nowait if step_sync else None
+        stats, buffer = self.actor.run_episode(scenario, self._epsilon, stream.transition, sync)
         elapsed = time.perf_counter() - t0
         self.counters["env_steps"] += stats.steps
         stream.finish(
