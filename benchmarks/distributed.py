@@ -34,8 +34,9 @@ sys.path = [p for p in sys.path if Path(p).resolve() != Path(__file__).resolve()
 import numpy as np  # noqa: E402
 import ray  # noqa: E402
 
-from common.config import Config, load_config  # noqa: E402
+from common.config import Config  # noqa: E402
 from common.experience import EpisodeBuffer, Transitions  # noqa: E402
+from common.loading import load_config  # noqa: E402
 from common.variants import get_variant  # noqa: E402
 from distributed.builder import build_learner  # noqa: E402
 from distributed.cluster import connect  # noqa: E402

@@ -21,7 +21,7 @@ import numpy as np
 from actors.env import DrivingEnv
 from actors.policies import IDMPolicy
 from actors.scenarios import TEMPLATES, Scenario, load_suite
-from common.config import load_config
+from common.loading import load_config
 
 
 def raw_ms(env_id: str, env_cfg: dict[str, object], steps: int) -> float:

@@ -26,8 +26,8 @@ from typing import Any
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from common.config import load_config  # noqa: E402
 from common.files import sha256  # noqa: E402
+from common.loading import load_config  # noqa: E402
 from distributed.evaluate import evaluate  # noqa: E402
 from distributed.launch import offline_checkpoint  # noqa: E402
 from distributed.results import fill_markers  # noqa: E402

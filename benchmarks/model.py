@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common.config import load_config
+from common.loading import load_config
 from learner.models.networks import InferenceSettings, Networks, relative_poses_torch
 
 

@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from actors.expert import ExpertCache
 from actors.scenarios import load_suite
-from common.config import load_config
+from common.loading import load_config
 
 
 def main() -> None:

@@ -28,7 +28,8 @@ from actors.policies import POLICIES, Policy, make_policy
 from actors.predictors import ConstantVelocityPredictor, LogPredictor, ModelPredictor, Predictor, RoutePredictor
 from actors.scenario_log import LogCache
 from actors.scenarios import Scenario, load_suite
-from common.config import ATTENTION_PREDICTORS, Config, ConfigError, load_config, load_config_for
+from common.config import ATTENTION_PREDICTORS, Config, ConfigError
+from common.loading import load_config, load_config_for
 from common.variants import VARIANTS, get_variant
 from learner.checkpoint import CheckpointError, load_checkpoint
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics

@@ -28,7 +28,8 @@ from pathlib import Path
 
 import yaml
 
-from common.config import ATTENTION_PREDICTORS, Config, ConfigError, load_config
+from common.config import ATTENTION_PREDICTORS, Config, ConfigError
+from common.loading import load_config
 from common.variants import VARIANTS
 from distributed.launch import offline_checkpoint
 

@@ -15,7 +15,8 @@ import json
 import sys
 from pathlib import Path
 
-from common.config import Config, ConfigError, apply_overrides, config_from_dict, load_config, load_config_for
+from common.config import Config, ConfigError
+from common.loading import apply_overrides, config_from_dict, load_config, load_config_for
 from common.variants import VARIANTS, Variant, get_variant
 
 CHECKPOINTS = Path(__file__).resolve().parent.parent / "checkpoints"

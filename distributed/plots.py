@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     f5.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     from actors.scenarios import TEMPLATES
-    from common.config import ConfigError, load_config
+    from common.config import ConfigError
+    from common.loading import load_config
     from learner.checkpoint import CheckpointError
 
     try:

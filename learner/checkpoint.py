@@ -22,7 +22,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from common.config import Config, ConfigError, config_from_dict
+from common.config import Config, ConfigError
+from common.loading import config_from_dict
 
 FORMAT_VERSION = 1
 

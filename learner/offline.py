@@ -20,7 +20,8 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-from common.config import Config, ConfigError, load_config
+from common.config import Config, ConfigError
+from common.loading import load_config
 from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
 from learner.losses import gmm_loss

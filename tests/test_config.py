@@ -4,7 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from common.config import ConfigError, load_config
+from common.config import ConfigError
+from common.loading import load_config
 
 ROOT = Path(__file__).resolve().parent.parent
 

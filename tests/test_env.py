@@ -142,7 +142,7 @@ def test_bad_actions_are_rejected(smoke_cfg: Config) -> None:
 
 HIGHWAY_SCRIPT = """
 import json, sys
-from common.config import load_config
+from common.loading import load_config
 from actors.env import DrivingEnv
 from actors.scenarios import Scenario
 from tests.test_env import episode_digest

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from common.config import Config, load_config
+from common.config import Config
+from common.loading import load_config
 from learner.checkpoint import FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from learner.losses import gmm_loss, positive_mode
 from learner.models.decoder import GMMOutput

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from common.config import Config, PredictorName, load_config
+from common.config import Config, PredictorName
+from common.loading import load_config
 from learner.models.context import SceneContext
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
 from learner.models.networks import Networks, current_speed, other_tokens

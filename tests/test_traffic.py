@@ -15,7 +15,8 @@ from actors.predictors import LogPredictor
 from actors.scenario_log import LogCache, ScenarioLog, record_log
 from actors.scenarios import Scenario, load_suite
 from actors.simulator import Simulator
-from common.config import Config, ConfigError, ScenarioConfig, load_config
+from common.config import Config, ConfigError, ScenarioConfig
+from common.loading import load_config
 from tests.conftest import ROOT
 
 STEPS = 120
