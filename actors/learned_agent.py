@@ -18,10 +18,10 @@ from actors.env import DrivingEnv, Scene
 from actors.geometry import to_local, wrap_angle
 from actors.planner.agent import MCTSPolicy
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
-from actors.predictors import Prediction, decode_prediction, tracked_rows
+from actors.predictors import Prediction, decode_prediction, encode_observation
 from common.config import Config
 from common.variants import Variant
-from learner.models.networks import Networks, current_speed, obs_to_batch
+from learner.models.networks import Networks
 
 
 class BeliefTracker:
@@ -81,11 +81,8 @@ class LearnedAgent:
 
     @torch.inference_mode()
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
-        rows = tracked_rows(obs)
-        batch = obs_to_batch([obs])
-        ctx = self.net.context(batch)
+        rows, ctx, speed = encode_observation(self.net, obs)
         z = ctx.z
-        speed = current_speed(batch["agents"])[0]
         poses = scene.agents.pose[rows]
         ids = scene.agents.ids[rows]
         t_o = self.cfg.model.ego_plan_steps

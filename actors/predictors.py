@@ -150,6 +150,15 @@ class LogPredictor:
         return out
 
 
+def encode_observation(
+    net: Networks, obs: dict[str, NDArray[Any]]
+) -> tuple[NDArray[np.intp], SceneContext, torch.Tensor]:
+    """f_theta on one observation: the tracked agents' token rows, the scene context (its tokens
+    z, (1, T, D)) and every agent's current speed (T_a,)."""
+    batch = obs_to_batch([obs])
+    return tracked_rows(obs), net.context(batch), current_speed(batch["agents"])[0]
+
+
 def decode_prediction(
     net: Networks,
     z: torch.Tensor,
@@ -196,8 +205,6 @@ class ModelPredictor:
 
     @torch.inference_mode()
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
-        rows = tracked_rows(obs)
-        batch = obs_to_batch([obs])
-        ctx = self.net.context(batch)
+        rows, ctx, speed = encode_observation(self.net, obs)
         z = ctx.z
-        return decode_prediction(self.net, z[0], z[0, rows], current_speed(batch["agents"])[0], rows, scene, ctx)
+        return decode_prediction(self.net, z[0], z[0, rows], speed, rows, scene, ctx)
