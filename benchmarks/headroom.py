@@ -103,14 +103,14 @@ def main() -> None:
     p.add_argument("--doc", type=Path, default=ROOT / "docs" / "RESULTS.md")
     args = p.parse_args()
     InferenceSettings(threads=1).apply()
-    # a row is reused only if it was measured under the same config, episodes and offline model
-    stamp = {
-        "config": load_config(args.config).digest(),
-        "episodes": args.episodes,
-        "offline_model": sha256(args.checkpoint)[:16],
-    }
+    # a row is reused only if it was measured under the same config and episodes (and, for the
+    # offline model's rows, the same model)
+    stamp = {"config": load_config(args.config).digest(), "episodes": args.episodes}
+    model_stamp = {**stamp, "offline_model": sha256(args.checkpoint)[:16]}
     old = json.loads(args.out.read_text()) if args.out.is_file() else {}
-    rows: list[dict[str, Any]] = old.get("rows", []) if old.get("stamp") == stamp else []
+    rows: list[dict[str, Any]] = [
+        r for r in old.get("rows", []) if r.get("stamp") == (model_stamp if r["policy"] == "checkpoint" else stamp)
+    ]
     done = {key(r["traffic"], r["policy"], r["iterations"]) for r in rows}
     if args.num_actors > 0:
         from distributed.cluster import connect
@@ -124,9 +124,10 @@ def main() -> None:
                 if key(traffic, predictor or "idm", it) in done:
                     continue
                 found = run_row(args, traffic, predictor, it)
+                found["stamp"] = model_stamp if predictor == "checkpoint" else stamp
                 rows.append(found)
                 args.out.parent.mkdir(parents=True, exist_ok=True)
-                args.out.write_text(json.dumps({"stamp": stamp, "rows": rows}, indent=1))
+                args.out.write_text(json.dumps({"rows": rows}, indent=1))
                 print(json.dumps(found), flush=True)
     finally:
         if args.num_actors > 0:

@@ -1,4 +1,4 @@
-"""Networks, GMM loss, checkpoints (issue: prediction)."""
+"""Networks, GMM loss, checkpoints."""
 
 from __future__ import annotations
 

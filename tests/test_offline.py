@@ -75,7 +75,9 @@ def test_a_dataset_of_another_config_is_not_mixed_in(dataset: Path, smoke_cfg: C
         log_offline_dataset(other, dataset, progress=False)
 
 
-def test_offline_cli_trains_and_checkpoints(smoke_args: list[str], tmp_path: Path) -> None:
+def test_offline_cli_trains_and_checkpoints(
+    smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     args = smoke_args
     assert offline_main([*args, "--set", "training.offline_epochs=2", "--out", str(tmp_path), "--no-progress"]) == 0
     last = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
@@ -84,3 +86,7 @@ def test_offline_cli_trains_and_checkpoints(smoke_args: list[str], tmp_path: Pat
     # resuming a finished run trains nothing more and keeps the last checkpoint
     assert offline_main([*args, "--set", "training.offline_epochs=2", "--out", str(tmp_path), "--no-progress"]) == 0
     assert load_checkpoint(tmp_path / "checkpoints" / "last.pt").state["step"] == last.state["step"]
+    # the last checkpoint's validation metrics, with constant velocity's on the same samples
+    assert offline_main([*args, "--out", str(tmp_path), "--validate"]) == 0
+    val = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert val["minADE"] == pytest.approx(last.state["val"]["minADE"]) and val["cv_minADE"] > 0
