@@ -11,6 +11,7 @@ either runner can resume the other's run.
 
 from __future__ import annotations
 
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -108,7 +109,7 @@ class LocalRunner:
         self._pull()
         torch.set_rng_state(state["torch_rng"])
         if "runner" not in state:
-            print(f"note: {path} was written by a Ray run; this run's scenario order starts afresh", flush=True)
+            print(f"note: {path} was written by a Ray run; this run's scenario order starts afresh", file=sys.stderr)
             self.progress.env_steps = self.service.env_steps
             return
         self.actor.agent.rng.bit_generator.state = state["actor"]["rng"]

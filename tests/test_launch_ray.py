@@ -42,8 +42,10 @@ def test_launch_resume_and_refusals(smoke_args: list[str], tmp_path: Path, capsy
 
     assert launch_main([*resume, "--set", "model.hidden_dim=64"]) == 2
     assert "only training.*" in capsys.readouterr().err
-    assert launch_main([*resume, "--local"]) == 2
+    # one checkpoint format: the local runner continues a Ray run (its scenario order afresh)
+    assert launch_main([*resume, "--local", "--set", "training.online_steps=300"]) == 0
     assert "written by a Ray run" in capsys.readouterr().err
+    assert load_checkpoint(out / "checkpoints" / "last.pt").state["service"]["env_steps"] >= 300
 
 
 def test_sigterm_checkpoints_and_exits_cleanly(smoke_args: list[str], tmp_path: Path) -> None:
