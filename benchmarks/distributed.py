@@ -121,8 +121,9 @@ def ingest_in_process(cfg: Config, episodes: int) -> float:
         for b in msgs:
             assert svc.ingest(b)
     dt = time.perf_counter() - t0
-    assert len(svc.learner.replay) == episodes * sum(len(c) for c in chunks)
-    return episodes * sum(len(c) for c in chunks) / dt
+    sent = episodes * sum(len(c) for c in chunks)
+    assert svc.accepted["transitions"] == sent and len(svc.learner.replay) == min(sent, cfg.training.replay_capacity)
+    return sent / dt
 
 
 def publish_cost_ms(cfg: Config) -> float:
