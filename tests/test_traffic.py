@@ -201,3 +201,27 @@ def test_an_agent_that_left_its_log_is_predicted_along_its_logged_path_from_wher
     assert ok.all() and start[0] == 2
     # an agent the log never saw has no logged future
     assert not log.futures(np.array([8]), 6, 3, where=np.zeros((1, 2)))[1].any()
+
+
+def test_a_spawn_ignores_the_ego(scfg: ScenarioConfig) -> None:
+    # highway-env refuses a spawn within 15 m of any vehicle; a log knows no ego, so neither may replay
+    sim = Simulator(scfg)
+    suite = load_suite("test")
+    for k in range(40):
+        scenario = suite.candidate(k)
+        if scenario.template != "intersection":
+            continue
+        log = record_log(sim, scenario, STEPS)
+        sim.reset(scenario)
+        for col, agent in enumerate(log.ids):
+            first = int(np.flatnonzero(log.present[:, col])[0])
+            s, lat = sim.path.project(log.pose[first, col, :2])
+            if first > 0 and s < 12.0 and abs(lat) < 1.0:  # spawned on the ego's own entry lane
+                break
+        else:
+            continue
+        place_ego(sim, float(s))
+        frames = stand_still(sim, first)
+        assert int(agent) in frames[first - 1], "the vehicle spawned beside the ego, as in the log"
+        return
+    raise AssertionError("no spawn on the ego's entry lane in the first 40 test candidates")
