@@ -203,6 +203,16 @@ def test_an_agent_that_left_its_log_is_predicted_along_its_logged_path_from_wher
     assert not log.futures(np.array([8]), 6, 3, where=np.zeros((1, 2)))[1].any()
 
 
+def spawn_on_entry_lane(sim: Simulator, log: ScenarioLog) -> tuple[int, int, float] | None:
+    """A vehicle the log spawns on the ego's own entry lane: (id, first step, route s)."""
+    for col, agent in enumerate(log.ids):
+        first = int(np.flatnonzero(log.present[:, col])[0])
+        s, lat = sim.path.project(log.pose[first, col, :2])
+        if first > 0 and s < 12.0 and abs(lat) < 1.0:
+            return int(agent), first, float(s)
+    return None
+
+
 def test_a_spawn_ignores_the_ego(scfg: ScenarioConfig) -> None:
     # highway-env refuses a spawn within 15 m of any vehicle; a log knows no ego, so neither may replay
     sim = Simulator(scfg)
@@ -213,15 +223,12 @@ def test_a_spawn_ignores_the_ego(scfg: ScenarioConfig) -> None:
             continue
         log = record_log(sim, scenario, STEPS)
         sim.reset(scenario)
-        for col, agent in enumerate(log.ids):
-            first = int(np.flatnonzero(log.present[:, col])[0])
-            s, lat = sim.path.project(log.pose[first, col, :2])
-            if first > 0 and s < 12.0 and abs(lat) < 1.0:  # spawned on the ego's own entry lane
-                break
-        else:
+        found = spawn_on_entry_lane(sim, log)
+        if found is None:
             continue
-        place_ego(sim, float(s))
+        agent, first, s = found
+        place_ego(sim, s)
         frames = stand_still(sim, first)
-        assert int(agent) in frames[first - 1], "the vehicle spawned beside the ego, as in the log"
+        assert agent in frames[first - 1], "the vehicle spawned beside the ego, as in the log"
         return
     raise AssertionError("no spawn on the ego's entry lane in the first 40 test candidates")
