@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from actors.geometry import ReferencePath
@@ -74,14 +74,15 @@ def _corners(x: float, y: float, h: float, length: float, width: float) -> np.nd
     return local @ np.array([[c, s], [-s, c]]) + [x, y]
 
 
-def _rectangles_overlap(a: np.ndarray, b: np.ndarray) -> bool:
-    """Separating axis theorem on two convex quadrilaterals."""
+def _rectangles_overlap(a: np.ndarray, b: np.ndarray, touch: float = 1e-9) -> bool:
+    """Separating axis theorem on two convex quadrilaterals; rectangles that only touch (overlap
+    depth under `touch` along some axis, e.g. corner to corner) do not overlap."""
     for poly in (a, b):
         for i in range(4):
             edge = poly[(i + 1) % 4] - poly[i]
-            axis = np.array([-edge[1], edge[0]])
+            axis = np.array([-edge[1], edge[0]]) / np.linalg.norm(edge)
             pa, pb = a @ axis, b @ axis
-            if pa.max() < pb.min() or pb.max() < pa.min():
+            if pa.max() < pb.min() + touch or pb.max() < pa.min() + touch:
                 return False
     return True
 
@@ -101,6 +102,7 @@ pose = st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(-np.pi, np.pi), s
 
 @settings(max_examples=400, deadline=None)
 @given(pose, pose)
+@example((0.0, 0.0, 0.0, 2.0, 1.0), (2.0, 1.0, 0.0, 2.0, 1.0))  # corners touching: no overlap
 def test_circles_never_miss_a_rectangle_overlap(p: tuple[float, ...], q: tuple[float, ...]) -> None:
     if _rectangles_overlap(_corners(*p), _corners(*q)):
         assert _circles_overlap(p, q)
