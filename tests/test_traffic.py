@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
 import pytest
@@ -71,7 +73,14 @@ def find_meeting(sim: Simulator, log: ScenarioLog, crossing: bool) -> tuple[int,
     return None
 
 
-def intersection_meeting(scfg: ScenarioConfig, crossing: bool) -> tuple[Scenario, int, float, int, ScenarioLog]:
+T = TypeVar("T")
+
+
+def first_intersection_with(
+    scfg: ScenarioConfig, find: Callable[[Simulator, ScenarioLog], T | None], what: str
+) -> tuple[Scenario, Simulator, ScenarioLog, T]:
+    """The first of the first 40 `test` intersections whose log has what `find` looks for; the
+    simulator comes back reset to that scenario."""
     sim = Simulator(scfg)
     suite = load_suite("test")
     for k in range(40):
@@ -80,10 +89,17 @@ def intersection_meeting(scfg: ScenarioConfig, crossing: bool) -> tuple[Scenario
             continue
         log = record_log(sim, scenario, STEPS)
         sim.reset(scenario)
-        found = find_meeting(sim, log, crossing)
+        found = find(sim, log)
         if found is not None:
-            return (scenario, *found, log)
-    raise AssertionError("no intersection scenario with such a meeting in the first 40 test candidates")
+            return scenario, sim, log, found
+    raise AssertionError(f"no intersection scenario with {what} in the first 40 test candidates")
+
+
+def intersection_meeting(scfg: ScenarioConfig, crossing: bool) -> tuple[Scenario, int, float, int, ScenarioLog]:
+    scenario, _, log, found = first_intersection_with(
+        scfg, lambda sim, log: find_meeting(sim, log, crossing), "such a meeting"
+    )
+    return (scenario, *found, log)
 
 
 def test_a_crossing_vehicle_does_not_slow_for_an_ego_stopped_in_its_path(scfg: ScenarioConfig) -> None:
@@ -215,20 +231,7 @@ def spawn_on_entry_lane(sim: Simulator, log: ScenarioLog) -> tuple[int, int, flo
 
 def test_a_spawn_ignores_the_ego(scfg: ScenarioConfig) -> None:
     # highway-env refuses a spawn within 15 m of any vehicle; a log knows no ego, so neither may replay
-    sim = Simulator(scfg)
-    suite = load_suite("test")
-    for k in range(40):
-        scenario = suite.candidate(k)
-        if scenario.template != "intersection":
-            continue
-        log = record_log(sim, scenario, STEPS)
-        sim.reset(scenario)
-        found = spawn_on_entry_lane(sim, log)
-        if found is None:
-            continue
-        agent, first, s = found
-        place_ego(sim, s)
-        frames = stand_still(sim, first)
-        assert agent in frames[first - 1], "the vehicle spawned beside the ego, as in the log"
-        return
-    raise AssertionError("no spawn on the ego's entry lane in the first 40 test candidates")
+    _, sim, _, (agent, first, s) = first_intersection_with(scfg, spawn_on_entry_lane, "a spawn on the ego's entry lane")
+    place_ego(sim, s)
+    frames = stand_still(sim, first)
+    assert agent in frames[first - 1], "the vehicle spawned beside the ego, as in the log"
