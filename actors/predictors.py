@@ -62,6 +62,13 @@ def _times(steps: int, dt: float) -> F:
     return dt * np.arange(1, steps + 1, dtype=np.float64)
 
 
+def constant_velocity(pose: F, speed: F, times: F) -> F:
+    """World positions (A, T, 2) of agents at poses (A, 3) driving on at `speed` (A,) for `times` (T,)."""
+    local = np.zeros((len(pose), len(times), 2))
+    local[..., 0] = speed[:, None] * times
+    return to_global(local, pose[:, None, :])
+
+
 class ConstantVelocityPredictor:
     name = "cv"
 
@@ -74,9 +81,7 @@ class ConstantVelocityPredictor:
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
         rows = tracked_rows(obs)
         pose, speed = scene.agents.pose[rows], scene.agents.speed[rows]
-        local = np.zeros((len(rows), 1, len(self.times), 2))
-        local[..., 0] = speed[:, None, None] * self.times
-        traj = to_global(local, pose[:, None, None, :])
+        traj = constant_velocity(pose, speed, self.times)[:, None]
         return Prediction(
             scene.agents.ids[rows], traj, np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose
         )
@@ -140,13 +145,11 @@ class LogPredictor:
         assert self.log is not None
         n = int(np.argmin(ok)) if not ok.all() else len(ok)  # logged steps are a prefix
         if n:
-            k = int(np.flatnonzero(self.log.ids == agent)[0])
-            last = start + n
-            pose = self.log.pose[last, k]
-            speed = float(self.log.speed[last, k])
+            k = self.log.columns[agent]
+            pose, speed = self.log.pose[start + n, k], float(self.log.speed[start + n, k])
         out = fut.copy()
-        d = speed * self.dt * np.arange(1, len(fut) - n + 1)
-        out[n:] = pose[:2] + d[:, None] * np.array([np.cos(pose[2]), np.sin(pose[2])])
+        times = self.dt * np.arange(1, len(fut) - n + 1, dtype=np.float64)
+        out[n:] = constant_velocity(pose[None], np.array([speed]), times)[0]
         return out
 
 

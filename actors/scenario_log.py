@@ -8,6 +8,7 @@ true futures, exact for every vehicle the ego has not influenced. `LogPredictor`
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,11 @@ class ScenarioLog:
     def present(self) -> NDArray[np.bool_]:
         return np.isfinite(self.pose[..., 0])
 
+    @cached_property
+    def columns(self) -> dict[int, int]:
+        """Agent id -> its column in `pose` and `speed`."""
+        return {int(i): k for k, i in enumerate(self.ids)}
+
     def futures(
         self, ids: NDArray[np.int64], t: int, steps: int, where: F | None = None
     ) -> tuple[F, NDArray[np.bool_], NDArray[np.int64]]:
@@ -42,12 +48,11 @@ class ScenarioLog:
         point nearest to it, so a vehicle held up behind the ego is predicted to follow its own
         path late rather than to jump ahead of where it is. An agent absent from the log has no
         logged future."""
-        col = {int(i): k for k, i in enumerate(self.ids)}
         out = np.zeros((len(ids), steps, 2))
         ok = np.zeros((len(ids), steps), dtype=bool)
         start = np.full(len(ids), t, dtype=np.int64)
         for a, agent in enumerate(ids):
-            k = col.get(int(agent))
+            k = self.columns.get(int(agent))
             if k is None:
                 continue
             track = self.pose[:, k, :2]

@@ -193,11 +193,9 @@ class Simulator:
         if self.template == "intersection":
             # IntersectionEnv.step does this after the simulation step: vehicles leave and spawn
             env._clear_vehicles()
-            if self.cfg.traffic == "replay":
-                # highway-env refuses a spawn within 15 m of any vehicle; a log knows no ego
-                with ego_hidden(env.road):
-                    env._spawn_vehicle(spawn_probability=env.config["spawn_probability"])
-            else:
+            # highway-env refuses a spawn within 15 m of any vehicle; a log knows no ego, so a replay
+            # road hides it (a reactive road has no ego to hide: its vehicles see the ego)
+            with ego_hidden(env.road):
                 env._spawn_vehicle(spawn_probability=env.config["spawn_probability"])
         self.steps += 1
         self._assign_ids()

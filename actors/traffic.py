@@ -104,7 +104,8 @@ def make_ego_blind(road: Any, ego: Any) -> None:
 
 @contextmanager
 def ego_hidden(road: Any) -> Iterator[None]:
-    """The road's vehicle list without the ego for the duration (restored at the same index)."""
+    """The road's vehicle list without its ego for the duration (restored at the same index); a road
+    that `make_ego_blind` did not touch has no ego to hide."""
     vehicles = road.vehicles
     ego = getattr(road, "ego", None)
     index = next((i for i, v in enumerate(vehicles) if v is ego), None)
