@@ -178,11 +178,11 @@ def evaluate(
         report.update({k: (None if np.isnan(v) else v) for k, v in found.items()})
         # the log is exact only for agents the ego has not influenced: the error over those alone
         # (in reactive traffic every agent perceives the ego, so there are none)
-        alone = prediction_metrics(
-            [(r.predictions, without(r.hindsight, r.influenced)) for r in results if r.hindsight is not None]
-        )
-        replay = cfg.scenario.traffic == "replay"
-        report["minADE_uninfluenced"] = None if np.isnan(alone["minADE"]) or not replay else alone["minADE"]
+        report["minADE_uninfluenced"] = None
+        if cfg.scenario.traffic == "replay":
+            pairs = [(r.predictions, without(r.hindsight, r.influenced)) for r in results if r.hindsight is not None]
+            alone = prediction_metrics(pairs)["minADE"]
+            report["minADE_uninfluenced"] = None if np.isnan(alone) else alone
     report["scenarios"] = [r.row() for r in results]
     return report
 

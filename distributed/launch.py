@@ -126,7 +126,7 @@ def _local(
         runner.restore(resume)
     path = runner.run(max_episodes=args.episodes)
     p_ = runner.progress
-    print(json.dumps({"checkpoint": str(path), "env_steps": p_.env_steps, "episodes": p_.episodes}))
+    print(json.dumps({"checkpoint": str(path), "env_steps": runner.env_steps, "episodes": p_.episodes}))
     return 0
 
 

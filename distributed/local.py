@@ -40,14 +40,14 @@ RECENT = 20  # episodes in the running success / reward averages
 
 @dataclass
 class Progress:
-    env_steps: int = 0
+    """The runner's own counters (the env-step clock is the learner service's)."""
+
     episodes: int = 0
     recent_success: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     recent_reward: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
 
     def state(self) -> dict[str, Any]:
         return {
-            "env_steps": self.env_steps,
             "episodes": self.episodes,
             "recent_success": list(self.recent_success),
             "recent_reward": list(self.recent_reward),
@@ -55,7 +55,7 @@ class Progress:
 
     @classmethod
     def from_state(cls, s: dict[str, Any]) -> Progress:
-        p = cls(s["env_steps"], s["episodes"])
+        p = cls(s["episodes"])
         p.recent_success.extend(s["recent_success"])
         p.recent_reward.extend(s["recent_reward"])
         return p
@@ -82,6 +82,11 @@ class LocalRunner:
         self.rng = np.random.default_rng(cfg.seed + 2)
         self.progress = Progress()
         self.writer: SummaryWriter | None = None
+
+    @property
+    def env_steps(self) -> int:
+        """Transitions the learner received: the run's clock, as in a Ray run."""
+        return self.service.env_steps
 
     def _pull(self) -> None:
         """Load the learner's latest weight version into the actor if it is newer than the actor's."""
@@ -110,7 +115,6 @@ class LocalRunner:
         torch.set_rng_state(state["torch_rng"])
         if "runner" not in state:
             print(f"note: {path} was written by a Ray run; this run's scenario order starts afresh", file=sys.stderr)
-            self.progress.env_steps = self.service.env_steps
             return
         self.actor.agent.rng.bit_generator.state = state["actor"]["rng"]
         self.rng.bit_generator.state = state["runner"]["rng"]
@@ -134,7 +138,6 @@ class LocalRunner:
         self.service.drain_episodes()
         self._pull()
         p = self.progress
-        p.env_steps = self.service.env_steps
         p.episodes += 1
         p.recent_success.append(float(stats.success))
         p.recent_reward.append(stats.reward)
@@ -146,33 +149,33 @@ class LocalRunner:
         """Probe the actor's current weights; TensorBoard `probe/*` and one line of probes.jsonl."""
         assert self.probe is not None and self.writer is not None
         found = self.probe.run()
-        record_probe(self.writer, self.out, self.progress.env_steps, self.progress.episodes, found)
+        record_probe(self.writer, self.out, self.env_steps, self.progress.episodes, found)
         return found
 
     def run(self, max_episodes: int | None = None) -> Path:
         """Train until training.online_steps (or max_episodes more episodes); checkpoint periodically."""
         total = self.cfg.training.online_steps
         self.writer = SummaryWriter(str(self.out / "tb"))
-        bar = tqdm(total=total, initial=min(self.progress.env_steps, total), unit="step", disable=not self.show)
+        bar = tqdm(total=total, initial=min(self.env_steps, total), unit="step", disable=not self.show)
         last_save = time.monotonic()
         done_here = 0
-        if self.probe is not None and self.progress.env_steps == 0:
+        if self.probe is not None and self.env_steps == 0:
             self.run_probe()
-        while self.progress.env_steps < total and (max_episodes is None or done_here < max_episodes):
-            before = self.progress.env_steps
+        while self.env_steps < total and (max_episodes is None or done_here < max_episodes):
+            before = self.env_steps
             stats, metrics = self.run_episode()
             done_here += 1
             for k, v in metrics.items():
-                self.writer.add_scalar(f"train/{k}", v, self.progress.env_steps)
+                self.writer.add_scalar(f"train/{k}", v, self.env_steps)
             p = self.progress
-            bar.update(min(p.env_steps, total) - min(before, total))
+            bar.update(min(self.env_steps, total) - min(before, total))
             bar.set_postfix(
                 episodes=p.episodes,
                 success=f"{np.mean(p.recent_success):.2f}",
                 reward=f"{np.mean(p.recent_reward):.1f}",
                 eps=f"{metrics['epsilon']:.2f}",
             )
-            if self.probe is not None and self.probe.due(before, p.env_steps):
+            if self.probe is not None and self.probe.due(before, self.env_steps):
                 self.run_probe()
             if time.monotonic() - last_save > self.cfg.distributed.checkpoint_every_s:
                 self.save()

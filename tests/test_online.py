@@ -178,7 +178,7 @@ def test_epsilon_decays_to_its_end_by_mid_training(smoke_cfg: Config) -> None:
 def test_every_variant_runs_in_local_mode(smoke_cfg: Config, tmp_path: Path, variant: str) -> None:
     runner = LocalRunner(smoke_cfg, get_variant(variant), tmp_path, progress=False)
     path = runner.run(max_episodes=1)
-    assert path.is_file() and runner.progress.episodes == 1 and runner.progress.env_steps > 0
+    assert path.is_file() and runner.progress.episodes == 1 and runner.env_steps > 0
     v = get_variant(variant)
     assert (runner.learner.counters.updates > 0) == (
         v.train_q and len(runner.learner.replay) >= smoke_cfg.training.batch_size
