@@ -170,13 +170,15 @@ def read_config_data(path: str | Path | None) -> tuple[dict[str, Any], str]:
     return data, src
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
-    """Load a YAML config (None: all defaults) and apply `key.sub=value` overrides (YAML values)."""
+def _read_with_overrides(path: str | Path | None, overrides: list[str] | tuple[str, ...]) -> tuple[dict[str, Any], str]:
     data, src = read_config_data(path)
     apply_overrides(data, overrides)
-    if overrides:
-        src = f"{src} (with --set overrides)"
-    return config_from_dict(data, src)
+    return data, f"{src} (with --set overrides)" if overrides else src
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Load a YAML config (None: all defaults) and apply `key.sub=value` overrides (YAML values)."""
+    return config_from_dict(*_read_with_overrides(path, overrides))
 
 
 SIZED = ("model", "observation")
@@ -193,15 +195,13 @@ def load_config_for(
     """A config to run a stored model under: like `load_config`, but every `model.*` and
     `observation.*` key that the file and overrides leave unset is the stored model's, and one they
     set to another value is an error naming the key and both values (keys in `free` excepted)."""
-    data, src = read_config_data(path)
-    apply_overrides(data, overrides)
-    if overrides:
-        src = f"{src} (with --set overrides)"
+    data, src = _read_with_overrides(path, overrides)
     given = [(sec, key) for sec in SIZED if isinstance(data.get(sec), dict) for key in data[sec]]
     stored_data = stored.to_dict()
     for sec in SIZED:
         mine = data.get(sec, {})
-        data[sec] = {**stored_data[sec], **(mine if isinstance(mine, dict) else {})}
+        if isinstance(mine, dict):  # anything else is config_from_dict's error to report
+            data[sec] = {**stored_data[sec], **mine}
     cfg = config_from_dict(data, src)
     for sec, key in given:
         if f"{sec}.{key}" in free:
