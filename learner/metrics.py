@@ -119,3 +119,22 @@ def prediction_metrics(episodes: Sequence[tuple[Sequence[StepPrediction], dict[s
         "score_accuracy": acc_sum / n_pairs if n_pairs else float("nan"),
         "consistency": float(np.mean(cons)) if cons else float("nan"),
     }
+
+
+def most_likely(mean: Any, logits: Any) -> torch.Tensor:
+    """The most probable mode's trajectory: mean (..., M, T, 2), logits (..., M) -> (..., T, 2)."""
+    mean, logits = _t(mean), _t(logits)
+    idx = logits.argmax(-1)[..., None, None, None].expand(*logits.shape[:-1], 1, *mean.shape[-2:])
+    return mean.gather(-3, idx).squeeze(-3)
+
+
+def second_difference(traj: Any, valid: Any) -> torch.Tensor:
+    """Mean |p[t+1] - 2 p[t] + p[t-1]| (metres) of trajectories (..., T, 2) that start from the
+    agent's current position (its frame's origin), over triples of valid steps: how much a path
+    bends or jerks from one step to the next (a zig-zag of a metre per step shows here as ~2 m)."""
+    traj, valid = _t(traj), _t(valid).bool()
+    full = torch.cat([torch.zeros_like(traj[..., :1, :]), traj], -2)
+    ok = torch.cat([torch.ones_like(valid[..., :1]), valid], -1)
+    d2 = (full[..., 2:, :] - 2 * full[..., 1:-1, :] + full[..., :-2, :]).norm(dim=-1)
+    m = (ok[..., 2:] & ok[..., 1:-1] & ok[..., :-2]).to(d2.dtype)
+    return (d2 * m).sum() / m.sum().clamp(min=1)

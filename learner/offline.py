@@ -24,8 +24,10 @@ from common.config import Config, ConfigError
 from common.loading import load_config
 from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
+from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
 from learner.losses import gmm_loss
-from learner.metrics import min_ade
+from learner.metrics import min_ade, most_likely, second_difference
+from learner.models.decoder import GMMOutput
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
 from learner.models.networks import Networks, current_speed, other_tokens
 
@@ -34,9 +36,9 @@ def offline_parameters(net: Networks) -> list[torch.nn.Parameter]:
     return [*net.encoder.parameters(), *net.decoder.parameters(), *net.ego_head.parameters()]
 
 
-def offline_losses(net: Networks, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+def offline_losses(net: Networks, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], GMMOutput]:
     """f_phi's own loss on every other agent (the GMM loss, or the MTR / GameFormer variants of
-    it), the GMM loss of the IL ego head, and minADE."""
+    it), the GMM loss of the IL ego head, and minADE; with the other agents' predictions."""
     ctx = net.context(batch)
     z, na = ctx.z, batch["agents"].shape[1]
     speed = current_speed(batch["agents"])
@@ -45,7 +47,8 @@ def offline_losses(net: Networks, batch: dict[str, torch.Tensor]) -> dict[str, t
     ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], speed[:, :1]), fut[:, :1], valid[:, :1])
     with torch.no_grad():
         ade = min_ade(others.mean, fut[:, 1:], valid[:, 1:])
-    return {"loss": agent_loss + ego_loss, "agent_gmm": agent_loss, "ego_gmm": ego_loss, "minADE": ade}
+    losses = {"loss": agent_loss + ego_loss, "agent_gmm": agent_loss, "ego_gmm": ego_loss, "minADE": ade}
+    return losses, others
 
 
 def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True) -> Path:
@@ -78,7 +81,7 @@ def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True)
             disable=not progress,
         )
         for batch in bar:
-            losses = offline_losses(net, batch)
+            losses, _ = offline_losses(net, batch)
             opt.zero_grad()
             losses["loss"].backward()
             torch.nn.utils.clip_grad_norm_(offline_parameters(net), 5.0)
@@ -123,19 +126,41 @@ def constant_velocity_ade(batch: dict[str, torch.Tensor], dt: float) -> torch.Te
     return min_ade(mean, fut, valid)
 
 
+def trajectory_quality(mean: torch.Tensor, logits: torch.Tensor, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+    """What a motion-prediction reviewer looks at first, for the other agents' most likely mode:
+    its mean absolute second difference against the ground truth's on the same steps, and the
+    fraction of its points off the drivable area (`learner.drivable`) among the steps whose ground
+    truth lies on the observed map."""
+    na = batch["agents"].shape[1]
+    fut, valid = batch["futures"][:, 1:], batch["futures_valid"][:, 1:]
+    best = most_likely(mean, logits)
+    waypoints, wp_valid = lane_waypoints(batch, 1, na - 1)
+    judged = on_map(fut, valid, waypoints, wp_valid)
+    off = (centreline_distance(best, waypoints, wp_valid) > OFFROAD_M) & judged
+    return {
+        "ml_second_diff": float(second_difference(best, valid)),
+        "gt_second_diff": float(second_difference(fut, valid)),
+        "ml_offroad": float(off.sum() / judged.sum().clamp(min=1)),
+    }
+
+
 @torch.no_grad()
 def evaluate_offline(
     net: Networks, data: OfflineDataset, index: np.ndarray, batch_size: int, dt: float
 ) -> dict[str, float]:
-    """Validation losses and minADE, and constant velocity's minADE on the same samples."""
+    """Validation losses and minADE, constant velocity's minADE on the same samples, and the most
+    likely mode's smoothness and off-road fraction (`trajectory_quality`)."""
     net.eval()
     sums: dict[str, float] = {}
     n = 0
     for batch in data.batches(index, batch_size, None):
         b = len(batch["agents"])
-        found = {**offline_losses(net, batch), "cv_minADE": constant_velocity_ade(batch, dt)}
+        losses, others = offline_losses(net, batch)
+        found: dict[str, float] = {k: float(v) for k, v in losses.items()}
+        found["cv_minADE"] = float(constant_velocity_ade(batch, dt))
+        found.update(trajectory_quality(others.mean, others.logits, batch))
         for k, v in found.items():
-            sums[k] = sums.get(k, 0.0) + float(v) * b
+            sums[k] = sums.get(k, 0.0) + v * b
         n += b
     return {k: v / max(n, 1) for k, v in sums.items()}
 

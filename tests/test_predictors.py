@@ -93,7 +93,7 @@ def test_their_own_loss_overfits_a_tiny_batch(cfg: Config, name: PredictorName) 
     opt = torch.optim.AdamW([*net.encoder.parameters(), *net.decoder.parameters()], lr=3e-3)
     losses = []
     for _ in range(60):
-        loss = offline_losses(net, batch)["agent_gmm"]
+        loss = offline_losses(net, batch)[0]["agent_gmm"]
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -1,0 +1,54 @@
+"""How far predicted positions lie from the observed lane centrelines: the decoder's off-road loss
+term and the off-road metric read the same geometry.
+
+The drivable area is what the observation shows: the N_m lane-centreline polylines near the ego,
+each in the frame of its first waypoint, whose pose in every agent's frame is in `rel_pose`. A
+position is off the drivable area when it is farther than `OFFROAD_M` from every observed
+waypoint: highway-env's lanes are 4 m wide, so 2 m from the centreline is the lane's edge, and
+waypoints 1 m apart put a point on the edge at most 0.5 m farther from its nearest waypoint than
+from the centreline. Positions beyond the map's coverage cannot be judged; callers count only the
+steps whose ground truth is on the map.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+LANE_HALF_WIDTH_M = 2.0
+OFFROAD_M = LANE_HALF_WIDTH_M + 0.5
+
+
+def lane_waypoints(batch: dict[str, Tensor], first: int, count: int) -> tuple[Tensor, Tensor]:
+    """Every observed waypoint in the frame of agent tokens first..first+count-1:
+    (B, A, N_m * N_w, 2) positions and (B, A, N_m * N_w) validity."""
+    na = batch["agents"].shape[1]
+    pose = batch["rel_pose"][:, first : first + count, na:]  # (B, A, N_m, 3): polyline origins in agent frames
+    local = batch["polylines"][..., :2]  # (B, N_m, N_w, 2) in each polyline's own frame
+    c, s = torch.cos(pose[..., 2:3]), torch.sin(pose[..., 2:3])  # (B, A, N_m, 1)
+    lx, ly = local[:, None, ..., 0], local[:, None, ..., 1]  # (B, 1, N_m, N_w)
+    x = pose[..., 0:1] + c * lx - s * ly
+    y = pose[..., 1:2] + s * lx + c * ly
+    points = torch.stack([x, y], -1).flatten(2, 3)
+    valid = batch["polylines_mask"][:, None].expand(-1, count, -1, -1).flatten(2, 3)
+    return points, valid
+
+
+def centreline_distance(points: Tensor, waypoints: Tensor, valid: Tensor) -> Tensor:
+    """Distance of each of `points` (B, A, K, 2) to its nearest valid waypoint (B, A, W, 2) -> (B, A, K);
+    infinite where an agent sees no waypoint. Differentiable in `points`: the nearest waypoint is
+    found without a graph, then the distance to it is taken with one."""
+    with torch.no_grad():
+        d = torch.cdist(points.flatten(0, 1), waypoints.flatten(0, 1))  # (B*A, K, W)
+        d = d.masked_fill(~valid.flatten(0, 1)[:, None, :], float("inf"))
+        best, idx = d.min(-1)
+    nearest = waypoints.flatten(0, 1).gather(1, idx[..., None].expand(-1, -1, 2))
+    dist = (points.flatten(0, 1) - nearest).norm(dim=-1)
+    return torch.where(torch.isfinite(best), dist, best).view(points.shape[:-1])
+
+
+def on_map(target: Tensor, valid: Tensor, waypoints: Tensor, wp_valid: Tensor) -> Tensor:
+    """(B, A, T) the valid ground-truth steps that lie on the observed map (where the drivable area
+    is known)."""
+    with torch.no_grad():
+        return valid.bool() & (centreline_distance(target, waypoints, wp_valid) <= OFFROAD_M)
