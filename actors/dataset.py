@@ -1,4 +1,5 @@
-"""Offline dataset logging: expert episodes of the `offline` suite, as shards plus a manifest.
+"""Offline dataset logging: expert episodes of the `offline` suite, as shards plus a manifest, and
+as the prediction buffers f_rho's offline pre-training learns from.
 
 Every `stride`-th step of each episode becomes one sample: the observation (with token poses in
 the ego frame instead of the T x T relative poses, which the reader recomputes) and, filled in
@@ -18,13 +19,19 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from actors.env import DrivingEnv
+from actors.episode import play
 from actors.expert import ExpertCache, admitted_scenarios
+from actors.learned_agent import LearnedAgent, plan_in_agent_frames
+from actors.online_actor import prediction_buffer
 from actors.policies import ExpertPolicy
 from actors.scenarios import Scenario, load_suite
 from common.config import Config
+from common.experience import EpisodeBuffer
 from common.files import DATASET_FORMAT_VERSION as FORMAT_VERSION
 from common.files import DATASET_SAMPLE_KEYS as SAMPLE_KEYS
 from common.files import sha256
+from common.variants import get_variant
+from learner.models.networks import Networks
 
 EPISODES_PER_SHARD = 20
 
@@ -59,6 +66,43 @@ def log_episode(env: DrivingEnv, scenario: Scenario, stride: int) -> dict[str, N
         out["futures"].append(fut.astype(np.float32))
         out["futures_valid"].append(valid)
     return {k: np.stack(v) for k, v in out.items()}
+
+
+def expert_prediction_buffer(
+    env: DrivingEnv, agent: LearnedAgent, scenario: Scenario, plan_steps: int
+) -> EpisodeBuffer:
+    """The expert driving one scenario, seen by the learned agent's frozen encoder: the prediction
+    buffer the online actor would send. The ego's plan input at step t is the expert's own next
+    T_o poses, known in hindsight: what the online agent's plan from a step earlier stands for."""
+    steps: list[dict[str, Any]] = []
+    ego: list[NDArray[np.float64]] = []
+
+    def decided(env: DrivingEnv, info: dict[str, Any]) -> dict[str, Any]:
+        ego.append(info["scene"].agents.pose[0].copy())
+        return dict(agent.last)
+
+    last = None
+    for last in play(env, ExpertPolicy(), scenario, agent, on_decision=decided):
+        steps.append(last.decided)
+    assert last is not None, "an episode has at least one step"
+    ego.append(last.next_info["scene"].agents.pose[0].copy())
+    poses = np.asarray(ego)
+    for t, rec in enumerate(steps):
+        ahead = np.minimum(np.arange(t + 1, t + 1 + plan_steps), len(poses) - 1)  # the last pose holds
+        rec["plan"] = plan_in_agent_frames(poses[ahead], rec["poses"])
+    return prediction_buffer(env.cfg, steps, last.next_info["hindsight"], str(scenario), agent.version)
+
+
+def log_belief_episodes(cfg: Config, networks: Networks, progress: bool = True) -> list[EpisodeBuffer]:
+    """`training.belief_pretrain_episodes` expert episodes of the `offline` suite (the first
+    admitted, the dataset's own) as prediction buffers of the frozen offline model: the consecutive
+    frames f_rho's offline pre-training learns from."""
+    cache = ExpertCache(cfg.scenario)
+    scenarios = admitted_scenarios(load_suite("offline"), cfg.training.belief_pretrain_episodes, cache)
+    env = DrivingEnv(cfg, None, expert_cache=cache)
+    agent = LearnedAgent(cfg, get_variant("mcts-offline"), networks)
+    bar = tqdm(scenarios, desc="expert episodes for f_rho", unit="ep", disable=not progress)
+    return [expert_prediction_buffer(env, agent, sc, cfg.model.ego_plan_steps) for sc in bar]
 
 
 def log_offline_dataset(cfg: Config, out: Path, progress: bool = True) -> Path:

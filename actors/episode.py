@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from actors.env import DrivingEnv
 from actors.policies import Policy
-from actors.predictors import Predictor
+from actors.predictors import Prediction, Predictor
 from actors.scenarios import Scenario
 
 
@@ -36,13 +36,19 @@ class EpisodeResult:
     decision_ms: list[float] = field(default_factory=list)
     predictions: list[PredictionRecord] = field(default_factory=list, repr=False)
     """Per step, when a predictor ran: what it predicted for the tracked agents."""
+    offline_predictions: list[PredictionRecord] = field(default_factory=list, repr=False)
+    """Per step, when a belief model compared: what the offline model predicted for the same agents."""
     hindsight: dict[str, NDArray[Any]] | None = field(default=None, repr=False)
     """The env's ground-truth futures of the tracked agents for every step."""
     influenced: list[int] = field(default_factory=list, repr=False)
     """Ids of the agents whose decisions read the ego during the episode (`actors.traffic`)."""
 
     def row(self) -> dict[str, Any]:
-        d = {k: v for k, v in asdict(self).items() if k not in ("predictions", "hindsight", "influenced")}
+        d = {
+            k: v
+            for k, v in asdict(self).items()
+            if k not in ("predictions", "offline_predictions", "hindsight", "influenced")
+        }
         ms = d.pop("decision_ms")
         d["decision_ms_median"] = float(np.median(ms)) if ms else None
         return d
@@ -54,6 +60,13 @@ class PredictionRecord:
     local: NDArray[np.float32]  # (A, M, T_f, 2) in each agent's frame
     world: NDArray[np.float32]  # (A, M, T_f, 2)
     logits: NDArray[np.float32]  # (A, M) log-probabilities
+
+    @classmethod
+    def of(cls, pred: Prediction) -> PredictionRecord:
+        with np.errstate(divide="ignore"):
+            logits = np.log(pred.probs)
+        local = pred.local().astype(np.float32)
+        return cls(pred.ids, local, pred.traj.astype(np.float32), logits.astype(np.float32))
 
 
 @dataclass
@@ -129,19 +142,16 @@ def run_episode(
     a renderer) sees each step after the decision and before the env moves, outside the timing."""
     total, dists, ms = 0.0, [], []
     records: list[PredictionRecord] = []
+    offline: list[PredictionRecord] = []
     last: StepRecord | None = None
     hook = on_step if on_step is not None else (lambda env, info: None)
     for last in play(env, policy, scenario, predictor, on_decision=hook):
         ms.append(last.decision_ms)
         if predictor is not None:
-            pred = last.info["prediction"]
-            with np.errstate(divide="ignore"):
-                logits = np.log(pred.probs)
-            records.append(
-                PredictionRecord(
-                    pred.ids, pred.local().astype(np.float32), pred.traj.astype(np.float32), logits.astype(np.float32)
-                )
-            )
+            pred: Prediction = last.info["prediction"]
+            records.append(PredictionRecord.of(pred))
+            if pred.offline is not None:
+                offline.append(PredictionRecord.of(pred.offline))
         total += last.reward
         dists.append(last.next_info["r_expert"])
     assert last is not None, "an episode has at least one step"
@@ -158,6 +168,7 @@ def run_episode(
         log_divergence=float(np.mean(dists)),
         decision_ms=ms,
         predictions=records,
+        offline_predictions=offline,
         hindsight=info["hindsight"] if predictor is not None else None,
         influenced=sorted(env.sim.influenced_ids()),
     )

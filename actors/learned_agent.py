@@ -21,27 +21,33 @@ from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
 from actors.predictors import Prediction, decode_prediction, encode_observation
 from common.config import Config
 from common.variants import Variant
+from learner.models.belief import BeliefTable, step_beliefs
 from learner.models.networks import Networks
 
 
 class BeliefTracker:
-    """Latent beliefs by agent id for one episode: b_0 = z_0, then f_rho; vanished agents keep theirs."""
+    """Latent beliefs by agent id for one episode, stepped by `step_beliefs` (the learner's
+    recurrence): b_0 = z_0, then f_rho; an agent out of view keeps its last belief."""
 
     def __init__(self) -> None:
-        self.beliefs: dict[int, torch.Tensor] = {}
+        self.rows: dict[int, int] = {}
+        self.table: BeliefTable | None = None
 
     def reset(self) -> None:
-        self.beliefs.clear()
+        self.rows.clear()
+        self.table = None
 
     def update(self, net: Networks, ids: NDArray[np.int64], z: torch.Tensor, plan: torch.Tensor | None) -> torch.Tensor:
-        known = [k for k, i in enumerate(ids) if int(i) in self.beliefs]
-        b = z.clone()
-        if known:
-            prev = torch.stack([self.beliefs[int(ids[k])] for k in known])
-            b[known] = net.belief(z[known], prev, None if plan is None else plan[known])
-        for k, i in enumerate(ids):
-            self.beliefs[int(i)] = b[k]
+        rows = torch.tensor([self.rows.setdefault(int(i), len(self.rows)) for i in ids], dtype=torch.long)
+        table = self.table if self.table is not None else BeliefTable.empty(0, z.shape[-1])
+        b, self.table = step_beliefs(net.belief, table.grown(len(self.rows)), rows, z, plan)
         return b
+
+    def belief(self, agent_id: int) -> torch.Tensor | None:
+        """The current belief of an agent seen this episode (None for one never seen)."""
+        if self.table is None or agent_id not in self.rows:
+            return None
+        return self.table.beliefs[self.rows[agent_id]]
 
 
 def plan_in_agent_frames(plan_world: NDArray[np.float64], poses: NDArray[np.float64]) -> NDArray[np.float32]:
@@ -54,8 +60,13 @@ def plan_in_agent_frames(plan_world: NDArray[np.float64], poses: NDArray[np.floa
 class LearnedAgent:
     name = "learned"
 
-    def __init__(self, cfg: Config, variant: Variant, networks: Networks, seed: int = 0) -> None:
+    def __init__(
+        self, cfg: Config, variant: Variant, networks: Networks, seed: int = 0, compare_offline: bool = False
+    ) -> None:
+        """`compare_offline`: a belief variant also decodes each step's latents without beliefs
+        (`Prediction.offline`), so both models are measured on the scenes one policy drives into."""
         self.cfg, self.variant = cfg, variant
+        self.compare_offline = compare_offline and variant.belief != "offline"
         self.net = networks.eval().requires_grad_(False)
         self.planner = MCTSPolicy(dataclasses.replace(cfg.planner, prior=variant.prior), cfg.scenario.dt)
         self.tracker = BeliefTracker()
@@ -97,12 +108,15 @@ class LearnedAgent:
             ego_input = torch.from_numpy(plan) if self.variant.belief == "online_ego" else None
             latent = self.tracker.update(self.net, ids, z_tr, ego_input)
         pred = decode_prediction(self.net, z[0], latent, speed, rows, scene, ctx)
+        if self.compare_offline:
+            pred.offline = decode_prediction(self.net, z[0], z_tr, speed, rows, scene, ctx)
         assert pred.q_values is not None
         self.last = {
             "z_ego": z[0, 0].numpy().copy(),
             "z": z_tr.numpy().copy(),
             "ids": ids.copy(),
             "plan": plan,
+            "poses": poses,
             "speed": speed[rows].numpy().copy(),
             "q": pred.q_values,
         }

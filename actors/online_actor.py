@@ -82,20 +82,24 @@ class OnlineActor:
         assert last is not None, "an episode has at least one step"
         reason = last.next_info["reason"]
         stats = EpisodeStats(str(scenario), len(steps), total, reason == "arrived", reason)
-        return stats, self._buffer(steps, last.next_info["hindsight"], str(scenario))
+        buffer = prediction_buffer(self.cfg, steps, last.next_info["hindsight"], str(scenario), agent.version)
+        return stats, buffer
 
-    def _buffer(self, steps: list[dict[str, Any]], truth: dict[str, Any], scenario: str) -> EpisodeBuffer:
-        o, m = self.cfg.observation, self.cfg.model
-        t, n = len(steps), o.num_tracked
-        z = np.zeros((t, n, m.hidden_dim), np.float32)
-        ids = np.full((t, n), -1, np.int64)
-        plan = np.zeros((t, n, m.ego_plan_steps, 3), np.float32)
-        speed = np.zeros((t, n), np.float32)
-        for k, rec in enumerate(steps):
-            a = len(rec["ids"])
-            z[k, :a], ids[k, :a], plan[k, :a], speed[k, :a] = rec["z"], rec["ids"], rec["plan"], rec["speed"]
-        if not np.array_equal(truth["ids"][:t], ids):
-            raise RuntimeError("tracked ids in the prediction buffer differ from the environment's hindsight ids")
-        return EpisodeBuffer(
-            z, ids, plan, speed, truth["futures"][:t], truth["valid"][:t], self.agent.version, scenario
-        )
+
+def prediction_buffer(
+    cfg: Config, steps: list[dict[str, Any]], truth: dict[str, Any], scenario: str, version: int
+) -> EpisodeBuffer:
+    """An episode's prediction buffer from the learned agent's per-decision records (`LearnedAgent.last`:
+    tracked latents, ids, ego plans, speeds) and the environment's hindsight futures."""
+    o, m = cfg.observation, cfg.model
+    t, n = len(steps), o.num_tracked
+    z = np.zeros((t, n, m.hidden_dim), np.float32)
+    ids = np.full((t, n), -1, np.int64)
+    plan = np.zeros((t, n, m.ego_plan_steps, 3), np.float32)
+    speed = np.zeros((t, n), np.float32)
+    for k, rec in enumerate(steps):
+        a = len(rec["ids"])
+        z[k, :a], ids[k, :a], plan[k, :a], speed[k, :a] = rec["z"], rec["ids"], rec["plan"], rec["speed"]
+    if not np.array_equal(truth["ids"][:t], ids):
+        raise RuntimeError("tracked ids in the prediction buffer differ from the environment's hindsight ids")
+    return EpisodeBuffer(z, ids, plan, speed, truth["futures"][:t], truth["valid"][:t], version, scenario)

@@ -38,6 +38,9 @@ class Prediction:
     q_values: F | None = None  # (11,) Q(z^e, .) when the predictor has a Q network
     ego_traj: F | None = None  # (M, T_f, 2) world frame, the IL head's ego prediction
     ego_probs: F | None = None
+    offline: Prediction | None = None
+    """The offline model's prediction of the same agents at the same step (the latents decoded
+    without beliefs), when a belief model is asked to compare (`LearnedAgent(compare_offline=True)`)."""
 
     def local(self) -> F:
         """Predictions in each agent's frame at the current step (for metrics)."""

@@ -165,6 +165,9 @@ class TrainingConfig:
     """Epochs between halvings of the offline learning rate."""
     offline_batch_size: int = bounded(256, 1, 65_536)
     """Offline batch size."""
+    offline_offroad_weight: float = bounded(1.0, 0.0, None)
+    """Weight of the decoder's off-road term (metres beyond a lane's half-width, every mode) in
+    offline training; 0 trains on the paper's GMM loss alone."""
     online_scenarios: int = bounded(2_000, 1, 10_000_000)
     """Online training draws from the first this-many `online` suite candidates that the expert filter
     admits (the paper: 2,000 scenarios)."""
@@ -174,6 +177,19 @@ class TrainingConfig:
     """Adam learning rate of online learning."""
     belief_lr: float | None = None
     """Adam learning rate of the belief update (f_rho, and f_phi when fine-tuned); None: `lr`."""
+    belief_lr_decay_steps: int = bounded(100, 1, None)
+    """Belief updates (one per episode) between cuts of the belief learning rate by `lr_decay`."""
+    belief_replay_episodes: int = bounded(16, 0, 100_000)
+    """Recent episode buffers the learner keeps for the belief update (0: only the new episode)."""
+    belief_batch_episodes: int = bounded(4, 1, 1_000)
+    """Episodes per belief update: the new one and up to this many minus one from the replay."""
+    belief_bptt_steps: int = bounded(20, 0, 100_000)
+    """Truncated back-propagation through time: steps the belief loss's gradient flows back (0: all)."""
+    belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
+    """Offline pre-training of f_rho: expert episodes of the `offline` suite whose consecutive frames
+    it learns from before any online step (0: off, f_rho starts untrained)."""
+    belief_pretrain_epochs: int = bounded(5, 1, 10_000)
+    """Passes of f_rho's offline pre-training over those episodes."""
     finetune_decoder: bool = True
     """Fine-tune f_phi online along with f_rho (the paper); false trains f_rho alone."""
     lr_decay: float = bounded(0.7, 0.0, 1.0)

@@ -28,6 +28,8 @@ training:
   offline_episodes: 4
   offline_epochs: 1
   offline_batch_size: 16
+  belief_pretrain_episodes: 2
+  belief_pretrain_epochs: 1
   online_scenarios: 4
   online_steps: 50
   replay_capacity: 1000

@@ -76,9 +76,12 @@ class EpisodeRunner:
         suite_name: str,
         predictor_name: str | None = None,
         checkpoint: Path | bytes | None = None,
+        compare_offline: bool = False,
     ) -> None:
         InferenceSettings(threads=1).apply()
-        self.policy, self.predictor, self.reported = build_policy(cfg, policy_name, predictor_name, checkpoint)
+        self.policy, self.predictor, self.reported = build_policy(
+            cfg, policy_name, predictor_name, checkpoint, compare_offline
+        )
         self.label = policy_name + (f" + {predictor_name}" if predictor_name else "")
         self.env = DrivingEnv(cfg, load_suite(suite_name), expert_cache=ExpertCache(cfg.scenario))
 
@@ -109,9 +112,14 @@ class EpisodeRunner:
 
 
 def build_policy(
-    cfg: Config, policy_name: str, predictor_name: str | None, checkpoint: Path | bytes | None
+    cfg: Config,
+    policy_name: str,
+    predictor_name: str | None,
+    checkpoint: Path | bytes | None,
+    compare_offline: bool = False,
 ) -> tuple[Policy, Predictor | None, str | None]:
-    """The policy, its predictor, and what the report calls the predictions (None: none reported)."""
+    """The policy, its predictor, and what the report calls the predictions (None: none reported);
+    `compare_offline`: a belief variant also records the offline model's predictions."""
     if predictor_name in ATTENTION_PREDICTORS:
         # `--predictor mtr` reads a checkpoint whose decoder is MTR-style; a variant plans with it
         if checkpoint is None:
@@ -119,7 +127,7 @@ def build_policy(
         decoder: Literal["mtr", "gameformer"] = "mtr" if predictor_name == "mtr" else "gameformer"
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, predictor=decoder))
         if policy_name in VARIANTS:
-            policy, predictor, _ = build_policy(cfg, policy_name, None, checkpoint)
+            policy, predictor, _ = build_policy(cfg, policy_name, None, checkpoint, compare_offline)
             return policy, predictor, predictor_name
         predictor_name = "checkpoint"
     if policy_name in VARIANTS:
@@ -129,7 +137,7 @@ def build_policy(
         if predictor_name is not None:
             raise ConfigError(f"--policy {policy_name} predicts with its own networks; drop --predictor")
         variant = get_variant(policy_name)
-        agent = LearnedAgent(cfg, variant, load_networks(cfg, checkpoint))
+        agent = LearnedAgent(cfg, variant, load_networks(cfg, checkpoint), compare_offline=compare_offline)
         return agent, agent, build_policy_label(policy_name, predictor_name)
     policy = make_policy(policy_name, cfg)
     predictor = make_predictor(predictor_name, cfg, checkpoint)
@@ -149,17 +157,20 @@ def evaluate(
     num_actors: int = 0,
     render: Path | None = None,
     render_episodes: int = 1,
+    compare_offline: bool = False,
 ) -> dict[str, Any]:
     """The report of `episodes` admitted scenarios of a suite; `num_actors` > 0 fans out over Ray actors.
-    `render` (this process only) draws the first `render_episodes` episodes into that folder."""
+    `render` (this process only) draws the first `render_episodes` episodes into that folder.
+    `compare_offline`: a belief variant's report adds the offline model's prediction metrics on the
+    same steps (`offline_minADE`, `offline_consistency`, `offline_score_accuracy`)."""
     suite = load_suite(suite_name)
     scenarios = admitted_scenarios(suite, episodes, ExpertCache(cfg.scenario))
     if num_actors > 0:
         results, reported = _evaluate_on_ray(
-            cfg, policy_name, suite_name, scenarios, predictor_name, checkpoint, num_actors, progress
+            cfg, policy_name, suite_name, scenarios, predictor_name, checkpoint, num_actors, progress, compare_offline
         )
     else:
-        runner = EpisodeRunner(cfg, policy_name, suite_name, predictor_name, checkpoint)
+        runner = EpisodeRunner(cfg, policy_name, suite_name, predictor_name, checkpoint, compare_offline)
         desc = f"{policy_name} on {suite.name}"
         results, reported = runner.run(scenarios, progress, desc, render, render_episodes), runner.reported
     report: dict[str, Any] = {"policy": policy_name, "suite": suite.name, "traffic": cfg.scenario.traffic}
@@ -183,6 +194,10 @@ def evaluate(
             pairs = [(r.predictions, without(r.hindsight, r.influenced)) for r in results if r.hindsight is not None]
             alone = prediction_metrics(pairs)["minADE"]
             report["minADE_uninfluenced"] = None if np.isnan(alone) else alone
+    if compare_offline:
+        pairs = [(r.offline_predictions, r.hindsight) for r in results if r.hindsight is not None]
+        found = prediction_metrics(pairs) if any(r.offline_predictions for r in results) else {}
+        report.update({f"offline_{k}": (None if np.isnan(found.get(k, np.nan)) else found[k]) for k in PREDICTION_KEYS})
     report["scenarios"] = [r.row() for r in results]
     return report
 
@@ -202,6 +217,7 @@ def _evaluate_on_ray(
     checkpoint: Path | None,
     num_actors: int,
     progress: bool,
+    compare_offline: bool,
 ) -> tuple[list[EpisodeResult], str | None]:
     """Scenario k goes to actor k mod K; results come back in scenario order."""
     import ray
@@ -210,7 +226,9 @@ def _evaluate_on_ray(
     blob = Path(checkpoint).read_bytes() if checkpoint is not None else None
     remote = ray.remote(EpisodeRunner).options(num_cpus=cfg.distributed.actor_num_cpus, scheduling_strategy="SPREAD")
     k = min(num_actors, len(scenarios))
-    actors: list[Any] = [remote.remote(cfg, policy_name, suite_name, predictor_name, blob) for _ in range(k)]
+    actors: list[Any] = [
+        remote.remote(cfg, policy_name, suite_name, predictor_name, blob, compare_offline) for _ in range(k)
+    ]
     shares = [scenarios[i::k] for i in range(k)]
     pending = {a.run.remote(share): i for i, (a, share) in enumerate(zip(actors, shares, strict=True))}
     done: dict[int, list[EpisodeResult]] = {}
@@ -292,6 +310,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--render", type=Path, default=None, help="draw episodes (PNG frames and a GIF) into this folder")
     p.add_argument("--render-episodes", type=int, default=1, help="with --render: how many episodes to draw")
+    p.add_argument(
+        "--compare-offline",
+        action="store_true",
+        help="a belief variant also reports the offline model's minADE, consistency and score accuracy "
+        "on the same steps (offline_*); adds a decoder call per decision",
+    )
     args = p.parse_args(argv)
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
     try:
@@ -326,6 +350,7 @@ def main(argv: list[str] | None = None) -> int:
             args.num_actors,
             args.render,
             args.render_episodes,
+            args.compare_offline,
         )
     except (ConfigError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -5,6 +5,10 @@ probe replays the same held-out scenarios (the `online` candidates after those t
 from) with epsilon = 0, so two probes differ only by the weights. It shares the actor's frozen
 networks and touches no RNG the training loop uses, so probing does not change training.
 
+A belief variant's probe also reports the offline model's prediction metrics on the same steps
+(`offline_minADE`, `offline_consistency`, `offline_score_accuracy`): the frozen encoder's latents
+decoded without beliefs, by the current decoder.
+
 A variant that searches with a learned Q prior is also probed with that Q acted on greedily, with
 no search (`q_success`, `q_reward`): where the search alone already solves the scenarios, its
 success cannot show what Q has learned, and Q alone can.
@@ -42,7 +46,7 @@ class Probe:
         suite = load_suite("online")
         t = cfg.training
         self.every = t.probe_every_steps
-        self.agent = LearnedAgent(cfg, variant, networks)
+        self.agent = LearnedAgent(cfg, variant, networks, compare_offline=True)
         self.env = DrivingEnv(cfg, suite, expert_cache=cache)
         self.scenarios = admitted_scenarios(suite, t.probe_episodes, cache, start=t.online_scenarios)
         self.predicts = variant.search
@@ -61,6 +65,9 @@ class Probe:
         if self.predicts:
             found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
             out.update({k: v for k, v in found.items() if not np.isnan(v)})
+            if any(r.offline_predictions for r in results):  # a belief model: the offline model beside it
+                pairs = [(r.offline_predictions, r.hindsight) for r in results if r.hindsight is not None]
+                out.update({f"offline_{k}": v for k, v in prediction_metrics(pairs).items() if not np.isnan(v)})
         if self.q_agent is not None:
             greedy = task_metrics([run_episode(self.env, self.q_agent, s, self.q_agent) for s in self.scenarios])
             out.update(q_success=greedy["success_rate"], q_reward=greedy["episode_reward"])

@@ -25,7 +25,12 @@ from torch import nn
 from common.config import Config, ConfigError
 from common.loading import config_from_dict
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+OLD_FORMATS = {
+    1: "its f_rho is the residual b = z + W GRUCell(z, b) and its decoders regress independent "
+    "per-step offsets; this code's f_rho is a gated recurrent state and its decoders are smooth"
+}
+"""What changed in the networks since each older format, for the message that refuses one."""
 
 
 class CheckpointError(RuntimeError):
@@ -84,15 +89,13 @@ def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Check
     if not isinstance(raw, dict) or "format_version" not in raw:
         raise CheckpointError(f"{path}: not a checkpoint of this project")
     if raw["format_version"] != FORMAT_VERSION:
+        why = OLD_FORMATS.get(raw["format_version"])
         raise CheckpointError(
             f"{path}: checkpoint format version {raw['format_version']}, this code reads version {FORMAT_VERSION}"
+            + (f" ({why}); retrain it, e.g. python -m learner.offline" if why else "")
         )
-    stored = raw["config"]
-    if isinstance(stored, dict) and isinstance(stored.get("scenario"), dict):
-        # checkpoints from before traffic modes existed were all trained in today's 'reactive' traffic
-        stored["scenario"].setdefault("traffic", "reactive")
     try:
-        cfg = config_from_dict(stored, f"{path} (stored config)")
+        cfg = config_from_dict(raw["config"], f"{path} (stored config)")
     except ConfigError as exc:
         raise CheckpointError(str(exc)) from exc
     ckpt = Checkpoint(cfg, raw["model"], raw.get("optimizer"), raw.get("state") or {}, raw.get("metadata") or {})
@@ -101,6 +104,22 @@ def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Check
 
         check_shapes(path, ckpt.model, Networks(expect))
     return ckpt
+
+
+def load_part(source: Path, prefix: str, into: nn.Module) -> int:
+    """Seed one sub-network (e.g. `encoder`) from a checkpoint of this project of any format version
+    whose sub-network has the same shapes: format 1 changed f_rho and the decoders, not f_theta.
+    Returns the number of tensors loaded."""
+    try:
+        raw = torch.load(source, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, zipfile.BadZipFile) as exc:
+        raise CheckpointError(f"{source}: unreadable or corrupt checkpoint ({exc})") from exc
+    if not isinstance(raw, dict) or not isinstance(raw.get("model"), dict):
+        raise CheckpointError(f"{source}: not a checkpoint of this project")
+    part = {k[len(prefix) + 1 :]: v.float() for k, v in raw["model"].items() if k.startswith(prefix + ".")}
+    check_shapes(f"{source} ({prefix})", part, into)
+    into.load_state_dict(part)
+    return len(part)
 
 
 def check_shapes(path: Path | str, state: dict[str, torch.Tensor], net: nn.Module) -> None:

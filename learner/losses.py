@@ -1,10 +1,11 @@
-"""Losses: the paper's GMM loss on the positive mode."""
+"""Losses: the paper's GMM loss on the positive mode, and the decoder's off-road term."""
 
 from __future__ import annotations
 
 import torch
 from torch import Tensor
 
+from learner.drivable import LANE_HALF_WIDTH_M, centreline_distance, lane_waypoints, on_map
 from learner.models.decoder import GMMOutput
 
 
@@ -37,3 +38,22 @@ def gmm_loss(pred: GMMOutput, target: Tensor, valid: Tensor, best: Tensor | None
     log_p = torch.log_softmax(pred.logits, dim=-1).gather(-1, best[..., None]).squeeze(-1)
     cls = -(log_p * has).sum() / has.sum().clamp(min=1)
     return reg + cls, best
+
+
+OFFROAD_EVERY = 10
+"""Steps between the points the off-road term scores (a smooth path cannot leave the road between them)."""
+
+
+def offroad_loss(mean: Tensor, target: Tensor, valid: Tensor, batch: dict[str, Tensor], first: int) -> Tensor:
+    """How far, beyond the lane's half-width, every mode's positions lie from the observed lane
+    centrelines (metres, averaged over modes and scored steps), at the steps whose ground truth is
+    on the observed map. mean (B, A, M, T, 2) of agent tokens first..first+A-1; target (B, A, T, 2)."""
+    steps = slice(OFFROAD_EVERY - 1, None, OFFROAD_EVERY)
+    waypoints, wp_valid = lane_waypoints(batch, first, mean.shape[1])
+    judged = on_map(target[..., steps, :], valid[..., steps], waypoints, wp_valid)  # (B, A, K)
+    pts = mean[..., steps, :]  # (B, A, M, K, 2)
+    m, k = pts.shape[2], pts.shape[3]
+    d = centreline_distance(pts.flatten(2, 3), waypoints, wp_valid).unflatten(2, (m, k))
+    w = judged[:, :, None, :].expand_as(d).to(mean.dtype)
+    excess = torch.relu(torch.where(w > 0, d, torch.zeros_like(d)) - LANE_HALF_WIDTH_M)
+    return (excess * w).sum() / w.sum().clamp(min=1.0)

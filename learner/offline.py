@@ -3,7 +3,9 @@
     python -m learner.offline --config configs/default.yaml --out runs/offline
 
 Writes OUT/dataset/ (shards + manifest; reused on re-runs), OUT/tb/ (TensorBoard scalars) and
-OUT/checkpoints/epoch_K.pt + last.pt every epoch; an interrupted run resumes from last.pt.
+OUT/checkpoints/epoch_K.pt + last.pt every epoch; an interrupted run resumes from last.pt. Then,
+unless `training.belief_pretrain_episodes` is 0, f_rho's offline pre-training on expert episodes
+writes OUT/checkpoints/pretrained.pt (the checkpoint to export and start online learning from).
 The dataset logging steps the simulator and so lives in `actors.dataset`; this module only
 orchestrates it.
 """
@@ -22,10 +24,11 @@ from tqdm import tqdm
 
 from common.config import Config, ConfigError
 from common.loading import load_config
-from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from learner.belief_pretrain import pretrain_belief
+from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, load_part, save_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
-from learner.losses import gmm_loss
+from learner.losses import gmm_loss, offroad_loss
 from learner.metrics import min_ade, most_likely, second_difference
 from learner.models.decoder import GMMOutput
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
@@ -36,22 +39,30 @@ def offline_parameters(net: Networks) -> list[torch.nn.Parameter]:
     return [*net.encoder.parameters(), *net.decoder.parameters(), *net.ego_head.parameters()]
 
 
-def offline_losses(net: Networks, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], GMMOutput]:
+def offline_losses(
+    net: Networks, batch: dict[str, torch.Tensor], offroad_weight: float = 0.0
+) -> tuple[dict[str, torch.Tensor], GMMOutput]:
     """f_phi's own loss on every other agent (the GMM loss, or the MTR / GameFormer variants of
-    it), the GMM loss of the IL ego head, and minADE; with the other agents' predictions."""
+    it) plus `offroad_weight` times its off-road term, the GMM loss of the IL ego head, and
+    minADE; with the other agents' predictions."""
     ctx = net.context(batch)
     z, na = ctx.z, batch["agents"].shape[1]
     speed = current_speed(batch["agents"])
     fut, valid = batch["futures"], batch["futures_valid"] & ctx.mask[:, :na, None]
     agent_loss, others = net.decoder.loss(z[:, 1:na], speed[:, 1:], fut[:, 1:], valid[:, 1:], ctx, other_tokens(z, na))
     ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], speed[:, :1]), fut[:, :1], valid[:, :1])
+    offroad = offroad_loss(others.mean, fut[:, 1:], valid[:, 1:], batch, 1)
     with torch.no_grad():
         ade = min_ade(others.mean, fut[:, 1:], valid[:, 1:])
-    losses = {"loss": agent_loss + ego_loss, "agent_gmm": agent_loss, "ego_gmm": ego_loss, "minADE": ade}
+    total = agent_loss + ego_loss + offroad_weight * offroad
+    losses = {"loss": total, "agent_gmm": agent_loss, "ego_gmm": ego_loss, "offroad": offroad, "minADE": ade}
     return losses, others
 
 
-def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True) -> Path:
+def train_offline(
+    cfg: Config, data_dir: Path, out: Path, progress: bool = True, init_encoder: Path | None = None
+) -> Path:
+    """Offline training; a fresh run may start its encoder from `init_encoder`'s (`load_part`)."""
     t = cfg.training
     torch.manual_seed(cfg.seed)
     data = OfflineDataset(data_dir)
@@ -64,6 +75,8 @@ def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True)
     last = ckpt_dir / "last.pt"
     if isinstance(net.decoder, MTRDecoder) and not last.is_file():  # a resumed run has them in its weights
         net.decoder.set_intentions(intention_points(data, train_idx, cfg))
+    if init_encoder is not None and not last.is_file():
+        load_part(init_encoder, "encoder", net.encoder)
     if last.is_file():
         ck = load_checkpoint(last, expect=cfg)
         net.load_state_dict(ck.model)
@@ -81,7 +94,7 @@ def train_offline(cfg: Config, data_dir: Path, out: Path, progress: bool = True)
             disable=not progress,
         )
         for batch in bar:
-            losses, _ = offline_losses(net, batch)
+            losses, _ = offline_losses(net, batch, t.offline_offroad_weight)
             opt.zero_grad()
             losses["loss"].backward()
             torch.nn.utils.clip_grad_norm_(offline_parameters(net), 5.0)
@@ -174,12 +187,35 @@ def validate(cfg: Config, out: Path) -> dict[str, float]:
     return evaluate_offline(net, data, val_idx, cfg.training.offline_batch_size, cfg.scenario.dt)
 
 
+def pretrain_stage(cfg: Config, out: Path, progress: bool = True) -> Path:
+    """f_rho's offline pre-training (`learner.belief_pretrain`) on top of OUT/checkpoints/last.pt:
+    writes OUT/checkpoints/pretrained.pt, the offline model with a recurrence that already holds."""
+    from actors.dataset import log_belief_episodes  # the simulator drives the expert episodes
+
+    ck = load_checkpoint(out / "checkpoints" / "last.pt", expect=cfg)
+    net = Networks(cfg)
+    net.load_state_dict(ck.model)
+    episodes = log_belief_episodes(cfg, net, progress)
+    history = pretrain_belief(cfg, net, episodes, progress)
+    state = {**ck.state, "belief_pretrain": history}
+    path = out / "checkpoints" / "pretrained.pt"
+    meta = {"stage": "offline+belief"}
+    save_checkpoint(path, Checkpoint(cfg, net.state_dict(), None, state, meta), steps=int(ck.state.get("step", 0)))
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m learner.offline", description=__doc__)
     p.add_argument("--config", type=Path, default=None)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--no-train", action="store_true", help="only log the dataset")
+    p.add_argument(
+        "--init-encoder",
+        type=Path,
+        default=None,
+        help="start f_theta from this checkpoint's encoder (any format version with the same encoder shapes)",
+    )
     p.add_argument(
         "--validate",
         action="store_true",
@@ -196,8 +232,11 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         log_offline_dataset(cfg, args.out / "dataset", progress=not args.no_progress)
         if not args.no_train:
-            path = train_offline(cfg, args.out / "dataset", args.out, progress=not args.no_progress)
+            path = train_offline(cfg, args.out / "dataset", args.out, not args.no_progress, args.init_encoder)
             print(f"checkpoint: {path}")
+            if cfg.training.belief_pretrain_episodes > 0 and cfg.model.predictor == "gmm":
+                path = pretrain_stage(cfg, args.out, progress=not args.no_progress)
+                print(f"checkpoint with f_rho pre-trained: {path}")
     except (ConfigError, DatasetError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -8,7 +8,7 @@ episode with the current weights and applies the GMM loss at every step whose fu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +22,8 @@ from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
 from learner.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from learner.losses import gmm_loss
+from learner.models.belief import BeliefTable, step_beliefs
+from learner.models.decoder import GMMOutput
 from learner.models.networks import Networks
 
 
@@ -71,6 +73,94 @@ class ReplayBuffer:
         self.ptr, self.size = int(state["ptr"]), int(state["size"])
 
 
+class EpisodeReplay:
+    """The most recent episode prediction buffers, replayed beside each new one in the belief update."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.items: list[EpisodeBuffer] = []
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def add(self, ep: EpisodeBuffer) -> None:
+        if self.capacity > 0:
+            self.items = [*self.items, ep][-self.capacity :]
+
+    def sample(self, n: int, rng: np.random.Generator) -> list[EpisodeBuffer]:
+        """Up to n distinct stored episodes."""
+        k = min(n, len(self.items))
+        return [self.items[i] for i in rng.choice(len(self.items), size=k, replace=False)] if k > 0 else []
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"capacity": self.capacity, "items": [episode_state(ep) for ep in self.items]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.items = [episode_from_state(s) for s in state["items"]][-self.capacity :] if self.capacity else []
+
+
+def episode_state(ep: EpisodeBuffer) -> dict[str, Any]:
+    """An episode buffer as tensors and plain values (what a weights-only checkpoint may hold)."""
+    out: dict[str, Any] = {}
+    for f in fields(ep):
+        v = getattr(ep, f.name)
+        out[f.name] = torch.from_numpy(v.copy()) if isinstance(v, np.ndarray) else v
+    return out
+
+
+def episode_from_state(state: dict[str, Any]) -> EpisodeBuffer:
+    values: dict[str, Any] = {k: v.numpy() if isinstance(v, Tensor) else v for k, v in state.items()}
+    return EpisodeBuffer(**values)
+
+
+def episode_beliefs(net: Networks, ep: EpisodeBuffer, use_ego: bool, bptt_steps: int = 0) -> list[Tensor]:
+    """The beliefs of a recorded episode under the current f_rho, per step for its filled slots
+    (slots are filled from the first): the actor's recurrence (`step_beliefs`) replayed, by agent
+    id. Gradients flow back at most `bptt_steps` steps (0: through the whole episode)."""
+    ids = torch.from_numpy(ep.ids)
+    uniq, rows = torch.unique(torch.where(ids >= 0, ids, -1), return_inverse=True)
+    z_all, plan_all = torch.from_numpy(ep.z), torch.from_numpy(ep.ego_plan)
+    table = BeliefTable.empty(len(uniq), ep.z.shape[-1])
+    out: list[Tensor] = []
+    for t in range(len(ep)):
+        if bptt_steps and t % bptt_steps == 0:
+            table = table.detached()
+        n = int((ids[t] >= 0).sum())
+        b, table = step_beliefs(net.belief, table, rows[t, :n], z_all[t, :n], plan_all[t, :n] if use_ego else None)
+        out.append(b)
+    return out
+
+
+def hindsight_predictions(
+    net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int = 0, recurrent: bool = True
+) -> tuple[GMMOutput, Tensor, Tensor]:
+    """f_phi's predictions from the beliefs of every (step, agent) of the episodes whose future is
+    known, re-run with the current f_rho (from the latents themselves without `recurrent`: the
+    offline model), with those futures and their validity. The recurrence is sequential in time,
+    the decoder is not: everything is decoded in one batch."""
+    latents, speeds, futures, valids = [], [], [], []
+    for ep in episodes:
+        supervised = torch.from_numpy((ep.ids >= 0) & ep.future_valid.any(-1))
+        if recurrent:
+            for t, b in enumerate(episode_beliefs(net, ep, use_ego, bptt_steps)):
+                latents.append(b[supervised[t, : len(b)]])
+        else:
+            latents.append(torch.from_numpy(ep.z)[supervised])
+        speeds.append(torch.from_numpy(ep.speed)[supervised])
+        futures.append(torch.from_numpy(ep.futures)[supervised])
+        valids.append(torch.from_numpy(ep.future_valid)[supervised])
+    return net.decoder(torch.cat(latents), torch.cat(speeds)), torch.cat(futures), torch.cat(valids)
+
+
+def hindsight_belief_loss(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int) -> Tensor:
+    """Algorithm 2's hindsight loss: the GMM loss of the re-run beliefs' predictions, averaged over
+    every supervised (step, agent) of the episodes."""
+    pred, target, valid = hindsight_predictions(net, episodes, use_ego, bptt_steps)
+    if len(target) == 0:
+        return torch.zeros(())
+    return gmm_loss(pred, target, valid)[0]
+
+
 def clipped_double_q_target(
     q1_next: Tensor, q1_target_next: Tensor, q2_target_next: Tensor, reward: Tensor, done: Tensor, gamma: float
 ) -> Tensor:
@@ -118,7 +208,9 @@ class Learner:
         else:
             networks.decoder.requires_grad_(False)
         self.b_opt = torch.optim.Adam(self.b_params, lr=t.lr if t.belief_lr is None else t.belief_lr)
-        self.b_sched = torch.optim.lr_scheduler.StepLR(self.b_opt, t.lr_decay_steps, gamma=t.lr_decay)
+        # the belief learns once per episode, so its schedule counts belief updates, not env steps
+        self.b_sched = torch.optim.lr_scheduler.StepLR(self.b_opt, t.belief_lr_decay_steps, gamma=t.lr_decay)
+        self.episodes = EpisodeReplay(t.belief_replay_episodes)
         self.rng = np.random.default_rng(seed)
         self.counters = LearnerCounters()
         self._pending = 0.0  # update-to-data credit
@@ -165,55 +257,33 @@ class Learner:
         self.counters.updates += 1
         return {"q_loss": float(loss.detach()), "q_mean": float(q1.detach().mean())}
 
-    def belief_loss(self, ep: EpisodeBuffer) -> Tensor:
-        """Re-run the belief recurrence over an episode with current weights; GMM loss in hindsight.
-
-        The recurrence is sequential in time, the decoder is not: beliefs of every (step, agent)
-        with a known future are gathered and decoded in one batch (one decoder call and one
-        backward through it instead of one per step). The loss averages over those (step, agent)
-        pairs.
-        """
-        ids = torch.from_numpy(ep.ids)
-        valid_slot = ids >= 0
-        uniq, rows = torch.unique(torch.where(valid_slot, ids, -1), return_inverse=True)
-        d = ep.z.shape[-1]
-        beliefs = torch.zeros(len(uniq), d)
-        seen = torch.zeros(len(uniq), dtype=torch.bool)
+    def belief_loss(self, episodes: list[EpisodeBuffer]) -> Tensor:
         use_ego = self.variant.belief == "online_ego"
-        z_all, plan_all = torch.from_numpy(ep.z), torch.from_numpy(ep.ego_plan)
-        valid_all = torch.from_numpy(ep.future_valid)
-        supervised = valid_slot & valid_all.any(-1)  # (T, N): slots whose future is known
-        decoded: list[Tensor] = []
-        for t in range(len(ep)):
-            slots = torch.nonzero(valid_slot[t]).squeeze(-1)
-            if len(slots) == 0:
-                continue
-            r = rows[t, slots]
-            updated = self.net.belief(z_all[t, slots], beliefs[r], plan_all[t, slots] if use_ego else None)
-            b = torch.where(seen[r][:, None], updated, z_all[t, slots])
-            beliefs = beliefs.index_put((r,), b)
-            seen = seen.index_put((r,), torch.ones_like(r, dtype=torch.bool))
-            decoded.append(b[supervised[t, slots]])
-        if not supervised.any():
-            return torch.zeros(())
-        pred = self.net.decoder(torch.cat(decoded), torch.from_numpy(ep.speed)[supervised])
-        loss, _ = gmm_loss(pred, torch.from_numpy(ep.futures)[supervised], valid_all[supervised])
-        return loss
+        return hindsight_belief_loss(self.net, episodes, use_ego, self.cfg.training.belief_bptt_steps)
 
     def add_episode(self, ep: EpisodeBuffer) -> dict[str, float]:
+        """Learn f_rho (and f_phi) from a finished episode, with a few recent ones replayed beside
+        it so one episode's scenes do not drag the decoder away from the others."""
         self.counters.episodes += 1
         if not self.variant.train_belief:
             return {}
-        loss = self.belief_loss(ep)
+        t = self.cfg.training
+        batch = [ep, *self.episodes.sample(t.belief_batch_episodes - 1, self.rng)]
+        self.episodes.add(ep)
+        return self.belief_update(batch)
+
+    def belief_update(self, episodes: list[EpisodeBuffer]) -> dict[str, float]:
+        loss = self.belief_loss(episodes)
         if not loss.requires_grad:
             return {}
         self.b_opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.b_params, 5.0)
         self.b_opt.step()
+        lr = self.b_opt.param_groups[0]["lr"]
         self.b_sched.step()
         self.counters.belief_updates += 1
-        return {"gmm_loss": float(loss.detach())}
+        return {"gmm_loss": float(loss.detach()), "belief_lr": lr, "belief_episodes": len(episodes)}
 
     # ---- weights and state -------------------------------------------------------------------
     def publish(self) -> tuple[dict[str, Tensor], int]:
@@ -255,6 +325,7 @@ class Learner:
             "b_opt": self.b_opt.state_dict(),
             "b_sched": self.b_sched.state_dict(),
             "replay": self.replay.state_dict(),
+            "episodes": self.episodes.state_dict(),
             "rng": self.rng.bit_generator.state,
             "counters": vars(self.counters).copy(),
             "pending": self._pending,
@@ -266,6 +337,7 @@ class Learner:
         self.b_opt.load_state_dict(state["b_opt"])
         self.b_sched.load_state_dict(state["b_sched"])
         self.replay.load_state_dict(state["replay"])
+        self.episodes.load_state_dict(state["episodes"])
         self.rng.bit_generator.state = state["rng"]
         self.counters = LearnerCounters(**state["counters"])
         self._pending = float(state["pending"])

@@ -171,3 +171,27 @@ def test_learned_variants_run_in_the_harness(
     report = json.loads((tmp_path / "o" / "report.json").read_text())
     assert report["policy"] == variant
     assert (report["minADE"] is None) == (variant == "dqn")
+
+
+@pytest.mark.parametrize("keep_bias", [-30.0, 0.5])
+def test_a_belief_model_is_compared_with_the_offline_model_on_the_same_steps(
+    smoke_cfg: Config, smoke_args: list[str], tmp_path: Path, keep_bias: float
+) -> None:
+    import torch
+
+    from learner.checkpoint import Checkpoint, save_checkpoint
+    from learner.models.networks import Networks
+
+    net = Networks(smoke_cfg)
+    with torch.no_grad():  # -30: the keep gate shut and the candidate z, so beliefs are the latents
+        net.belief.keep.bias.fill_(keep_bias)
+    ckpt = tmp_path / "model.pt"
+    save_checkpoint(ckpt, Checkpoint(smoke_cfg, net.state_dict()))
+    out = tmp_path / "o"
+    args = ("--policy", "mcts-online", "--checkpoint", str(ckpt), "--episodes", "1", "--out", str(out))
+    assert run(smoke_args, *args, "--compare-offline") == 0
+    report = json.loads((out / "report.json").read_text())
+    for k in ("minADE", "consistency", "score_accuracy"):
+        assert report[f"offline_{k}"] is not None
+    same = [report[k] == pytest.approx(report[f"offline_{k}"], abs=1e-6) for k in ("minADE", "consistency")]
+    assert all(same) == (keep_bias < 0)

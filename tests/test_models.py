@@ -10,9 +10,9 @@ import torch
 
 from common.config import Config
 from common.loading import load_config
-from learner.checkpoint import FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from learner.checkpoint import FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, load_part, save_checkpoint
 from learner.losses import gmm_loss, positive_mode
-from learner.models.decoder import GMMOutput
+from learner.models.decoder import RESIDUAL_SCALE, GMMOutput, TrajectoryBasis
 from learner.models.encoder import QueryCentricAttention, naive_attention
 from learner.models.networks import Networks, relative_poses_torch
 from tests.conftest import ROOT
@@ -133,29 +133,6 @@ def test_the_loss_decreases_on_a_tiny_overfit_batch(cfg: Config) -> None:
     assert losses[-1] < 0.5 * losses[0]
 
 
-def test_untrained_belief_update_is_the_identity_on_the_current_observation(cfg: Config) -> None:
-    """f_rho starts as b_t = z_t, so online learning begins from the offline model's predictions."""
-    net = Networks(cfg)
-    d, n, t = cfg.model.hidden_dim, 3, cfg.model.ego_plan_steps
-    z, b, plan = torch.randn(2, n, d), torch.randn(2, n, d), torch.randn(2, n, t, 3)
-    torch.testing.assert_close(net.belief(z, b, plan), z)
-    torch.testing.assert_close(net.belief(z, b, None), z)
-
-
-def test_belief_update_with_and_without_ego(cfg: Config) -> None:
-    net = Networks(cfg)
-    torch.nn.init.normal_(net.belief.out.weight, std=0.1)  # as after some online training
-    d, n, t = cfg.model.hidden_dim, 3, cfg.model.ego_plan_steps
-    z, b = torch.randn(2, n, d), torch.randn(2, n, d)
-    plan = torch.randn(2, n, t, 3)
-    with_ego = net.belief(z, b, plan)
-    assert with_ego.shape == (2, n, d)
-    without = net.belief(z, b, None)
-    h = net.belief.cell(z.reshape(-1, d), b.reshape(-1, d))
-    torch.testing.assert_close(without, z + net.belief.out(h).view(2, n, d))
-    assert not torch.allclose(with_ego, without)
-
-
 def test_target_networks_follow_by_polyak_averaging(cfg: Config) -> None:
     q = Networks(cfg).q
     before = [p.clone() for p in q.q1_target.parameters()]
@@ -193,13 +170,19 @@ def test_a_checkpoint_for_another_model_size_says_which_tensor(cfg: Config, tmp_
         load_checkpoint(path, expect=other)
 
 
-def test_a_checkpoint_of_another_format_version_is_refused(cfg: Config, tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("version", "says"),
+    [(FORMAT_VERSION + 1, r"\d+$"), (1, "f_rho is the residual .* retrain it")],
+)
+def test_a_checkpoint_of_another_format_version_is_refused(
+    cfg: Config, tmp_path: Path, version: int, says: str
+) -> None:
     path = tmp_path / "c.pt"
     save_checkpoint(path, Checkpoint(cfg, Networks(cfg).state_dict()))
     raw = torch.load(path, weights_only=True)
-    raw["format_version"] = FORMAT_VERSION + 1
+    raw["format_version"] = version  # 1: the residual-belief, per-step-decoder format of earlier releases
     torch.save(raw, path)
-    with pytest.raises(CheckpointError, match=f"format version {FORMAT_VERSION + 1}, this code reads version"):
+    with pytest.raises(CheckpointError, match=f"format version {version}, this code reads version .*{says}"):
         load_checkpoint(path)
 
 
@@ -241,3 +224,38 @@ def test_export_keeps_the_weights_and_halves_the_size(cfg: Config, tmp_path: Pat
     for a, b in zip(net.state_dict().values(), restored.state_dict().values(), strict=True):
         torch.testing.assert_close(b, a, atol=2e-3, rtol=2e-3)
         assert b.dtype == a.dtype
+
+
+def test_an_encoder_seeds_a_new_model_from_a_checkpoint_of_an_older_format(cfg: Config, tmp_path: Path) -> None:
+    old = Networks(cfg)
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, Checkpoint(cfg, old.state_dict()))
+    raw = torch.load(path, weights_only=True)
+    raw["format_version"] = 1
+    raw["model"] = {k: v.half() if v.is_floating_point() else v for k, v in raw["model"].items()}  # as exported
+    torch.save(raw, path)
+    new = Networks(cfg)
+    assert load_part(path, "encoder", new.encoder) == len(new.encoder.state_dict())
+    for k, v in new.encoder.state_dict().items():
+        torch.testing.assert_close(v, old.encoder.state_dict()[k].half().float())
+    other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, modes=cfg.model.modes + 1))
+    with pytest.raises(CheckpointError, match=r"old\.pt \(decoder\): 'traj.*' has shape"):
+        load_part(path, "decoder", Networks(other).decoder)
+
+
+def test_a_decoded_mode_is_smooth_and_starts_at_the_agent() -> None:
+    """Any coefficients decode to a path whose step-to-step second difference is bounded by the
+    basis (a Bernstein polynomial's second derivative is at most n(n-1) times its coefficients'
+    largest second difference), so per-step zig-zags cannot be expressed."""
+    steps, dt = 80, 0.1
+    basis = TrajectoryBasis(steps, dt)
+    coef = torch.rand(500, basis.outputs) * 2 - 1  # every coefficient anywhere in [-1, 1]
+    speed = torch.full((500,), 10.0)
+    out = basis(coef[:, None], speed, torch.zeros(500, 1))
+    n = basis.degree
+    bound = RESIDUAL_SCALE * n * (n - 1) * 4 / steps**2
+    d2 = out.mean[..., 2:, :] - 2 * out.mean[..., 1:-1, :] + out.mean[..., :-2, :]
+    assert float(d2.norm(dim=-1).max()) <= bound * 2**0.5 + 1e-5  # the anchor is linear in time
+    first = out.mean[:, 0, 0] - torch.tensor([10.0 * dt, 0.0])
+    assert float(first.norm(dim=-1).max()) <= RESIDUAL_SCALE * 2**0.5 * n / steps + 1e-5  # b_1(1/T) <= n/T
+    assert bool((out.sigma > 0).all())

@@ -114,7 +114,7 @@ def test_a_vanished_agent_keeps_its_belief(smoke_cfg: Config) -> None:
     torch.testing.assert_close(first, z0)  # b_0 = z_0
     for _ in range(3):  # agent 5 is unseen for three steps
         tracker.update(net_no_ego, np.array([3]), torch.randn(1, d), None)
-    assert torch.equal(tracker.beliefs[5], first[1])
+    assert torch.equal(tracker.belief(5), first[1])
     z_back = torch.randn(1, d)
     back = tracker.update(net_no_ego, np.array([5]), z_back, None)
     torch.testing.assert_close(back[0], net_no_ego.belief(z_back, first[1:2], None)[0])
@@ -135,10 +135,10 @@ def test_hindsight_belief_learning_lowers_the_loss(smoke_cfg: Config, episode: E
     torch.manual_seed(0)
     cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, lr=1e-3))
     learner = Learner(cfg, get_variant("mcts-dqn-online-ego"), Networks(cfg))
-    before = float(learner.belief_loss(episode).detach())
+    before = float(learner.belief_loss([episode]).detach())
     for _ in range(20):
         learner.add_episode(episode)
-    after = float(learner.belief_loss(episode).detach())
+    after = float(learner.belief_loss([episode]).detach())
     assert after < 0.7 * before
     assert learner.counters.belief_updates == 20
     # f_theta stays frozen
@@ -160,7 +160,7 @@ def test_finetune_decoder_decides_whether_f_phi_moves_with_f_rho(
     t = dataclasses.replace(smoke_cfg.training, finetune_decoder=finetune, belief_lr=1e-3)
     learner = Learner(dataclasses.replace(smoke_cfg, training=t), get_variant("mcts-online"), Networks(smoke_cfg))
     decoder, belief = (copy.deepcopy(m.state_dict()) for m in (learner.net.decoder, learner.net.belief))
-    for _ in range(2):  # the first step moves only f_rho's zero-initialised output layer
+    for _ in range(2):  # the first step moves only f_rho's zero-initialised candidate and keep gate
         assert "gmm_loss" in learner.add_episode(episode)
     assert any(not torch.equal(v, decoder[k]) for k, v in learner.net.decoder.state_dict().items()) == finetune
     assert any(not torch.equal(v, belief[k]) for k, v in learner.net.belief.state_dict().items())

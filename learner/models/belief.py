@@ -1,45 +1,104 @@
-"""Belief update f_rho: b_t = z_t + W_out GRUCell(z_t + gate * ego_feature, b_{t-1}), b_0 = z_0.
+"""The belief update f_rho (paper Eq. 1 and Fig. 2(c)) and the one recurrence that steps it.
 
-The belief is a residual on the current latent observation z_t with a zero-initialised output
-layer, so an untrained f_rho gives b_t = z_t: online learning starts exactly from the offline
-model's predictions and the decoder keeps seeing inputs of the scale it was trained on (a bare
-GRU state lives in (-1, 1), while z is a LayerNorm output with a third of its entries beyond ±1).
+    x_t = z_t + g(z_t, e_t) * MLP(e_t)                     ego-intention gate and MLP
+    k_t = sigmoid(W_k [x_t, b_{t-1}]),  r_t = sigmoid(W_r [x_t, b_{t-1}])
+    c_t = x_t + W_c [x_t, r_t * b_{t-1}]                   candidate
+    b_t = k_t * b_{t-1} + (1 - k_t) * c_t,                 b_0 = z_0
 
-The ego feature encodes the ego's planned short-term trajectory expressed in the tracked agent's
-frame (T_o x 3); the gate (a second MLP) lets agents the ego cannot influence ignore it. Without
-an ego plan (the "online update" variant without ego) the input is z_t alone; the parameters are
-the same either way, so one checkpoint format serves every variant.
+A GRU-style update whose keep gate k can hold the previous belief (k -> 1 returns b_{t-1}) and
+whose candidate can move it. The candidate is deliberately not tanh-bounded as in a GRU: z_t is a
+LayerNorm output (a third of its entries beyond +-1) and the decoder was trained on it, so the
+candidate is z_t plus a learned correction and b_t, a convex mix of b_{t-1} and c_t, stays on the
+scale of z. Initialised with W_c = 0, a zero ego feature and the keep gate nearly shut, an
+untrained f_rho gives b_t ~= z_t: the offline model's predictions. The ego feature encodes the ego's planned trajectory
+in the tracked agent's frame (T_o x 3); without a plan (the variant without ego) x_t = z_t, with
+the same parameters, so one checkpoint format serves every variant.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
 from learner.models.encoder import POSE_SCALE, mlp
 
+KEEP_BIAS_INIT = -4.0
+"""Keep gate at initialisation: sigmoid(-4) = 0.018, so an untrained f_rho follows z_t."""
+
 
 class BeliefUpdate(nn.Module):
     def __init__(self, hidden_dim: int, plan_steps: int) -> None:
         super().__init__()
+        d = hidden_dim
         self.plan_steps = plan_steps
-        self.ego_mlp = mlp([plan_steps * 4, hidden_dim, hidden_dim])
-        self.gate = nn.Sequential(mlp([2 * hidden_dim, hidden_dim, 1]), nn.Sigmoid())
-        self.cell = nn.GRUCell(hidden_dim, hidden_dim)
-        self.out = nn.Linear(hidden_dim, hidden_dim)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
+        self.ego_mlp = mlp([plan_steps * 4, d, d])
+        self.gate = nn.Sequential(mlp([2 * d, d, 1]), nn.Sigmoid())
+        self.keep = nn.Linear(2 * d, d)
+        self.reset = nn.Linear(2 * d, d)
+        self.candidate = nn.Linear(2 * d, d)
+        nn.init.zeros_(self.keep.weight)
+        nn.init.constant_(self.keep.bias, KEEP_BIAS_INIT)
+        nn.init.zeros_(self.candidate.weight)
+        nn.init.zeros_(self.candidate.bias)
+        last = self.ego_mlp[-1]
+        assert isinstance(last, nn.Linear)
+        nn.init.zeros_(last.weight)  # no ego feature until learning gives it one
+        nn.init.zeros_(last.bias)
+
+    def ego_input(self, z: Tensor, ego_plan: Tensor | None) -> Tensor:
+        """x_t: z gated with the ego's plan (..., T_o, 3) in the agent's frame, or z without one."""
+        if ego_plan is None:
+            return z
+        f = torch.cat([ego_plan[..., :2] / POSE_SCALE, torch.cos(ego_plan[..., 2:]), torch.sin(ego_plan[..., 2:])], -1)
+        feat = self.ego_mlp(f.flatten(-2))
+        return z + self.gate(torch.cat([z, feat], -1)) * feat
 
     def forward(self, z: Tensor, belief: Tensor, ego_plan: Tensor | None = None) -> Tensor:
         """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame, or None."""
-        x = z
-        if ego_plan is not None:
-            f = torch.cat(
-                [ego_plan[..., :2] / POSE_SCALE, torch.cos(ego_plan[..., 2:]), torch.sin(ego_plan[..., 2:])],
-                -1,
-            )
-            feat = self.ego_mlp(f.flatten(-2))
-            x = z + self.gate(torch.cat([z, feat], -1)) * feat
-        shape = z.shape
-        h = self.cell(x.reshape(-1, shape[-1]), belief.reshape(-1, shape[-1]))
-        return z + self.out(h).view(shape)
+        x = self.ego_input(z, ego_plan)
+        xb = torch.cat([x, belief], -1)
+        keep = torch.sigmoid(self.keep(xb))
+        reset = torch.sigmoid(self.reset(xb))
+        cand = x + self.candidate(torch.cat([x, reset * belief], -1))
+        return keep * belief + (1.0 - keep) * cand
+
+
+@dataclass
+class BeliefTable:
+    """Every agent's latest belief in one episode, a row per agent, and whether it has one yet."""
+
+    beliefs: Tensor  # (R, D)
+    seen: Tensor  # (R,) bool
+
+    @classmethod
+    def empty(cls, rows: int, dim: int) -> BeliefTable:
+        return cls(torch.zeros(rows, dim), torch.zeros(rows, dtype=torch.bool))
+
+    def grown(self, rows: int) -> BeliefTable:
+        """The table with room for `rows` agents (new rows unseen)."""
+        extra = rows - len(self.seen)
+        if extra <= 0:
+            return self
+        return BeliefTable(
+            torch.cat([self.beliefs, self.beliefs.new_zeros(extra, self.beliefs.shape[1])]),
+            torch.cat([self.seen, self.seen.new_zeros(extra)]),
+        )
+
+    def detached(self) -> BeliefTable:
+        return BeliefTable(self.beliefs.detach(), self.seen)
+
+
+def step_beliefs(
+    f_rho: BeliefUpdate, table: BeliefTable, rows: Tensor, z: Tensor, plan: Tensor | None
+) -> tuple[Tensor, BeliefTable]:
+    """One step of the recurrence for the agents at table `rows` (n,) observed as z (n, D) with the
+    ego's plan (n, T_o, 3) or None: b_0 = z_0 for an agent seen for the first time, f_rho for the
+    others; agents not observed now keep their beliefs. The actor calls it once per decision and
+    the learner once per step of a recorded episode, so both compute the same beliefs."""
+    updated = f_rho(z, table.beliefs[rows], plan)
+    b = torch.where(table.seen[rows][:, None], updated, z)
+    beliefs = table.beliefs.index_put((rows,), b)
+    seen = table.seen.index_put((rows,), torch.ones_like(rows, dtype=torch.bool))
+    return b, BeliefTable(beliefs, seen)

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
 from torch import Tensor, nn
 
-from learner.models.decoder import GMMOutput, anchored_gmm
+from learner.models.decoder import GMMOutput, TrajectoryBasis
 from learner.models.encoder import mlp, pose_features
 
 
@@ -54,22 +53,18 @@ class QueryBlock(nn.Module):
 
 
 class TrajectoryHead(nn.Module):
-    """Per mode query: T_f x (x, y, sigma_x, sigma_y) as residuals on the constant-velocity anchor
-    (as in `GMMDecoder`) and a score."""
-
-    times: Tensor
+    """Per mode query: a smooth trajectory on the constant-velocity anchor, decoded from polynomial
+    coefficients as in `GMMDecoder`, and a score."""
 
     def __init__(self, d: int, future_steps: int, dt: float) -> None:
         super().__init__()
-        self.t = future_steps
-        self.traj = mlp([d, 2 * d, future_steps * 4])
+        self.basis = TrajectoryBasis(future_steps, dt)
+        self.traj = mlp([d, 2 * d, self.basis.outputs])
         self.score = mlp([d, d, 1])
-        self.register_buffer("times", dt * torch.arange(1, future_steps + 1, dtype=torch.float32), persistent=False)
 
     def forward(self, q: Tensor, speed: Tensor) -> GMMOutput:
         """q (..., M, D), speed (...,) -> GMMOutput (..., M, T_f, 2)."""
-        out = self.traj(q).view(*q.shape[:-1], self.t, 4)
-        return anchored_gmm(out, speed, self.times, self.score(q).squeeze(-1))
+        return self.basis(self.traj(q), speed, self.score(q).squeeze(-1))
 
 
 class AttentionDecoder(nn.Module):

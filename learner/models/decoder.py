@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -13,6 +14,9 @@ from learner.models.encoder import mlp
 MIN_SIGMA = 0.05  # metres; keeps the Gaussian log-likelihood finite
 RESIDUAL_SCALE = 5.0  # metres per unit of network output
 SIGMA_SCALE = 2.0  # metres per unit of the softplus output
+BASIS_DEGREE = 7
+"""Degree of the Bernstein polynomials trajectories are decoded in. 7 bends enough for a 90-degree
+turn followed by a straight within 8 s; a step-to-step zig-zag is not expressible at all."""
 
 
 @dataclass
@@ -26,35 +30,68 @@ class GMMOutput:
         return torch.softmax(self.logits, dim=-1)
 
 
-def anchored_gmm(out: Tensor, speed: Tensor, times: Tensor, logits: Tensor) -> GMMOutput:
-    """Network outputs (..., M, T_f, 4) as residuals on the constant-velocity anchor of agents with
-    `speed` (...,) at `times` (T_f,) -> means (metres) and sigmas of each mode, with `logits`."""
-    zero = torch.zeros_like(speed)[..., None].expand(*speed.shape, len(times))
-    anchor = torch.stack([speed[..., None] * times, zero], -1)[..., None, :, :]
-    mean = anchor + RESIDUAL_SCALE * out[..., :2]
-    sigma = SIGMA_SCALE * F.softplus(out[..., 2:]) + MIN_SIGMA
-    return GMMOutput(mean, sigma, logits)
+def bernstein(degree: int, steps: int) -> Tensor:
+    """(steps, degree + 1) Bernstein basis b_k(tau) = C(n, k) tau^k (1 - tau)^(n - k) at tau = t / steps,
+    t = 1..steps."""
+    tau = torch.arange(1, steps + 1, dtype=torch.float64)[:, None] / steps
+    k = torch.arange(degree + 1, dtype=torch.float64)
+    binom = torch.tensor([math.comb(degree, int(i)) for i in k], dtype=torch.float64)
+    return (binom * tau**k * (1 - tau) ** (degree - k)).float()
+
+
+class TrajectoryBasis(nn.Module):
+    """Decodes a mode from polynomial coefficients: the position residual on the constant-velocity
+    anchor, and the log-scale of sigma, are each a degree-`BASIS_DEGREE` Bernstein polynomial of
+    time. The residual has no b_0 term, so every mode starts at the agent's current position, and
+    the path is smooth by construction (independent per-step offsets zig-zag)."""
+
+    position: Tensor
+    scale: Tensor
+    times: Tensor
+
+    def __init__(self, future_steps: int, dt: float, degree: int = BASIS_DEGREE) -> None:
+        super().__init__()
+        basis = bernstein(degree, future_steps)
+        self.degree = degree
+        self.register_buffer("position", basis[:, 1:].contiguous(), persistent=False)
+        self.register_buffer("scale", basis, persistent=False)
+        self.register_buffer("times", dt * torch.arange(1, future_steps + 1, dtype=torch.float32), persistent=False)
+
+    @property
+    def outputs(self) -> int:
+        """Coefficients per mode: degree for each position axis, degree + 1 for each sigma axis."""
+        return 2 * self.degree + 2 * (self.degree + 1)
+
+    def forward(self, coef: Tensor, speed: Tensor, logits: Tensor) -> GMMOutput:
+        """coef (..., M, outputs), speed (...,) m/s along the agent's heading, logits (..., M)."""
+        n = self.degree
+        pos = coef[..., : 2 * n].unflatten(-1, (n, 2))
+        sig = coef[..., 2 * n :].unflatten(-1, (n + 1, 2))
+        zero = torch.zeros_like(speed)[..., None].expand(*speed.shape, len(self.times))
+        anchor = torch.stack([speed[..., None] * self.times, zero], -1)[..., None, :, :]
+        mean = anchor + RESIDUAL_SCALE * torch.einsum("tk,...kc->...tc", self.position, pos)
+        sigma = SIGMA_SCALE * F.softplus(torch.einsum("tk,...kc->...tc", self.scale, sig)) + MIN_SIGMA
+        return GMMOutput(mean, sigma, logits)
 
 
 class GMMDecoder(nn.Module):
     """Modes are residuals on a constant-velocity anchor: the agent driving straight ahead at its
     current speed, in its own frame. Without the anchor an 8 s horizon means regressing positions
-    of up to ~200 m from scratch; with it the network learns turns, braking and yielding."""
-
-    times: Tensor
+    of up to ~200 m from scratch; with it the network learns turns, braking and yielding. A mode
+    is 30 polynomial coefficients, so the capacity sits in two hidden layers 4 D wide."""
 
     def __init__(self, hidden_dim: int, modes: int, future_steps: int, dt: float) -> None:
         super().__init__()
-        self.m, self.t = modes, future_steps
-        self.traj = mlp([hidden_dim, 2 * hidden_dim, modes * future_steps * 4])
+        self.m = modes
+        self.basis = TrajectoryBasis(future_steps, dt)
+        self.traj = mlp([hidden_dim, 4 * hidden_dim, 4 * hidden_dim, modes * self.basis.outputs])
         self.score = mlp([hidden_dim, hidden_dim, modes])
-        self.register_buffer("times", dt * torch.arange(1, future_steps + 1, dtype=torch.float32), persistent=False)
 
     def forward(self, latent: Tensor, speed: Tensor, ctx: object = None, tokens: Tensor | None = None) -> GMMOutput:
         """latent (..., D), speed (...,) m/s along the agent's heading; an agent's latent alone is
         enough (the scene context and token indices the attention decoders take are ignored)."""
-        out = self.traj(latent).view(*latent.shape[:-1], self.m, self.t, 4)
-        return anchored_gmm(out, speed, self.times, self.score(latent))
+        coef = self.traj(latent).view(*latent.shape[:-1], self.m, self.basis.outputs)
+        return self.basis(coef, speed, self.score(latent))
 
     def loss(
         self, latent: Tensor, speed: Tensor, target: Tensor, valid: Tensor, ctx: object, tokens: Tensor

@@ -1,0 +1,69 @@
+"""Offline pre-training of f_rho: truncated back-propagation through logged expert episodes.
+
+The paper's model "learns from both offline data and online interactions". Online, f_rho learns
+from one episode at a time; starting it from a recurrence that already holds a belief across
+frames means online learning refines a memory instead of inventing one. The episodes are expert
+drives of the `offline` suite seen through the frozen offline encoder (`actors.dataset`), the
+loss is the online learner's own hindsight loss, and only f_rho moves: the offline model's
+encoder and decoder stay as offline training left them, so the offline baseline is unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from common.config import Config
+from common.experience import EpisodeBuffer
+from learner.losses import gmm_loss
+from learner.metrics import min_ade
+from learner.models.networks import Networks
+from learner.online import hindsight_belief_loss, hindsight_predictions
+
+
+@torch.no_grad()
+def belief_validation(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str, float]:
+    """GMM loss and minADE of the beliefs' predictions, and of the offline model's (the latents
+    decoded directly), on the same (step, agent) pairs."""
+    out: dict[str, float] = {}
+    for name, recurrent in (("belief", True), ("offline", False)):
+        pred, target, valid = hindsight_predictions(net, episodes, use_ego=True, recurrent=recurrent)
+        out[f"{name}_gmm"] = float(gmm_loss(pred, target, valid)[0])
+        out[f"{name}_minADE"] = float(min_ade(pred.mean, target, valid))
+    return out
+
+
+def pretrain_belief(
+    cfg: Config, net: Networks, episodes: list[EpisodeBuffer], progress: bool = True
+) -> list[dict[str, float]]:
+    """Train f_rho (with the ego's plan as input, as the full method runs it) on the episodes for
+    `training.belief_pretrain_epochs`; a tenth of them held out. Returns the validation metrics
+    before training and after each epoch."""
+    t = cfg.training
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    order = rng.permutation(len(episodes))
+    n_val = min(max(1, round(len(episodes) * t.offline_val_fraction)), len(episodes) - 1)
+    val = [episodes[i] for i in order[:n_val]]
+    train = [episodes[i] for i in order[n_val:]]
+    net.requires_grad_(False)
+    net.belief.requires_grad_(True)
+    opt = torch.optim.Adam(net.belief.parameters(), lr=t.lr if t.belief_lr is None else t.belief_lr)
+    history = [belief_validation(net, val)]
+    size = t.belief_batch_episodes
+    for epoch in range(t.belief_pretrain_epochs):
+        batches = [
+            [train[i] for i in idx] for idx in np.array_split(rng.permutation(len(train)), -(-len(train) // size))
+        ]
+        for batch in tqdm(batches, desc=f"f_rho epoch {epoch + 1}", disable=not progress):
+            loss = hindsight_belief_loss(net, batch, use_ego=True, bptt_steps=t.belief_bptt_steps)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.belief.parameters(), 5.0)
+            opt.step()
+        history.append(belief_validation(net, val))
+        if progress:
+            print(f"f_rho epoch {epoch + 1}: " + ", ".join(f"{k} {v:.4f}" for k, v in history[-1].items()), flush=True)
+    net.requires_grad_(True)
+    return history

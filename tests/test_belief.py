@@ -1,0 +1,143 @@
+"""f_rho as a gated recurrent state, and the one recurrence that the actor and the learner share."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from actors.online_actor import OnlineActor
+from actors.scenarios import Scenario
+from common.config import Config
+from common.experience import EpisodeBuffer, Transitions
+from common.variants import get_variant
+from learner.models.belief import KEEP_BIAS_INIT, BeliefUpdate
+from learner.models.networks import Networks
+from learner.online import Learner, episode_beliefs
+
+
+def scrambled(net: Networks, seed: int = 0) -> Networks:
+    """f_rho with every weight random (its initialisation keeps the gate shut and the candidate
+    at z), so the recurrence does something worth checking."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in net.belief.parameters():
+            p.copy_(0.3 * torch.randn(p.shape, generator=gen))
+    return net
+
+
+@pytest.mark.parametrize("with_plan", [False, True])
+def test_a_keep_gate_near_one_returns_the_previous_belief(smoke_cfg: Config, with_plan: bool) -> None:
+    d, t_o = smoke_cfg.model.hidden_dim, smoke_cfg.model.ego_plan_steps
+    f_rho = scrambled(Networks(smoke_cfg)).belief
+    z, prev = torch.randn(5, d), torch.randn(5, d)
+    plan = torch.randn(5, t_o, 3) if with_plan else None
+    assert not torch.allclose(f_rho(z, prev, plan), prev, atol=1e-2), "a random f_rho moves the belief"
+    with torch.no_grad():
+        f_rho.keep.bias.fill_(30.0)  # hand-set: sigmoid(30) = 1 - 1e-13
+    torch.testing.assert_close(f_rho(z, prev, plan), prev)
+
+
+@pytest.mark.parametrize("with_plan", [False, True])
+def test_an_untrained_f_rho_follows_the_current_encoding(smoke_cfg: Config, with_plan: bool) -> None:
+    """Online learning without pre-training starts from (nearly) the offline model's predictions."""
+    d, t_o = smoke_cfg.model.hidden_dim, smoke_cfg.model.ego_plan_steps
+    f_rho = BeliefUpdate(d, t_o)
+    z, prev = torch.randn(4, d), torch.randn(4, d)
+    plan = torch.randn(4, t_o, 3) if with_plan else None
+    keep = torch.sigmoid(torch.tensor(KEEP_BIAS_INIT))
+    torch.testing.assert_close(f_rho(z, prev, plan), keep * prev + (1 - keep) * z)
+
+
+def test_the_ego_plan_is_an_input_of_a_trained_f_rho(smoke_cfg: Config) -> None:
+    d, t_o = smoke_cfg.model.hidden_dim, smoke_cfg.model.ego_plan_steps
+    f_rho = scrambled(Networks(smoke_cfg)).belief
+    z, prev, plan = torch.randn(2, 3, d), torch.randn(2, 3, d), torch.randn(2, 3, t_o, 3)
+    with_ego = f_rho(z, prev, plan)
+    assert with_ego.shape == (2, 3, d)
+    assert not torch.allclose(with_ego, f_rho(z, prev, None))
+
+
+def test_the_learner_recomputes_the_beliefs_the_actor_acted_on(smoke_cfg: Config) -> None:
+    variant = get_variant("mcts-dqn-online-ego")
+    actor = OnlineActor(smoke_cfg, variant, scrambled(Networks(smoke_cfg)), seed=0, suite="test")
+    acted: list[torch.Tensor] = []
+    tracker = actor.agent.tracker
+    step = tracker.update
+
+    def recorded(*args: object) -> torch.Tensor:
+        b = step(*args)  # type: ignore[arg-type]
+        acted.append(b.clone())
+        return b
+
+    tracker.update = recorded  # type: ignore[method-assign]
+    _, ep = actor.run_episode(Scenario("intersection", 900000), 0.3, lambda t: None)
+    assert len(ep) > 5 and (ep.ids[:, 0] >= 0).all()
+    recomputed = episode_beliefs(actor.agent.net, ep, use_ego=True)
+    assert len(acted) == len(ep) + 1  # the actor also encodes the final observation
+    moved = 0.0
+    for t in range(len(ep)):
+        torch.testing.assert_close(recomputed[t], acted[t], atol=1e-5, rtol=1e-5)
+        moved = max(moved, float((acted[t] - torch.from_numpy(ep.z[t, : len(acted[t])])).abs().max()))
+    assert moved > 0.1, "beliefs differ from the encodings, so the comparison tests the recurrence"
+
+
+def recorded_episode(cfg: Config, seed: int = 0) -> EpisodeBuffer:
+    actor = OnlineActor(cfg, get_variant("mcts-online"), Networks(cfg), seed=seed, suite="test")
+    return actor.run_episode(Scenario("intersection", 900000 + seed), 0.3, lambda t: None)[1]
+
+
+def test_the_belief_learning_rate_decays_on_its_own_step_count(smoke_cfg: Config) -> None:
+    t = dataclasses.replace(smoke_cfg.training, belief_lr=1e-3, belief_lr_decay_steps=2, lr_decay=0.5)
+    variant = get_variant("mcts-dqn-online-ego")
+    learner = Learner(dataclasses.replace(smoke_cfg, training=t), variant, Networks(smoke_cfg))
+    ep = recorded_episode(smoke_cfg)
+    rates = [learner.add_episode(ep)["belief_lr"] for _ in range(5)]
+    assert rates == pytest.approx([1e-3, 1e-3, 5e-4, 5e-4, 2.5e-4])  # the rate each update used
+    # Q updates (one per env step) do not advance it
+    learner.add_transitions(
+        Transitions(
+            np.zeros((200, smoke_cfg.model.hidden_dim), np.float32),
+            np.zeros(200, np.int64),
+            np.zeros(200, np.float32),
+            np.zeros((200, smoke_cfg.model.hidden_dim), np.float32),
+            np.zeros(200, bool),
+            np.zeros(200, np.int64),
+        )
+    )
+    learner.step()
+    assert learner.counters.updates == 200 and learner.b_opt.param_groups[0]["lr"] == pytest.approx(2.5e-4)
+
+
+def test_belief_updates_replay_recent_episodes(smoke_cfg: Config) -> None:
+    t = dataclasses.replace(smoke_cfg.training, belief_replay_episodes=2, belief_batch_episodes=3)
+    learner = Learner(dataclasses.replace(smoke_cfg, training=t), get_variant("mcts-online"), Networks(smoke_cfg))
+    episodes = [recorded_episode(smoke_cfg, seed) for seed in range(3)]
+    seen = [learner.add_episode(ep)["belief_episodes"] for ep in episodes]
+    assert seen == [1, 2, 3]  # the new episode, and up to two replayed ones
+    assert [e.scenario for e in learner.episodes.items] == [episodes[1].scenario, episodes[2].scenario]
+    restored = Learner(dataclasses.replace(smoke_cfg, training=t), get_variant("mcts-online"), Networks(smoke_cfg))
+    restored.load_state_dict(learner.state_dict())
+    for a, b in zip(restored.episodes.items, learner.episodes.items, strict=True):
+        np.testing.assert_array_equal(a.z, b.z)
+        assert (a.scenario, a.version) == (b.scenario, b.version)
+
+
+def test_truncated_backpropagation_changes_gradients_never_beliefs(smoke_cfg: Config) -> None:
+    net = scrambled(Networks(smoke_cfg))
+    ep = recorded_episode(smoke_cfg)
+
+    def last_step(bptt: int) -> tuple[list[torch.Tensor], torch.Tensor]:
+        net.zero_grad()
+        beliefs = episode_beliefs(net, ep, use_ego=False, bptt_steps=bptt)
+        beliefs[-1].sum().backward()
+        assert net.belief.keep.weight.grad is not None
+        return [b.detach() for b in beliefs], net.belief.keep.weight.grad.clone()
+
+    full, g_full = last_step(0)
+    cut, g_cut = last_step(1)  # every step its own window: only the last f_rho call reaches the loss
+    for a, b in zip(full, cut, strict=True):
+        torch.testing.assert_close(a, b)
+    assert not torch.allclose(g_full, g_cut)
