@@ -18,7 +18,7 @@ from actors.env import DrivingEnv, Scene
 from actors.geometry import to_local, wrap_angle
 from actors.planner.agent import MCTSPolicy
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
-from actors.predictors import Prediction, decode_prediction, encode_observation
+from actors.predictors import ModelPredictor, Prediction, decode_prediction, encode_observation
 from common.config import Config
 from common.variants import Variant
 from learner.models.belief import BeliefTable, step_beliefs
@@ -61,12 +61,14 @@ class LearnedAgent:
     name = "learned"
 
     def __init__(
-        self, cfg: Config, variant: Variant, networks: Networks, seed: int = 0, compare_offline: bool = False
+        self, cfg: Config, variant: Variant, networks: Networks, seed: int = 0, offline: Networks | None = None
     ) -> None:
-        """`compare_offline`: a belief variant also decodes each step's latents without beliefs
-        (`Prediction.offline`), so both models are measured on the scenes one policy drives into."""
+        """`offline`: an offline model (f_theta + f_phi) a belief variant is compared with; it
+        predicts every step too (`Prediction.offline`), so both models are measured on the scenes
+        one policy drives into."""
         self.cfg, self.variant = cfg, variant
-        self.compare_offline = compare_offline and variant.belief != "offline"
+        compares = offline is not None and variant.belief != "offline"
+        self.offline = ModelPredictor(offline) if offline is not None and compares else None
         self.net = networks.eval().requires_grad_(False)
         self.planner = MCTSPolicy(dataclasses.replace(cfg.planner, prior=variant.prior), cfg.scenario.dt)
         self.tracker = BeliefTracker()
@@ -108,8 +110,8 @@ class LearnedAgent:
             ego_input = torch.from_numpy(plan) if self.variant.belief == "online_ego" else None
             latent = self.tracker.update(self.net, ids, z_tr, ego_input)
         pred = decode_prediction(self.net, z[0], latent, speed, rows, scene, ctx)
-        if self.compare_offline:
-            pred.offline = decode_prediction(self.net, z[0], z_tr, speed, rows, scene, ctx)
+        if self.offline is not None:
+            pred.offline = self.offline.predict(obs, scene)
         assert pred.q_values is not None
         self.last = {
             "z_ego": z[0, 0].numpy().copy(),

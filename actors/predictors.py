@@ -39,8 +39,8 @@ class Prediction:
     ego_traj: F | None = None  # (M, T_f, 2) world frame, the IL head's ego prediction
     ego_probs: F | None = None
     offline: Prediction | None = None
-    """The offline model's prediction of the same agents at the same step (the latents decoded
-    without beliefs), when a belief model is asked to compare (`LearnedAgent(compare_offline=True)`)."""
+    """An offline model's prediction of the same agents at the same step, when a belief model is
+    compared with one (`LearnedAgent(offline=...)`)."""
 
     def local(self) -> F:
         """Predictions in each agent's frame at the current step (for metrics)."""

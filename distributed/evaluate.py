@@ -76,7 +76,7 @@ class EpisodeRunner:
         suite_name: str,
         predictor_name: str | None = None,
         checkpoint: Path | bytes | None = None,
-        compare_offline: bool = False,
+        compare_offline: Path | bytes | None = None,
     ) -> None:
         InferenceSettings(threads=1).apply()
         self.policy, self.predictor, self.reported = build_policy(
@@ -116,10 +116,10 @@ def build_policy(
     policy_name: str,
     predictor_name: str | None,
     checkpoint: Path | bytes | None,
-    compare_offline: bool = False,
+    compare_offline: Path | bytes | None = None,
 ) -> tuple[Policy, Predictor | None, str | None]:
     """The policy, its predictor, and what the report calls the predictions (None: none reported);
-    `compare_offline`: a belief variant also records the offline model's predictions."""
+    `compare_offline`: an offline checkpoint whose predictions a belief variant also records."""
     if predictor_name in ATTENTION_PREDICTORS:
         # `--predictor mtr` reads a checkpoint whose decoder is MTR-style; a variant plans with it
         if checkpoint is None:
@@ -137,7 +137,8 @@ def build_policy(
         if predictor_name is not None:
             raise ConfigError(f"--policy {policy_name} predicts with its own networks; drop --predictor")
         variant = get_variant(policy_name)
-        agent = LearnedAgent(cfg, variant, load_networks(cfg, checkpoint), compare_offline=compare_offline)
+        offline = load_networks(cfg, compare_offline) if compare_offline is not None else None
+        agent = LearnedAgent(cfg, variant, load_networks(cfg, checkpoint), offline=offline)
         return agent, agent, build_policy_label(policy_name, predictor_name)
     policy = make_policy(policy_name, cfg)
     predictor = make_predictor(predictor_name, cfg, checkpoint)
@@ -157,12 +158,12 @@ def evaluate(
     num_actors: int = 0,
     render: Path | None = None,
     render_episodes: int = 1,
-    compare_offline: bool = False,
+    compare_offline: Path | None = None,
 ) -> dict[str, Any]:
     """The report of `episodes` admitted scenarios of a suite; `num_actors` > 0 fans out over Ray actors.
     `render` (this process only) draws the first `render_episodes` episodes into that folder.
-    `compare_offline`: a belief variant's report adds the offline model's prediction metrics on the
-    same steps (`offline_minADE`, `offline_consistency`, `offline_score_accuracy`)."""
+    `compare_offline` (an offline checkpoint): a belief variant's report adds that model's
+    prediction metrics on the same steps (`offline_minADE`, `offline_consistency`, `offline_score_accuracy`)."""
     suite = load_suite(suite_name)
     scenarios = admitted_scenarios(suite, episodes, ExpertCache(cfg.scenario))
     if num_actors > 0:
@@ -194,7 +195,8 @@ def evaluate(
             pairs = [(r.predictions, without(r.hindsight, r.influenced)) for r in results if r.hindsight is not None]
             alone = prediction_metrics(pairs)["minADE"]
             report["minADE_uninfluenced"] = None if np.isnan(alone) else alone
-    if compare_offline:
+    if compare_offline is not None:
+        report["offline_model"] = str(compare_offline)
         pairs = [(r.offline_predictions, r.hindsight) for r in results if r.hindsight is not None]
         found = prediction_metrics(pairs) if any(r.offline_predictions for r in results) else {}
         report.update({f"offline_{k}": (None if np.isnan(found.get(k, np.nan)) else found[k]) for k in PREDICTION_KEYS})
@@ -217,18 +219,18 @@ def _evaluate_on_ray(
     checkpoint: Path | None,
     num_actors: int,
     progress: bool,
-    compare_offline: bool,
+    compare_offline: Path | None,
 ) -> tuple[list[EpisodeResult], str | None]:
     """Scenario k goes to actor k mod K; results come back in scenario order."""
     import ray
 
     # the checkpoint travels as bytes, so actors on other machines need no shared disk
     blob = Path(checkpoint).read_bytes() if checkpoint is not None else None
+    offline = Path(compare_offline).read_bytes() if compare_offline is not None else None
     remote = ray.remote(EpisodeRunner).options(num_cpus=cfg.distributed.actor_num_cpus, scheduling_strategy="SPREAD")
     k = min(num_actors, len(scenarios))
-    actors: list[Any] = [
-        remote.remote(cfg, policy_name, suite_name, predictor_name, blob, compare_offline) for _ in range(k)
-    ]
+    args = (cfg, policy_name, suite_name, predictor_name, blob, offline)
+    actors: list[Any] = [remote.remote(*args) for _ in range(k)]
     shares = [scenarios[i::k] for i in range(k)]
     pending = {a.run.remote(share): i for i, (a, share) in enumerate(zip(actors, shares, strict=True))}
     done: dict[int, list[EpisodeResult]] = {}
@@ -312,9 +314,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--render-episodes", type=int, default=1, help="with --render: how many episodes to draw")
     p.add_argument(
         "--compare-offline",
-        action="store_true",
-        help="a belief variant also reports the offline model's minADE, consistency and score accuracy "
-        "on the same steps (offline_*); adds a decoder call per decision",
+        type=Path,
+        default=None,
+        metavar="CHECKPOINT",
+        help="an offline model whose minADE, consistency and score accuracy a belief variant's report adds, "
+        "measured on the same steps (offline_*); it predicts every step too, so decisions look slower",
     )
     args = p.parse_args(argv)
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors

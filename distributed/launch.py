@@ -121,7 +121,7 @@ def _local(
 ) -> int:
     from distributed.local import LocalRunner
 
-    runner = LocalRunner(cfg, variant, out, init=None if resume else init, progress=not args.no_progress)
+    runner = LocalRunner(cfg, variant, out, init=None if resume else init, progress=not args.no_progress, offline=init)
     if resume is not None:
         runner.restore(resume)
     path = runner.run(max_episodes=args.episodes)
@@ -146,7 +146,14 @@ def _ray(
     connect(args.address, args.num_cpus)
     try:
         runner = RayRunner(
-            cfg, variant, out, num_actors, init=None if resume else init, resume=resume, progress=not args.no_progress
+            cfg,
+            variant,
+            out,
+            num_actors,
+            init=None if resume else init,
+            resume=resume,
+            progress=not args.no_progress,
+            offline=init,
         )
         path = runner.run()
     except RunStopped as exc:

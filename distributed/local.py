@@ -28,7 +28,7 @@ from actors.online_actor import EpisodeStats
 from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
-from distributed.builder import build_actor, build_learner, build_pool
+from distributed.builder import build_actor, build_learner, build_networks, build_pool
 from distributed.codec import Source, encode
 from distributed.learner_service import LearnerService
 from distributed.probe import Probe, record_probe
@@ -65,8 +65,16 @@ class LocalRunner:
     ACTOR = 0  # the one rollout actor's index at the learner
 
     def __init__(
-        self, cfg: Config, variant: Variant, out: Path, init: Path | None = None, progress: bool = True
+        self,
+        cfg: Config,
+        variant: Variant,
+        out: Path,
+        init: Path | None = None,
+        progress: bool = True,
+        offline: Path | None = None,
     ) -> None:
+        """`init`: the checkpoint a new run starts from; `offline`: the offline model probes compare
+        a belief variant with (default: `init`)."""
         self.cfg, self.variant, self.out, self.show = cfg, variant, out, progress
         # one intra-op thread: the actor's batch-1 inference and the learner's small updates gain
         # nothing from more, and extra threads contend with other processes on a small machine
@@ -78,7 +86,11 @@ class LocalRunner:
         self._pull()
         cache = ExpertCache(cfg.scenario)
         self.pool = build_pool(cfg, cache)
-        self.probe = Probe(cfg, variant, self.actor.agent.net, cache) if cfg.training.probe_every_steps else None
+        self.probe = None
+        if cfg.training.probe_every_steps:
+            reference = offline or init
+            ref_net = build_networks(cfg, reference) if reference is not None else None
+            self.probe = Probe(cfg, variant, self.actor.agent.net, cache, ref_net)
         self.rng = np.random.default_rng(cfg.seed + 2)
         self.progress = Progress()
         self.writer: SummaryWriter | None = None

@@ -5,9 +5,9 @@ probe replays the same held-out scenarios (the `online` candidates after those t
 from) with epsilon = 0, so two probes differ only by the weights. It shares the actor's frozen
 networks and touches no RNG the training loop uses, so probing does not change training.
 
-A belief variant's probe also reports the offline model's prediction metrics on the same steps
-(`offline_minADE`, `offline_consistency`, `offline_score_accuracy`): the frozen encoder's latents
-decoded without beliefs, by the current decoder.
+A belief variant's probe also reports the run's offline model's (the checkpoint it started from)
+prediction metrics on the same steps (`offline_minADE`, `offline_consistency`,
+`offline_score_accuracy`).
 
 A variant that searches with a learned Q prior is also probed with that Q acted on greedily, with
 no search (`q_success`, `q_reward`): where the search alone already solves the scenarios, its
@@ -42,11 +42,13 @@ def next_probe_step(env_steps: int, every: int) -> int:
 
 
 class Probe:
-    def __init__(self, cfg: Config, variant: Variant, networks: Networks, cache: ExpertCache) -> None:
+    def __init__(
+        self, cfg: Config, variant: Variant, networks: Networks, cache: ExpertCache, offline: Networks | None = None
+    ) -> None:
         suite = load_suite("online")
         t = cfg.training
         self.every = t.probe_every_steps
-        self.agent = LearnedAgent(cfg, variant, networks, compare_offline=True)
+        self.agent = LearnedAgent(cfg, variant, networks, offline=offline)
         self.env = DrivingEnv(cfg, suite, expert_cache=cache)
         self.scenarios = admitted_scenarios(suite, t.probe_episodes, cache, start=t.online_scenarios)
         self.predicts = variant.search
@@ -85,12 +87,18 @@ def record_probe(writer: SummaryWriter, out: Path, env_steps: int, episodes: int
 class ProbeWorker:
     """A probe as a Ray actor: loads a published weight version (wire bytes), then probes it."""
 
-    def __init__(self, cfg: Config, variant: str) -> None:
+    def __init__(self, cfg: Config, variant: str, offline: bytes | None = None) -> None:
+        """`offline`: the run's offline checkpoint (bytes), which a belief variant is compared with."""
+        from learner.checkpoint import load_checkpoint
         from learner.models.networks import InferenceSettings
 
         InferenceSettings(threads=1).apply()
         self.networks = Networks(cfg)
-        self.probe = Probe(cfg, get_variant(variant), self.networks, ExpertCache(cfg.scenario))
+        reference = None
+        if offline is not None:
+            reference = Networks(cfg)
+            reference.load_state_dict(load_checkpoint(offline, expect=cfg).model)
+        self.probe = Probe(cfg, get_variant(variant), self.networks, ExpertCache(cfg.scenario), reference)
 
     def run(self, weights_blob: bytes) -> dict[str, Any]:
         w = decode(weights_blob)

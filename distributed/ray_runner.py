@@ -51,7 +51,9 @@ class RayRunner:
         init: Path | None = None,
         resume: Path | None = None,
         progress: bool = True,
+        offline: Path | None = None,
     ) -> None:
+        """`offline`: the offline model probes compare a belief variant with (default: `init`)."""
         d = cfg.distributed
         self.cfg, self.variant, self.out, self.show = cfg, variant, out, progress
         self.num_actors = num_actors
@@ -93,11 +95,12 @@ class RayRunner:
         self.lost: list[int] = []
         self.probe: Any = None
         every = cfg.training.probe_every_steps
+        reference = offline or init
         if every:
             self.probe = (
                 ray.remote(ProbeWorker)
                 .options(num_cpus=0, scheduling_strategy=NodeAffinitySchedulingStrategy(node_id=here, soft=False))
-                .remote(cfg, variant.name)
+                .remote(cfg, variant.name, reference.read_bytes() if reference is not None else None)
             )
         restored_steps = int(self.restored["env_steps"]) if self.restored else 0
         self._probe_next = next_probe_step(restored_steps, every) if every and restored_steps else 0

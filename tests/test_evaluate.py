@@ -183,13 +183,15 @@ def test_a_belief_model_is_compared_with_the_offline_model_on_the_same_steps(
     from learner.models.networks import Networks
 
     net = Networks(smoke_cfg)
+    offline = tmp_path / "offline.pt"
+    save_checkpoint(offline, Checkpoint(smoke_cfg, net.state_dict()))
     with torch.no_grad():  # -30: the keep gate shut and the candidate z, so beliefs are the latents
         net.belief.keep.bias.fill_(keep_bias)
     ckpt = tmp_path / "model.pt"
     save_checkpoint(ckpt, Checkpoint(smoke_cfg, net.state_dict()))
     out = tmp_path / "o"
     args = ("--policy", "mcts-online", "--checkpoint", str(ckpt), "--episodes", "1", "--out", str(out))
-    assert run(smoke_args, *args, "--compare-offline") == 0
+    assert run(smoke_args, *args, "--compare-offline", str(offline)) == 0
     report = json.loads((out / "report.json").read_text())
     for k in ("minADE", "consistency", "score_accuracy"):
         assert report[f"offline_{k}"] is not None
