@@ -7,7 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from numpy.typing import NDArray
 
+from actors.learned_agent import BeliefTracker
 from actors.online_actor import OnlineActor
 from actors.scenarios import Scenario
 from common.config import Config
@@ -60,22 +62,28 @@ def test_the_ego_plan_is_an_input_of_a_trained_f_rho(smoke_cfg: Config) -> None:
     assert not torch.allclose(with_ego, f_rho(z, prev, None))
 
 
+class RecordingTracker(BeliefTracker):
+    """The actor's tracker, keeping every step's beliefs."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.acted: list[torch.Tensor] = []
+
+    def update(self, net: Networks, ids: NDArray[np.int64], z: torch.Tensor, plan: torch.Tensor | None) -> torch.Tensor:
+        b = super().update(net, ids, z, plan)
+        self.acted.append(b.clone())
+        return b
+
+
 def test_the_learner_recomputes_the_beliefs_the_actor_acted_on(smoke_cfg: Config) -> None:
     variant = get_variant("mcts-dqn-online-ego")
     actor = OnlineActor(smoke_cfg, variant, scrambled(Networks(smoke_cfg)), seed=0, suite="test")
-    acted: list[torch.Tensor] = []
-    tracker = actor.agent.tracker
-    step = tracker.update
-
-    def recorded(*args: object) -> torch.Tensor:
-        b = step(*args)  # type: ignore[arg-type]
-        acted.append(b.clone())
-        return b
-
-    tracker.update = recorded  # type: ignore[method-assign]
+    tracker = RecordingTracker()
+    actor.agent.tracker = tracker
     _, ep = actor.run_episode(Scenario("intersection", 900000), 0.3, lambda t: None)
     assert len(ep) > 5 and (ep.ids[:, 0] >= 0).all()
     recomputed = episode_beliefs(actor.agent.net, ep, use_ego=True)
+    acted = tracker.acted
     assert len(acted) == len(ep) + 1  # the actor also encodes the final observation
     moved = 0.0
     for t in range(len(ep)):
@@ -84,37 +92,40 @@ def test_the_learner_recomputes_the_beliefs_the_actor_acted_on(smoke_cfg: Config
     assert moved > 0.1, "beliefs differ from the encodings, so the comparison tests the recurrence"
 
 
-def recorded_episode(cfg: Config, seed: int = 0) -> EpisodeBuffer:
-    actor = OnlineActor(cfg, get_variant("mcts-online"), Networks(cfg), seed=seed, suite="test")
-    return actor.run_episode(Scenario("intersection", 900000 + seed), 0.3, lambda t: None)[1]
+@pytest.fixture(scope="module")
+def recorded(smoke_cfg: Config) -> EpisodeBuffer:
+    actor = OnlineActor(smoke_cfg, get_variant("mcts-online"), Networks(smoke_cfg), seed=0, suite="test")
+    return actor.run_episode(Scenario("intersection", 900001), 0.3, lambda t: None)[1]
 
 
-def test_the_belief_learning_rate_decays_on_its_own_step_count(smoke_cfg: Config) -> None:
-    t = dataclasses.replace(smoke_cfg.training, belief_lr=1e-3, belief_lr_decay_steps=2, lr_decay=0.5)
+def test_the_belief_learning_rate_decays_on_its_own_step_count(smoke_cfg: Config, recorded: EpisodeBuffer) -> None:
+    t = dataclasses.replace(
+        smoke_cfg.training, belief_lr=1e-3, belief_lr_decay_steps=2, lr_decay=0.5, belief_batch_episodes=1
+    )
     variant = get_variant("mcts-dqn-online-ego")
     learner = Learner(dataclasses.replace(smoke_cfg, training=t), variant, Networks(smoke_cfg))
-    ep = recorded_episode(smoke_cfg)
+    ep = recorded
     rates = [learner.add_episode(ep)["belief_lr"] for _ in range(5)]
     assert rates == pytest.approx([1e-3, 1e-3, 5e-4, 5e-4, 2.5e-4])  # the rate each update used
     # Q updates (one per env step) do not advance it
     learner.add_transitions(
         Transitions(
-            np.zeros((200, smoke_cfg.model.hidden_dim), np.float32),
-            np.zeros(200, np.int64),
-            np.zeros(200, np.float32),
-            np.zeros((200, smoke_cfg.model.hidden_dim), np.float32),
-            np.zeros(200, bool),
-            np.zeros(200, np.int64),
+            np.zeros((20, smoke_cfg.model.hidden_dim), np.float32),
+            np.zeros(20, np.int64),
+            np.zeros(20, np.float32),
+            np.zeros((20, smoke_cfg.model.hidden_dim), np.float32),
+            np.zeros(20, bool),
+            np.zeros(20, np.int64),
         )
     )
     learner.step()
-    assert learner.counters.updates == 200 and learner.b_opt.param_groups[0]["lr"] == pytest.approx(2.5e-4)
+    assert learner.counters.updates == 20 and learner.b_opt.param_groups[0]["lr"] == pytest.approx(2.5e-4)
 
 
-def test_belief_updates_replay_recent_episodes(smoke_cfg: Config) -> None:
+def test_belief_updates_replay_recent_episodes(smoke_cfg: Config, recorded: EpisodeBuffer) -> None:
     t = dataclasses.replace(smoke_cfg.training, belief_replay_episodes=2, belief_batch_episodes=3)
     learner = Learner(dataclasses.replace(smoke_cfg, training=t), get_variant("mcts-online"), Networks(smoke_cfg))
-    episodes = [recorded_episode(smoke_cfg, seed) for seed in range(3)]
+    episodes = [dataclasses.replace(recorded, scenario=f"episode {k}", version=k) for k in range(3)]
     seen = [learner.add_episode(ep)["belief_episodes"] for ep in episodes]
     assert seen == [1, 2, 3]  # the new episode, and up to two replayed ones
     assert [e.scenario for e in learner.episodes.items] == [episodes[1].scenario, episodes[2].scenario]
@@ -125,9 +136,9 @@ def test_belief_updates_replay_recent_episodes(smoke_cfg: Config) -> None:
         assert (a.scenario, a.version) == (b.scenario, b.version)
 
 
-def test_truncated_backpropagation_changes_gradients_never_beliefs(smoke_cfg: Config) -> None:
+def test_truncated_backpropagation_changes_gradients_never_beliefs(smoke_cfg: Config, recorded: EpisodeBuffer) -> None:
     net = scrambled(Networks(smoke_cfg))
-    ep = recorded_episode(smoke_cfg)
+    ep = recorded
 
     def last_step(bptt: int) -> tuple[list[torch.Tensor], torch.Tensor]:
         net.zero_grad()

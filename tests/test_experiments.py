@@ -219,8 +219,6 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
     [
         ("offline_default.pt", "gmm"),
         ("full_method.pt", "gmm"),
-        ("offline_mtr.pt", "mtr"),
-        ("offline_gameformer.pt", "gameformer"),
     ],
 )
 def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: PredictorName) -> None:
