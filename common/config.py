@@ -165,9 +165,10 @@ class TrainingConfig:
     """Epochs between halvings of the offline learning rate."""
     offline_batch_size: int = bounded(256, 1, 65_536)
     """Offline batch size."""
-    offline_offroad_weight: float = bounded(1.0, 0.0, None)
+    offline_offroad_weight: float = bounded(0.0, 0.0, None)
     """Weight of the decoder's off-road term (metres beyond a lane's half-width, every mode) in
-    offline training; 0 trains on the paper's GMM loss alone."""
+    offline training. 0, the default, trains on the paper's GMM loss alone: at 1 the term cost more
+    accuracy than it bought (docs/MEASUREMENTS.md)."""
     online_scenarios: int = bounded(2_000, 1, 10_000_000)
     """Online training draws from the first this-many `online` suite candidates that the expert filter
     admits (the paper: 2,000 scenarios)."""

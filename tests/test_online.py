@@ -198,7 +198,11 @@ def test_a_probe_reports_what_the_q_prior_knows_without_search(smoke_cfg: Config
     greedy = Probe(cfg, get_variant("dqn"), net, cache).run()
     # the same networks and scenarios under the DQN agent's policy
     assert (full["q_success"], full["q_reward"]) == (greedy["success"], greedy["reward"])
-    assert "q_success" not in Probe(cfg, get_variant("mcts-online"), net, cache).run()
+    belief = Probe(cfg, get_variant("mcts-online"), net, cache, offline=Networks(cfg)).run()
+    assert "q_success" not in belief
+    # a belief variant is compared with its offline model on the same steps
+    assert {"offline_minADE", "offline_consistency", "offline_score_accuracy"} <= set(belief)
+    assert belief["offline_minADE"] != belief["minADE"]
 
 
 def _runner(cfg: Config, out: Path) -> LocalRunner:
