@@ -189,8 +189,11 @@ class TrainingConfig:
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
     """Offline pre-training of f_rho: expert episodes of the `offline` suite whose consecutive frames
     it learns from before any online step (0: off, f_rho starts untrained)."""
-    belief_pretrain_epochs: int = bounded(5, 1, 10_000)
+    belief_pretrain_epochs: int = bounded(30, 1, 10_000)
     """Passes of f_rho's offline pre-training over those episodes."""
+    belief_pretrain_lr: float = bounded(1e-3, 0.0, 1.0)
+    """Adam learning rate of f_rho's offline pre-training (a few hundred updates must open the keep
+    gate from its shut initialisation)."""
     finetune_decoder: bool = True
     """Fine-tune f_phi online along with f_rho (the paper); false trains f_rho alone."""
     lr_decay: float = bounded(0.7, 0.0, 1.0)

@@ -19,19 +19,39 @@ from common.experience import EpisodeBuffer
 from learner.losses import gmm_loss
 from learner.metrics import min_ade
 from learner.models.networks import Networks
-from learner.online import hindsight_belief_loss, hindsight_predictions
+from learner.online import episode_beliefs, hindsight_belief_loss, hindsight_predictions
 
 
 @torch.no_grad()
 def belief_validation(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str, float]:
     """GMM loss and minADE of the beliefs' predictions, and of the offline model's (the latents
-    decoded directly), on the same (step, agent) pairs."""
-    out: dict[str, float] = {}
+    decoded directly), on the same (step, agent) pairs; and the keep gate's mean opening."""
+    out: dict[str, float] = {"keep": keep_gate_mean(net, episodes)}
     for name, recurrent in (("belief", True), ("offline", False)):
         pred, target, valid = hindsight_predictions(net, episodes, use_ego=True, recurrent=recurrent)
         out[f"{name}_gmm"] = float(gmm_loss(pred, target, valid)[0])
         out[f"{name}_minADE"] = float(min_ade(pred.mean, target, valid))
     return out
+
+
+@torch.no_grad()
+def keep_gate_mean(net: Networks, episodes: list[EpisodeBuffer]) -> float:
+    """Mean of f_rho's keep gate k over every tracked agent's steps after its first: how much of
+    the previous belief the recurrence holds (0: none, the offline model; 1: all)."""
+    f = net.belief
+    keeps = []
+    for ep in episodes:
+        beliefs = episode_beliefs(net, ep, use_ego=True)
+        for t in range(1, len(ep)):
+            n = len(beliefs[t])
+            prev_rows = [int(np.flatnonzero(ep.ids[t - 1] == i)[0]) for i in ep.ids[t, :n] if i in ep.ids[t - 1]]
+            now = [k for k in range(n) if ep.ids[t, k] in ep.ids[t - 1]]
+            if not now:
+                continue
+            x = f.ego_input(torch.from_numpy(ep.z[t, now]), torch.from_numpy(ep.ego_plan[t, now]))
+            b = beliefs[t - 1][prev_rows]
+            keeps.append(torch.sigmoid(f.keep(torch.cat([x, b], -1))).mean(-1))
+    return float(torch.cat(keeps).mean()) if keeps else float("nan")
 
 
 def pretrain_belief(
@@ -49,7 +69,7 @@ def pretrain_belief(
     train = [episodes[i] for i in order[n_val:]]
     net.requires_grad_(False)
     net.belief.requires_grad_(True)
-    opt = torch.optim.Adam(net.belief.parameters(), lr=t.lr if t.belief_lr is None else t.belief_lr)
+    opt = torch.optim.Adam(net.belief.parameters(), lr=t.belief_pretrain_lr)
     history = [belief_validation(net, val)]
     size = t.belief_batch_episodes
     for epoch in range(t.belief_pretrain_epochs):

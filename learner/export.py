@@ -19,7 +19,9 @@ from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, sav
 def export(src: Path, dst: Path, half: bool) -> int:
     ck = load_checkpoint(src)
     model = {k: (v.half() if half and v.is_floating_point() else v) for k, v in ck.model.items()}
-    keep: dict[str, Any] = {k: ck.state[k] for k in ("epoch", "step", "val", "variant") if k in ck.state}
+    keep: dict[str, Any] = {
+        k: ck.state[k] for k in ("epoch", "step", "val", "variant", "belief_pretrain") if k in ck.state
+    }
     meta = {**ck.metadata, "exported_from": src.name, "float16": half}
     save_checkpoint(dst, Checkpoint(ck.config, model, None, keep, meta), steps=int(ck.metadata.get("steps", 0)))
     return dst.stat().st_size
