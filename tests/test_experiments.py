@@ -63,7 +63,14 @@ def fake_finished_run(run: Path, steps: int) -> None:
     (run / "status.json").write_text(json.dumps({"env_steps": steps}))
 
 
-def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluations(tmp_path: Path) -> None:
+def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluations(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    shipped = tmp_path / "checkpoints"  # the baselines' offline models, present (a plan only names them)
+    shipped.mkdir()
+    for name in ("default", "mtr", "gameformer"):
+        (shipped / f"offline_{name}.pt").write_bytes(b"")
+    monkeypatch.setattr(experiments, "offline_checkpoint", lambda p=None: shipped / f"offline_{p or 'default'}.pt")
     specs = [load_spec(p) for p in SPECS]
     out = tmp_path / "runs"
     target = experiments.spec_config(specs[0]).training.online_steps
