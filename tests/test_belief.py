@@ -80,7 +80,7 @@ def test_the_learner_recomputes_the_beliefs_the_actor_acted_on(smoke_cfg: Config
     actor = OnlineActor(smoke_cfg, variant, scrambled(Networks(smoke_cfg)), seed=0, suite="test")
     tracker = RecordingTracker()
     actor.agent.tracker = tracker
-    _, ep = actor.run_episode(Scenario("intersection", 900000), 0.3, lambda t: None)
+    _, ep = actor.run_episode(Scenario("intersection", 900000), 1.0, lambda t: None)
     assert len(ep) > 5 and (ep.ids[:, 0] >= 0).all()
     recomputed = episode_beliefs(actor.agent.net, ep, use_ego=True)
     acted = tracker.acted
@@ -95,7 +95,7 @@ def test_the_learner_recomputes_the_beliefs_the_actor_acted_on(smoke_cfg: Config
 @pytest.fixture(scope="module")
 def recorded(smoke_cfg: Config) -> EpisodeBuffer:
     actor = OnlineActor(smoke_cfg, get_variant("mcts-online"), Networks(smoke_cfg), seed=0, suite="test")
-    return actor.run_episode(Scenario("intersection", 900001), 0.3, lambda t: None)[1]
+    return actor.run_episode(Scenario("intersection", 900001), 1.0, lambda t: None)[1]
 
 
 def test_the_belief_learning_rate_decays_on_its_own_step_count(smoke_cfg: Config, recorded: EpisodeBuffer) -> None:
