@@ -67,8 +67,7 @@ class LearnedAgent:
         predicts every step too (`Prediction.offline`), so both models are measured on the scenes
         one policy drives into."""
         self.cfg, self.variant = cfg, variant
-        compares = offline is not None and variant.belief != "offline"
-        self.offline = ModelPredictor(offline) if offline is not None and compares else None
+        self.offline = ModelPredictor(offline) if offline is not None and variant.belief != "offline" else None
         self.net = networks.eval().requires_grad_(False)
         self.planner = MCTSPolicy(dataclasses.replace(cfg.planner, prior=variant.prior), cfg.scenario.dt)
         self.tracker = BeliefTracker()

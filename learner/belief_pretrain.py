@@ -50,7 +50,7 @@ def keep_gate_mean(net: Networks, episodes: list[EpisodeBuffer]) -> float:
                 continue
             x = f.ego_input(torch.from_numpy(ep.z[t, now]), torch.from_numpy(ep.ego_plan[t, now]))
             b = beliefs[t - 1][prev_rows]
-            keeps.append(torch.sigmoid(f.keep(torch.cat([x, b], -1))).mean(-1))
+            keeps.append(f.keep_gate(x, b).mean(-1))
     return float(torch.cat(keeps).mean()) if keeps else float("nan")
 
 
@@ -61,6 +61,10 @@ def pretrain_belief(
     `training.belief_pretrain_epochs`; a tenth of them held out. Returns the validation metrics
     before training and after each epoch."""
     t = cfg.training
+    if len(episodes) < 2:
+        raise ValueError(
+            f"f_rho's pre-training holds a tenth of its episodes out: it needs at least 2, got {len(episodes)}"
+        )
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     order = rng.permutation(len(episodes))

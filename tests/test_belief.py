@@ -152,3 +152,10 @@ def test_truncated_backpropagation_changes_gradients_never_beliefs(smoke_cfg: Co
     for a, b in zip(full, cut, strict=True):
         torch.testing.assert_close(a, b)
     assert not torch.allclose(g_full, g_cut)
+
+
+def test_pretraining_on_one_episode_is_a_clear_error(smoke_cfg: Config, recorded: EpisodeBuffer) -> None:
+    from learner.belief_pretrain import pretrain_belief
+
+    with pytest.raises(ValueError, match="needs 2 or more, got 1"):
+        pretrain_belief(smoke_cfg, Networks(smoke_cfg), [recorded], progress=False)

@@ -55,12 +55,15 @@ class BeliefUpdate(nn.Module):
         feat = self.ego_mlp(f.flatten(-2))
         return z + self.gate(torch.cat([z, feat], -1)) * feat
 
+    def keep_gate(self, x: Tensor, belief: Tensor) -> Tensor:
+        """k_t: how much of b_{t-1} the update keeps, per channel."""
+        return torch.sigmoid(self.keep(torch.cat([x, belief], -1)))
+
     def forward(self, z: Tensor, belief: Tensor, ego_plan: Tensor | None = None) -> Tensor:
         """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame, or None."""
         x = self.ego_input(z, ego_plan)
-        xb = torch.cat([x, belief], -1)
-        keep = torch.sigmoid(self.keep(xb))
-        reset = torch.sigmoid(self.reset(xb))
+        keep = self.keep_gate(x, belief)
+        reset = torch.sigmoid(self.reset(torch.cat([x, belief], -1)))
         cand = x + self.candidate(torch.cat([x, reset * belief], -1))
         return keep * belief + (1.0 - keep) * cand
 
