@@ -157,5 +157,5 @@ def test_truncated_backpropagation_changes_gradients_never_beliefs(smoke_cfg: Co
 def test_pretraining_on_one_episode_is_a_clear_error(smoke_cfg: Config, recorded: EpisodeBuffer) -> None:
     from learner.belief_pretrain import pretrain_belief
 
-    with pytest.raises(ValueError, match="needs 2 or more, got 1"):
+    with pytest.raises(ValueError, match="needs at least 2, got 1"):
         pretrain_belief(smoke_cfg, Networks(smoke_cfg), [recorded], progress=False)
