@@ -5,7 +5,12 @@ of token j in token i's frame. Computing W_k (h_j + e_ij) for every pair costs O
 exact rewrites make it cheap: projections are linear, so q_i . W_k (h_j + e_ij) = q_i . k_j +
 (W_k^T q_i) . e_ij and sum_j a_ij W_v (h_j + e_ij) = sum_j a_ij v_j + W_v sum_j a_ij e_ij; and PE
 ends in a linear layer, e_ij = W_2 g_ij + b_2 with g_ij only P = 64 wide, so e is never built and
-every pair term costs O(T^2 P). `naive_attention` keeps the direct form for the tests.
+every pair term costs O(T^2 P). The weight products W_k^T W_2 and W_v W_2 are folded once per
+call (O(D^2 P), no token dimension). `naive_attention` keeps the direct form for the tests.
+
+Only tokens valid in some sample of the batch are encoded: an invalid token is no key to anyone
+and its output is zero, so dropping it changes nothing but the cost. At batch one (an actor's
+decision) that skips the padding, about a third of the tokens of a typical observation.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import math
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from common.config import ModelConfig
 
@@ -56,20 +62,22 @@ class QueryCentricAttention(nn.Module):
         v = self.v(x).view(b, t, self.h, self.dh).transpose(1, 2)
         wk = self.k.weight.view(self.h, self.dh, d)  # per-head rows of W_k
         wv = self.v.weight.view(self.h, self.dh, d)
-        u = torch.einsum("bhid,hde->bhie", q, wk)  # W_k^T q_i, (B, H, T, D)
-        # u . e_ij = (W_2^T u) . g_ij + u . b_2; k's bias is already inside k_j
+        # (W_k^T q_i) . e_ij = q_i . (W_k W_2) g_ij + q_i . (W_k b_2); k's bias is already inside k_j
+        k_pe = torch.einsum("hde,ep->hdp", wk, pe_out.weight)  # (H, dh, P)
+        k_bias = wk @ pe_out.bias  # (H, dh)
         logits = (
             q @ k.transpose(-1, -2)
-            + torch.einsum("bhip,bijp->bhij", u @ pe_out.weight, g)
-            + (u @ pe_out.bias)[..., None]
+            + torch.einsum("bhip,bijp->bhij", q @ k_pe, g)
+            + (q @ k_bias[..., None])  # (B, H, T, 1)
         )
         logits = logits / math.sqrt(self.dh)
         logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
         a = torch.softmax(logits, dim=-1)
         a = torch.nan_to_num(a)  # a query with no valid key (padding) attends to nothing
-        # sum_j a_ij e_ij = W_2 sum_j a_ij g_ij + b_2 sum_j a_ij
-        ae = pe_out(torch.einsum("bhij,bijp->bhip", a, g)) - pe_out.bias * (1.0 - a.sum(-1, keepdim=True))
-        out = a @ v + torch.einsum("bhie,hde->bhid", ae, wv)
+        # W_v sum_j a_ij e_ij = (W_v W_2) sum_j a_ij g_ij + (W_v b_2) sum_j a_ij
+        v_pe = torch.einsum("hde,ep->hpd", wv, pe_out.weight)  # (H, P, dh)
+        v_bias = wv @ pe_out.bias  # (H, dh)
+        out = a @ v + torch.einsum("bhij,bijp->bhip", a, g) @ v_pe + a.sum(-1, keepdim=True) * v_bias[:, None, :]
         return self.o(out.transpose(1, 2).reshape(b, t, d))
 
     def forward(self, x: Tensor, g: Tensor, pe_out: nn.Linear, key_mask: Tensor) -> Tensor:
@@ -108,18 +116,31 @@ class SceneEncoder(nn.Module):
         self.norm = nn.LayerNorm(d)
 
     def encode_agents(self, agents: Tensor, mask: Tensor) -> Tensor:
-        """Masked GRU over history: invalid steps leave the hidden state unchanged."""
+        """Masked GRU over history: invalid steps leave the hidden state unchanged.
+
+        The GRUCell's own equations, with the input projection of every step in one product and
+        the steps before any agent is seen skipped (their state is the initial zero)."""
         b, n, t, _ = agents.shape
+        cell = self.agent_gru
         x = self.agent_in(agents.reshape(b * n, t, -1))
-        m = mask.reshape(b * n, t, 1).to(x.dtype)
-        h = x.new_zeros(b * n, x.shape[-1])
-        for step in range(t):
-            h = m[:, step] * self.agent_gru(x[:, step], h) + (1 - m[:, step]) * h
+        gi = F.linear(x, cell.weight_ih, cell.bias_ih)  # (B N, T, 3 D): r, z, n
+        m = mask.reshape(b * n, t)
+        d = cell.hidden_size
+        h = x.new_zeros(b * n, d)
+        for step, (seen, full) in enumerate(zip(m.any(0).tolist(), m.all(0).tolist(), strict=True)):
+            if not seen:
+                continue
+            gh = F.linear(h, cell.weight_hh, cell.bias_hh)
+            g = gi[:, step]
+            rz = torch.sigmoid(g[:, : 2 * d] + gh[:, : 2 * d])
+            cand = torch.tanh(torch.addcmul(g[:, 2 * d :], rz[:, :d], gh[:, 2 * d :]))
+            new = torch.lerp(cand, h, rz[:, d:])  # (1 - z) n + z h
+            h = new if full else torch.where(m[:, step, None], new, h)
         return h.view(b, n, -1)
 
     def encode_polylines(self, polylines: Tensor, mask: Tensor) -> Tensor:
         f = self.map_mlp(polylines).masked_fill(~mask[..., None], float("-inf"))
-        pooled = f.max(dim=2).values
+        pooled = f.amax(dim=2)
         return torch.where(mask.any(-1, keepdim=True), pooled, torch.zeros_like(pooled))
 
     def forward(
@@ -132,13 +153,25 @@ class SceneEncoder(nn.Module):
     ) -> tuple[Tensor, Tensor]:
         """Returns (z, token_mask); z of invalid tokens is zero."""
         amask, pmask = agents_mask.bool(), polylines_mask.bool()
-        h = torch.cat([self.encode_agents(agents, amask), self.encode_polylines(polylines, pmask)], dim=1)
-        token_mask = torch.cat([amask[..., -1], pmask.any(-1)], dim=1)  # agents: present now
-        h = h * token_mask[..., None]
+        present, mapped = amask[..., -1], pmask.any(-1)  # agents: present now
+        token_mask = torch.cat([present, mapped], dim=1)
+        rows_a, rows_p = present.any(0).nonzero()[:, 0], mapped.any(0).nonzero()[:, 0]
+        keep = torch.cat([rows_a, rows_p + amask.shape[1]])  # tokens valid in some sample
+        h = torch.cat(
+            [
+                self.encode_agents(agents[:, rows_a], amask[:, rows_a]),
+                self.encode_polylines(polylines[:, rows_p], pmask[:, rows_p]),
+            ],
+            1,
+        )
+        kept_mask = token_mask[:, keep]
+        h = h * kept_mask[..., None]
         # PE = Linear -> ReLU -> Linear; only its hidden features g are built (see module doc)
-        g = self.pe[1](self.pe[0](pose_features(rel_pose)))
+        g = self.pe[1](self.pe[0](pose_features(rel_pose[:, keep][:, :, keep])))
         pe_out = self.pe[2]
         assert isinstance(pe_out, nn.Linear)
         for layer in self.layers:
-            h = layer(h, g, pe_out, token_mask)
-        return self.norm(h) * token_mask[..., None], token_mask
+            h = layer(h, g, pe_out, kept_mask)
+        h = self.norm(h) * kept_mask[..., None]
+        z = h.new_zeros(h.shape[0], token_mask.shape[1], h.shape[2]).index_copy(1, keep, h)
+        return z, token_mask
