@@ -65,7 +65,8 @@ class ReferencePath:
         self.seg_heading = np.arctan2(self.seg_dir[:, 1], self.seg_dir[:, 0])
         self.s_points = np.r_[0.0, np.cumsum(self.seg_len)]
         self.length = float(self.s_points[-1])
-        self._interior = self.s_points[1:-1]
+        self.interior = self.s_points[1:-1]
+        """Interior breakpoints: `searchsorted(interior, s, 'right')` is the segment of s."""
         # curvature per segment from the heading change at its start vertex (0 on the first)
         turn = wrap_angle(np.diff(self.seg_heading))
         self.seg_curvature = np.r_[0.0, turn / (0.5 * (self.seg_len[:-1] + self.seg_len[1:]))]
@@ -76,8 +77,9 @@ class ReferencePath:
         self.l_min = bounds[keep, 0].astype(np.float64)
         self.l_max = bounds[keep, 1].astype(np.float64)
         n = len(self.seg_len)
-        # one row per segment with everything `frame` reads, so the hot path does one gather
-        self._table = np.column_stack(
+        # one row per segment with everything a point on the path needs, so the planner's compiled
+        # rollout does one lookup per step (columns: `actors.planner.kernels`)
+        self.table = np.column_stack(
             [self.points[:-1], self.seg_dir, self.s_points[:-1], self.seg_heading, self.seg_curvature]
             + [self.speed_limits[:n], self.l_min[:n], self.l_max[:n]]
         )
@@ -89,19 +91,7 @@ class ReferencePath:
 
     def _segment(self, s: ArrayLike) -> NDArray[np.intp]:
         # searching the interior breakpoints maps s < 0 to segment 0 and s > length to the last one
-        return np.searchsorted(self._interior, s, side="right")
-
-    def frame(self, s: Array, l: Array) -> tuple[Array, Array, Array, Array, Array, NDArray[np.bool_]]:
-        """x, y, path heading, curvature, speed limit and whether l is off the road, at (s, l).
-
-        One segment lookup serves all of them: this is the planner's hot path.
-        """
-        row = self._table[self._segment(s)]
-        px, py, dx, dy, s0, heading, kappa, limit, lo, hi = np.moveaxis(row, -1, 0)
-        off = s - s0
-        x = px + dx * off - dy * l
-        y = py + dy * off + dx * l
-        return x, y, heading, kappa, limit, (l < lo) | (l > hi)
+        return np.searchsorted(self.interior, s, side="right")
 
     def position(self, s: ArrayLike, l: ArrayLike = 0.0) -> Array:
         """Cartesian (..., 2) of Frenet coordinates."""

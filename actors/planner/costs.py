@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from actors.planner.kernels import collision_risk_sum, node_cost_terms
 from actors.planner.macro_actions import Segment
 from common.config import PlannerConfig
 
@@ -89,71 +90,57 @@ def prepare_obstacles(
     offsets, radius = circle_geometry(sizes[ai, 0], sizes[ai, 1])
     centres = circle_centres(pts[..., 0], pts[..., 1], heading, offsets[:, None, :])  # (Q, T, 3, 2)
     extent = offsets.max(axis=-1) + radius
-    return Obstacles(centres.transpose(1, 0, 2, 3), radius, w[ai, mi], pts.transpose(1, 0, 2), extent)
+    # step-major and contiguous: the compiled risk loop reads one step's agent-modes together
+    return Obstacles(
+        np.ascontiguousarray(centres.transpose(1, 0, 2, 3)),
+        radius,
+        w[ai, mi],
+        np.ascontiguousarray(pts.transpose(1, 0, 2)),
+        extent,
+    )
 
 
 def collision_risk(seg: Segment, start_step: int, obs: Obstacles, ego_size: tuple[float, float]) -> F:
     """Paper Eq. (7): per rollout k, sum over agents i and modes j with p_j >= p_th of
     p_j * overlap(s^e(n), b^i(j, n)), averaged over the node's steps. Returns (K,)."""
-    k, t = seg.s.shape
+    k = seg.states.shape[1]
     if obs.weight.size == 0:
         return np.zeros(k)
-    steps = slice(start_step, start_step + t)
-    ego_off, ego_r = _ego_circles(ego_size)
-    ctr = obs.centre_xy[steps]  # (T, Q, 2)
-    reach = float(ego_off.max() + ego_r) + obs.extent  # (Q,): centres farther apart cannot overlap
-    dx = seg.x[..., None] - ctr[None, :, :, 0]
-    dy = seg.y[..., None] - ctr[None, :, :, 1]
-    close = dx * dx + dy * dy < reach * reach  # (K, T, Q)
-    if not close.any():
-        return np.zeros(k)
-    kk, tt, qq = np.nonzero(close)
-    ego_c = circle_centres(seg.x[kk, tt], seg.y[kk, tt], seg.heading[kk, tt], ego_off)  # (P, 3, 2)
-    oth_c = obs.centres[steps][tt, qq]  # (P, 3, 2)
-    d = ego_c[:, :, None, :] - oth_c[:, None, :, :]
-    gap2 = d[..., 0] ** 2 + d[..., 1] ** 2  # (P, 3, 3)
-    limit = ego_r + obs.radius[qq]
-    hit = (gap2 < (limit * limit)[:, None, None]).any(axis=(1, 2))
-    risk = np.bincount(kk[hit] * t + tt[hit], weights=obs.weight[qq[hit]], minlength=k * t)
-    return risk.reshape(k, t).sum(axis=1) / t
+    ego_off, ego_r = ego_circles(ego_size)
+    return collision_risk_sum(
+        seg.states, start_step, obs.centre_xy, obs.centres, obs.radius, obs.weight, obs.extent, ego_off, ego_r
+    )
 
 
-_EGO_CIRCLES: dict[tuple[float, float], tuple[F, float]] = {}
+EGO_CIRCLES_BY_SIZE: dict[tuple[float, float], tuple[F, float]] = {}
 
 
-def _ego_circles(size: tuple[float, float]) -> tuple[F, float]:
-    if size not in _EGO_CIRCLES:
+def ego_circles(size: tuple[float, float]) -> tuple[F, float]:
+    """The ego's covering circles for an (L, W): centre offsets (3,) and radius, computed once."""
+    if size not in EGO_CIRCLES_BY_SIZE:
         off, r = circle_geometry(np.array(size[0]), np.array(size[1]))
-        _EGO_CIRCLES[size] = (off, float(r))
-    return _EGO_CIRCLES[size]
+        EGO_CIRCLES_BY_SIZE[size] = (off, float(r))
+    return EGO_CIRCLES_BY_SIZE[size]
 
 
 def node_costs(seg: Segment, acc_before: F | float, dt: float) -> F:
     """(5, K): mean acceleration^2, jerk^2, lateral acceleration^2, route deviation^2, (speed - limit)^2."""
-    jerk = np.empty_like(seg.acc)
-    jerk[:, 0] = seg.acc[:, 0] - acc_before
-    np.subtract(seg.acc[:, 1:], seg.acc[:, :-1], out=jerk[:, 1:])
-    jerk /= dt
-    terms = np.stack([seg.acc, jerk, seg.v * seg.v * seg.curvature, seg.l, seg.v - seg.speed_limit])
-    return (terms * terms).mean(axis=2)
+    k = seg.states.shape[1]
+    before = np.ascontiguousarray(np.broadcast_to(np.asarray(acc_before, dtype=np.float64), (k,)))
+    return node_cost_terms(seg.states, before, dt)
 
 
 def cost_weights(cfg: PlannerConfig) -> F:
-    return np.array([cfg.w_acceleration, cfg.w_jerk, cfg.w_lateral_acceleration, cfg.w_route, cfg.w_speed])
-
-
-def node_reward(
-    seg: Segment,
-    acc_before: F | float,
-    dt: float,
-    start_step: int,
-    obs: Obstacles,
-    cfg: PlannerConfig,
-    ego_size: tuple[float, float],
-    weights: F,
-) -> F:
-    """One node's term of the paper's Eq. (6), -sum_i w_i c_i(n), for K sibling rollouts in one pass
-    (the discount gamma^(n T_o dt) is applied in the tree's backup)."""
-    risk = collision_risk(seg, start_step, obs, ego_size)
-    offroad = seg.offroad.mean(axis=1)
-    return -(cfg.w_collision * risk + cfg.w_offroad * offroad + weights @ node_costs(seg, acc_before, dt))
+    """The weights of Eq. (6)'s node terms, in `kernels.node_rewards`' order: collision, off-road,
+    then the five `node_costs` terms."""
+    return np.array(
+        [
+            cfg.w_collision,
+            cfg.w_offroad,
+            cfg.w_acceleration,
+            cfg.w_jerk,
+            cfg.w_lateral_acceleration,
+            cfg.w_route,
+            cfg.w_speed,
+        ]
+    )

@@ -1,17 +1,19 @@
 """Macro-action MCTS over predicted beliefs (paper Sec. III-C), with a pluggable root prior.
 
 Selection: argmax_a Q~(s, a) + Pr(a) C_p sqrt(2 log N_p / (n_a + 1)). Expanding a node rolls out
-all 11 options at once and scores them against every kept agent x mode x step in one numpy pass
-(`costs.node_reward`), so every child has its immediate reward (its evaluation) from the start and
-an unvisited child's Q~ is that reward. A leaf is expanded when selection reaches it a second time
+all 11 options at once and scores them against every kept agent x mode x step in one pass
+(`kernels.node_rewards`), so every child has its immediate reward (its evaluation) from the start
+and an unvisited child's Q~ is that reward. A leaf is expanded when selection reaches it a second time
 (below depth T_d), and selection continues into one of its new children; the newly reached node's
 return is its own reward. Backup discounts by gamma^(T_o dt) per level. The chosen option is the
 root's most visited child (ties: higher mean return, then lower index).
+
+The search loop runs compiled (`kernels.search`) on the tree's node arrays, which this class owns
+and reads back; `tests/planner_reference.py` is the same search in plain Python.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -19,25 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.geometry import ReferencePath
-from actors.planner.costs import Obstacles, cost_weights, node_reward
-from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory, rollout
+from actors.planner.costs import Obstacles, cost_weights, ego_circles
+from actors.planner.kernels import expand, search
+from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
 from common.config import PlannerConfig
 
 F = NDArray[np.float64]
 EGO_SIZE = (5.0, 2.0)
-
-
-def selection_score(q: F, prior_cp: F, parent_visits: int, inv_sqrt_child: F) -> F:
-    """Paper Eq. (8): Q~(s, a) + Pr(a) C_p sqrt(2 log N_p / (n_a + 1)), for all siblings at once.
-
-    `prior_cp` is Pr(a) C_p; `inv_sqrt_child` is 1 / sqrt(n_a + 1) (looked up, not computed)."""
-    scale = math.sqrt(2.0 * math.log(max(parent_visits, 1)))
-    return q + prior_cp * scale * inv_sqrt_child
-
-
-def backed_up(reward: float, discount: float, ret: float) -> float:
-    """The return one level up the trail: G = r + gamma^(T_o dt) G' (the objective of Eq. (6))."""
-    return reward + discount * ret
 
 
 @dataclass
@@ -89,70 +79,30 @@ class MCTS:
     def plan(self, path: ReferencePath, ego: EgoState, obstacles: Obstacles, root_prior: F | None = None) -> PlanResult:
         cfg = self.cfg
         prior = np.full(NUM_OPTIONS, 1.0 / NUM_OPTIONS) if root_prior is None else np.asarray(root_prior, float)
-        cp_root = prior * cfg.c_p
+        cp_root = np.ascontiguousarray(prior * cfg.c_p)
         cp_below = np.full(NUM_OPTIONS, cfg.c_p / NUM_OPTIONS)
-        visits, q, inv_sqrt = self.visits, self.q, self._inv_sqrt
-        self.n = 1
         self.state[0] = (ego.s, ego.l, ego.v, ego.acc)
         self.reward[0] = 0.0
         self.children[0] = -1
         self.visits[0] = 0
         self.value_sum[0] = 0
         self.node_depth[0] = 0
-        deadline = None if cfg.time_budget_ms is None else time.perf_counter() + cfg.time_budget_ms / 1e3
-        self._expand(0, path, obstacles)
+        tree = (self.state, self.reward, self.visits, self.value_sum, self.q, self.children, self.node_depth)
+        geometry = (path.table, path.interior)
+        obs = (obstacles.centre_xy, obstacles.centres, obstacles.radius, obstacles.weight, obstacles.extent)
+        circles = ego_circles(EGO_SIZE)
+        expand_args = (OPTIONS, cfg.option_length, self.dt, obs, circles, self.weights)
+        self.n = expand(tree, 1, 0, geometry, *expand_args)
+        search_args = (self.depth, self.discount, cp_root, cp_below, self._inv_sqrt, obs, circles, self.weights)
+        if cfg.time_budget_ms is None:
+            self.n = search(tree, self.n, cfg.iterations, geometry, OPTIONS, cfg.option_length, self.dt, *search_args)
+            return self._result(path, prior, cfg.iterations)
+        deadline = time.perf_counter() + cfg.time_budget_ms / 1e3
         it = 0
-        while it < cfg.iterations:
-            if deadline is not None and it > 0 and time.perf_counter() > deadline:
-                break
+        while it < cfg.iterations and (it == 0 or time.perf_counter() <= deadline):
+            self.n = search(tree, self.n, 1, geometry, OPTIONS, cfg.option_length, self.dt, *search_args)
             it += 1
-            node, trail = 0, [0]
-            while True:
-                if self.children[node] < 0:
-                    # a leaf: expanded on its second visit (below the horizon), else evaluated
-                    if visits[node] == 0 or self.node_depth[node] == self.depth:
-                        break
-                    self._expand(node, path, obstacles)
-                first = self.children[node]
-                kids = slice(first, first + NUM_OPTIONS)
-                score = selection_score(
-                    q[kids], cp_root if node == 0 else cp_below, visits[node], inv_sqrt[visits[kids]]
-                )
-                node = first + int(score.argmax())
-                trail.append(node)
-                if visits[node] == 0:
-                    break
-            ret = float(self.reward[node])
-            # G_node = r_node + discount * G_next, accumulated from the leaf up (the root's reward is 0)
-            for j in range(len(trail) - 1, -1, -1):
-                i = trail[j]
-                visits[i] += 1
-                self.value_sum[i] += ret
-                q[i] = self.value_sum[i] / visits[i]
-                if j:
-                    ret = backed_up(float(self.reward[trail[j - 1]]), self.discount, ret)
         return self._result(path, prior, it)
-
-    def _expand(self, node: int, path: ReferencePath, obstacles: Obstacles) -> None:
-        cfg = self.cfg
-        k = NUM_OPTIONS
-        first = self.n
-        if first + k > len(self.reward):
-            raise RuntimeError("tree capacity exceeded")
-        s, l, v, a = self.state[node]
-        seg = rollout(path, s, l, v, OPTIONS, cfg.option_length, self.dt)
-        start = int(self.node_depth[node]) * cfg.option_length
-        r = node_reward(seg, a, self.dt, start, obstacles, cfg, EGO_SIZE, self.weights)
-        idx = slice(first, first + k)
-        self.state[idx, 0], self.state[idx, 1], self.state[idx, 2], self.state[idx, 3] = seg.last()
-        self.reward[idx] = r
-        self.q[idx] = r
-        self.visits[idx] = 0
-        self.value_sum[idx] = 0
-        self.children[idx] = -1
-        self.node_depth[idx] = self.node_depth[node] + 1
-        self.children[node] = first
-        self.n += k
 
     def _result(self, path: ReferencePath, prior: F, iterations: int) -> PlanResult:
         first = self.children[0]
