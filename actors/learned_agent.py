@@ -40,7 +40,8 @@ class BeliefTracker:
     def update(self, net: Networks, ids: NDArray[np.int64], z: torch.Tensor, plan: torch.Tensor | None) -> torch.Tensor:
         rows = torch.tensor([self.rows.setdefault(int(i), len(self.rows)) for i in ids], dtype=torch.long)
         table = self.table if self.table is not None else BeliefTable.empty(0, z.shape[-1])
-        b, self.table = step_beliefs(net.belief, table.grown(len(self.rows)), rows, z, plan)
+        x = net.belief.ego_input(z, plan)
+        b, self.table = step_beliefs(net.belief, table.grown(len(self.rows)), rows, z, x)
         return b
 
     def belief(self, agent_id: int) -> torch.Tensor | None:
@@ -108,7 +109,7 @@ class LearnedAgent:
         else:
             ego_input = torch.from_numpy(plan) if self.variant.belief == "online_ego" else None
             latent = self.tracker.update(self.net, ids, z_tr, ego_input)
-        pred = decode_prediction(self.net, z[0], latent, speed, rows, scene, ctx)
+        pred = decode_prediction(self.net, z[0], latent, speed, rows, scene, ctx, ego_head=self.variant.prior == "il")
         if self.offline is not None:
             pred.offline = self.offline.predict(obs, scene)
         assert pred.q_values is not None

@@ -173,19 +173,20 @@ def decode_prediction(
     rows: NDArray[np.intp],
     scene: Scene,
     ctx: SceneContext,
+    ego_head: bool = True,
 ) -> Prediction:
     """Decode tracked agents' latents (z or beliefs) and the ego token into a world-frame Prediction.
 
     z (T, D) token encodings of one observation; latent (N, D) for the tracked rows; speed (T,);
     ctx the observation's tokens and relative poses (batch of one), for the attention decoders.
+    `ego_head`: decode the IL head's ego trajectory too (only the `il` prior reads it).
     """
     tokens = torch.as_tensor(rows, dtype=torch.long)[None]
     agents = net.decoder(latent[None], speed[rows][None], ctx, tokens)
     agents = GMMOutput(agents.mean[0], agents.sigma[0], agents.logits[0])
-    ego = net.ego_head(z[0], speed[0])
     q = net.q.q1(z[0])
     pose = scene.agents.pose[rows]
-    return Prediction(
+    pred = Prediction(
         scene.agents.ids[rows],
         to_global(agents.mean.double().numpy(), pose[:, None, None, :]),
         agents.probs.double().numpy(),
@@ -193,9 +194,12 @@ def decode_prediction(
         pose[:, 2],
         pose,
         q_values=q.double().numpy(),
-        ego_traj=to_global(ego.mean.double().numpy(), scene.agents.pose[0]),
-        ego_probs=ego.probs.double().numpy(),
     )
+    if ego_head:
+        ego = net.ego_head(z[0], speed[0])
+        pred.ego_traj = to_global(ego.mean.double().numpy(), scene.agents.pose[0])
+        pred.ego_probs = ego.probs.double().numpy()
+    return pred
 
 
 class ModelPredictor:

@@ -115,20 +115,41 @@ def episode_from_state(state: dict[str, Any]) -> EpisodeBuffer:
 
 def episode_beliefs(net: Networks, ep: EpisodeBuffer, use_ego: bool, bptt_steps: int = 0) -> list[Tensor]:
     """The beliefs of a recorded episode under the current f_rho, per step for its filled slots
-    (slots are filled from the first): the actor's recurrence (`step_beliefs`) replayed, by agent
-    id. Gradients flow back at most `bptt_steps` steps (0: through the whole episode)."""
-    ids = torch.from_numpy(ep.ids)
-    uniq, rows = torch.unique(torch.where(ids >= 0, ids, -1), return_inverse=True)
-    z_all, plan_all = torch.from_numpy(ep.z), torch.from_numpy(ep.ego_plan)
-    table = BeliefTable.empty(len(uniq), ep.z.shape[-1])
+    (slots are filled from the first): `episodes_beliefs` of one episode, split by step."""
+    counts = (ep.ids >= 0).sum(-1).tolist()
+    return list(torch.split(episodes_beliefs(net, [ep], use_ego, bptt_steps), counts))
+
+
+def episodes_beliefs(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int = 0) -> Tensor:
+    """The beliefs of recorded episodes under the current f_rho, one row per filled (episode, step,
+    slot) in that order: the actor's recurrence (`step_beliefs`) replayed, by agent id, for all
+    episodes side by side (their step t at once). Gradients flow back at most `bptt_steps` steps
+    (0: through the whole episode)."""
+    filled = [torch.from_numpy(ep.ids >= 0) for ep in episodes]
+    z = torch.cat([torch.from_numpy(ep.z)[f] for ep, f in zip(episodes, filled, strict=True)])
+    plan = torch.cat([torch.from_numpy(ep.ego_plan)[f] for ep, f in zip(episodes, filled, strict=True)])
+    x = net.belief.ego_input(z, plan if use_ego else None)  # all steps in one batch
+    # each episode's agents get table rows of their own, by id
+    rows, step_of, offset = [], [], 0
+    for ep, f in zip(episodes, filled, strict=True):
+        uniq, inverse = np.unique(ep.ids[f.numpy()], return_inverse=True)
+        rows.append(torch.from_numpy(inverse + offset))
+        step_of.append(torch.nonzero(f)[:, 0])
+        offset += len(uniq)
+    row, step = torch.cat(rows), torch.cat(step_of)
+    # step-major order: step t of every episode is one contiguous slice
+    order = torch.sort(step, stable=True).indices
+    starts = torch.searchsorted(step[order], torch.arange(int(step.max()) + 2 if len(step) else 1)).tolist()
+    table = BeliefTable.empty(offset, z.shape[-1])
     out: list[Tensor] = []
-    for t in range(len(ep)):
+    for t in range(len(starts) - 1):
         if bptt_steps and t % bptt_steps == 0:
             table = table.detached()
-        n = int((ids[t] >= 0).sum())
-        b, table = step_beliefs(net.belief, table, rows[t, :n], z_all[t, :n], plan_all[t, :n] if use_ego else None)
+        i = order[starts[t] : starts[t + 1]]
+        b, table = step_beliefs(net.belief, table, row[i], z[i], x[i])
         out.append(b)
-    return out
+    beliefs = torch.cat(out) if out else z[:0]
+    return beliefs[torch.argsort(order)]  # back to (episode, step, slot) order
 
 
 def hindsight_predictions(
@@ -140,16 +161,17 @@ def hindsight_predictions(
     the decoder is not: everything is decoded in one batch."""
     latents, speeds, futures, valids = [], [], [], []
     for ep in episodes:
-        supervised = torch.from_numpy((ep.ids >= 0) & ep.future_valid.any(-1))
-        if recurrent:
-            for t, b in enumerate(episode_beliefs(net, ep, use_ego, bptt_steps)):
-                latents.append(b[supervised[t, : len(b)]])
-        else:
-            latents.append(torch.from_numpy(ep.z)[supervised])
+        filled = ep.ids >= 0
+        supervised = torch.from_numpy(filled & ep.future_valid.any(-1))
+        latents.append(torch.from_numpy(ep.z)[supervised])
         speeds.append(torch.from_numpy(ep.speed)[supervised])
         futures.append(torch.from_numpy(ep.futures)[supervised])
         valids.append(torch.from_numpy(ep.future_valid)[supervised])
-    return net.decoder(torch.cat(latents), torch.cat(speeds)), torch.cat(futures), torch.cat(valids)
+    latent = torch.cat(latents)
+    if recurrent:  # the beliefs of the same (episode, step, slot) rows, in the same order
+        keep = torch.cat([torch.from_numpy(ep.future_valid.any(-1)[ep.ids >= 0]) for ep in episodes])
+        latent = episodes_beliefs(net, episodes, use_ego, bptt_steps)[keep]
+    return net.decoder(latent, torch.cat(speeds)), torch.cat(futures), torch.cat(valids)
 
 
 def hindsight_belief_loss(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int) -> Tensor:

@@ -17,16 +17,16 @@ from common.experience import EpisodeBuffer, Transitions
 from common.variants import get_variant
 from learner.models.belief import KEEP_BIAS_INIT, BeliefUpdate
 from learner.models.networks import Networks
-from learner.online import Learner, episode_beliefs
+from learner.online import Learner, episode_beliefs, episodes_beliefs
 
 
-def scrambled(net: Networks, seed: int = 0) -> Networks:
+def scrambled(net: Networks, seed: int = 0, scale: float = 0.3) -> Networks:
     """f_rho with every weight random (its initialisation keeps the gate shut and the candidate
     at z), so the recurrence does something worth checking."""
     gen = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         for p in net.belief.parameters():
-            p.copy_(0.3 * torch.randn(p.shape, generator=gen))
+            p.copy_(scale * torch.randn(p.shape, generator=gen))
     return net
 
 
@@ -77,7 +77,9 @@ class RecordingTracker(BeliefTracker):
 
 def test_the_learner_recomputes_the_beliefs_the_actor_acted_on(smoke_cfg: Config) -> None:
     variant = get_variant("mcts-dqn-online-ego")
-    actor = OnlineActor(smoke_cfg, variant, scrambled(Networks(smoke_cfg)), seed=0, suite="test")
+    # contracting random weights, as a trained f_rho's (its belief is a convex mix): with expanding
+    # ones the recurrence amplifies the last-bit differences between batched and per-step products
+    actor = OnlineActor(smoke_cfg, variant, scrambled(Networks(smoke_cfg), scale=0.1), seed=0, suite="test")
     tracker = RecordingTracker()
     actor.agent.tracker = tracker
     _, ep = actor.run_episode(Scenario("intersection", 900000), 1.0, lambda t: None)
@@ -159,3 +161,14 @@ def test_pretraining_on_one_episode_is_a_clear_error(smoke_cfg: Config, recorded
 
     with pytest.raises(ValueError, match="needs at least 2, got 1"):
         pretrain_belief(smoke_cfg, Networks(smoke_cfg), [recorded], progress=False)
+
+
+def test_episodes_side_by_side_get_the_beliefs_each_gets_alone(smoke_cfg: Config, recorded: EpisodeBuffer) -> None:
+    net = scrambled(Networks(smoke_cfg), scale=0.1)
+    arrays = ("z", "ids", "ego_plan", "speed", "futures", "future_valid")
+    short = dataclasses.replace(recorded, **{f: getattr(recorded, f)[: len(recorded) // 2].copy() for f in arrays})
+    short.ids[short.ids >= 0] += 1000  # other agents, though agents of two episodes never share rows
+    together = episodes_beliefs(net, [recorded, short], use_ego=True, bptt_steps=7)
+    alone = [episodes_beliefs(net, [ep], use_ego=True, bptt_steps=7) for ep in (recorded, short)]
+    assert len(together) == sum(len(a) for a in alone) == int((recorded.ids >= 0).sum() + (short.ids >= 0).sum())
+    torch.testing.assert_close(together, torch.cat(alone), atol=1e-5, rtol=1e-5)

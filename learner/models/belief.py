@@ -61,7 +61,10 @@ class BeliefUpdate(nn.Module):
 
     def forward(self, z: Tensor, belief: Tensor, ego_plan: Tensor | None = None) -> Tensor:
         """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame, or None."""
-        x = self.ego_input(z, ego_plan)
+        return self.recur(self.ego_input(z, ego_plan), belief)
+
+    def recur(self, x: Tensor, belief: Tensor) -> Tensor:
+        """b_t from x_t (`ego_input`) and b_{t-1}: the part of f_rho that is sequential in time."""
         keep = self.keep_gate(x, belief)
         reset = torch.sigmoid(self.reset(torch.cat([x, belief], -1)))
         cand = x + self.candidate(torch.cat([x, reset * belief], -1))
@@ -94,13 +97,14 @@ class BeliefTable:
 
 
 def step_beliefs(
-    f_rho: BeliefUpdate, table: BeliefTable, rows: Tensor, z: Tensor, plan: Tensor | None
+    f_rho: BeliefUpdate, table: BeliefTable, rows: Tensor, z: Tensor, x: Tensor
 ) -> tuple[Tensor, BeliefTable]:
-    """One step of the recurrence for the agents at table `rows` (n,) observed as z (n, D) with the
-    ego's plan (n, T_o, 3) or None: b_0 = z_0 for an agent seen for the first time, f_rho for the
-    others; agents not observed now keep their beliefs. The actor calls it once per decision and
-    the learner once per step of a recorded episode, so both compute the same beliefs."""
-    updated = f_rho(z, table.beliefs[rows], plan)
+    """One step of the recurrence for the agents at table `rows` (n,) observed as z (n, D), with
+    x = `f_rho.ego_input(z, plan)` (n, D): b_0 = z_0 for an agent seen for the first time, f_rho
+    for the others; agents not observed now keep their beliefs. The actor calls it once per
+    decision and the learner once per step of recorded episodes, so both compute the same
+    beliefs; x does not depend on the belief, so the learner computes it for all steps at once."""
+    updated = f_rho.recur(x, table.beliefs[rows])
     b = torch.where(table.seen[rows][:, None], updated, z)
     beliefs = table.beliefs.index_put((rows,), b)
     seen = table.seen.index_put((rows,), torch.ones_like(rows, dtype=torch.bool))

@@ -53,6 +53,7 @@ class QueryCentricAttention(nn.Module):
         self.q, self.k, self.v, self.o = (nn.Linear(d, d) for _ in range(4))
         self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
         self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
+        self._folded: tuple[tuple[tuple[int, int], ...], tuple[Tensor, Tensor, Tensor, Tensor]] | None = None
 
     def attend(self, x: Tensor, g: Tensor, pe_out: nn.Linear, key_mask: Tensor) -> Tensor:
         """x (B, T, D) tokens; pair encodings e = pe_out(g) with g (B, T, T, P); key_mask (B, T)."""
@@ -60,11 +61,8 @@ class QueryCentricAttention(nn.Module):
         q = self.q(x).view(b, t, self.h, self.dh).transpose(1, 2)  # (B, H, T, dh)
         k = self.k(x).view(b, t, self.h, self.dh).transpose(1, 2)
         v = self.v(x).view(b, t, self.h, self.dh).transpose(1, 2)
-        wk = self.k.weight.view(self.h, self.dh, d)  # per-head rows of W_k
-        wv = self.v.weight.view(self.h, self.dh, d)
+        k_pe, k_bias, v_pe, v_bias = self.pair_weights(pe_out)
         # (W_k^T q_i) . e_ij = q_i . (W_k W_2) g_ij + q_i . (W_k b_2); k's bias is already inside k_j
-        k_pe = torch.einsum("hde,ep->hdp", wk, pe_out.weight)  # (H, dh, P)
-        k_bias = wk @ pe_out.bias  # (H, dh)
         logits = (
             q @ k.transpose(-1, -2)
             + torch.einsum("bhip,bijp->bhij", q @ k_pe, g)
@@ -75,10 +73,31 @@ class QueryCentricAttention(nn.Module):
         a = torch.softmax(logits, dim=-1)
         a = torch.nan_to_num(a)  # a query with no valid key (padding) attends to nothing
         # W_v sum_j a_ij e_ij = (W_v W_2) sum_j a_ij g_ij + (W_v b_2) sum_j a_ij
-        v_pe = torch.einsum("hde,ep->hpd", wv, pe_out.weight)  # (H, P, dh)
-        v_bias = wv @ pe_out.bias  # (H, dh)
         out = a @ v + torch.einsum("bhij,bijp->bhip", a, g) @ v_pe + a.sum(-1, keepdim=True) * v_bias[:, None, :]
         return self.o(out.transpose(1, 2).reshape(b, t, d))
+
+    def pair_weights(self, pe_out: nn.Linear) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """W_k W_2 (H, dh, P), W_k b_2 (H, dh), W_v W_2 (H, P, dh), W_v b_2 (H, dh), per head.
+
+        Frozen weights (an actor's, no gradient) fold once per weight version: the key is each
+        tensor's storage and in-place version counter, which `load_state_dict` and optimiser
+        steps advance."""
+        tensors = (self.k.weight, self.v.weight, pe_out.weight, pe_out.bias)
+        frozen = not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+        key = tuple((t.data_ptr(), t._version) for t in tensors)
+        if frozen and self._folded is not None and self._folded[0] == key:
+            return self._folded[1]
+        d = self.k.weight.shape[1]
+        wk = self.k.weight.view(self.h, self.dh, d)  # per-head rows of W_k
+        wv = self.v.weight.view(self.h, self.dh, d)
+        folded = (
+            torch.einsum("hde,ep->hdp", wk, pe_out.weight),
+            wk @ pe_out.bias,
+            torch.einsum("hde,ep->hpd", wv, pe_out.weight),
+            wv @ pe_out.bias,
+        )
+        self._folded = (key, folded) if frozen else None
+        return folded
 
     def forward(self, x: Tensor, g: Tensor, pe_out: nn.Linear, key_mask: Tensor) -> Tensor:
         x = x + self.attend(self.norm1(x), g, pe_out, key_mask)
