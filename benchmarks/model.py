@@ -26,6 +26,7 @@ from actors.env import DrivingEnv
 from actors.episode import play
 from actors.expert import admitted_scenarios
 from actors.policies import make_policy
+from actors.scenarios import load_suite
 from common.config import Config
 from common.loading import load_config
 from learner.models.networks import InferenceSettings, Networks, obs_to_batch, relative_poses_torch
@@ -86,10 +87,11 @@ def random_batches(cfg: Config, g: torch.Generator) -> list[dict[str, torch.Tens
 
 
 def recorded_batches(cfg: Config, scenarios: int = 6, every: int = 10) -> list[dict[str, torch.Tensor]]:
-    env = DrivingEnv(cfg, "test")
+    suite = load_suite("test")
+    env = DrivingEnv(cfg, suite)
     policy = make_policy("idm", cfg)
     out = []
-    for scenario in admitted_scenarios(env.suite, scenarios, env.experts):
+    for scenario in admitted_scenarios(suite, scenarios, env.experts):
         out += [obs_to_batch([r.obs]) for i, r in enumerate(play(env, policy, scenario)) if i % every == 0]
     return out
 

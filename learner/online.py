@@ -169,7 +169,7 @@ def hindsight_predictions(
         valids.append(torch.from_numpy(ep.future_valid)[supervised])
     latent = torch.cat(latents)
     if recurrent:  # the beliefs of the same (episode, step, slot) rows, in the same order
-        keep = torch.cat([torch.from_numpy(ep.future_valid.any(-1)[ep.ids >= 0]) for ep in episodes])
+        keep = torch.cat([torch.from_numpy(np.asarray(ep.future_valid.any(-1))[ep.ids >= 0]) for ep in episodes])
         latent = episodes_beliefs(net, episodes, use_ego, bptt_steps)[keep]
     return net.decoder(latent, torch.cat(speeds)), torch.cat(futures), torch.cat(valids)
 
