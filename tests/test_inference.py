@@ -1,0 +1,100 @@
+"""The actors' inference path against a direct implementation of the paper's encoder, on recorded observations.
+
+The encoder an actor runs skips padding tokens, projects all GRU steps' inputs at once and folds
+the pair-encoding weights once per weight version (`learner/models/encoder.py`). The reference
+here is the textbook form: every token, `nn.GRUCell` step by step, the full T x T x D pair
+encodings of `naive_attention`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from numpy.typing import NDArray
+
+from actors.env import DrivingEnv
+from actors.episode import play
+from actors.learned_agent import LearnedAgent
+from actors.policies import make_policy
+from actors.predictors import encode_observation
+from actors.scenarios import Scenario
+from common.config import Config
+from common.variants import get_variant
+from learner.models.encoder import SceneEncoder, naive_attention, pose_features
+from learner.models.networks import OBS_KEYS, Networks, obs_to_batch
+
+
+def reference_encoding(enc: SceneEncoder, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    agents, amask, poly, pmask, rel_pose = (batch[k] for k in OBS_KEYS)
+    amask, pmask = amask.bool(), pmask.bool()
+    b, n, t, _ = agents.shape
+    x = enc.agent_in(agents.reshape(b * n, t, -1))
+    m = amask.reshape(b * n, t, 1).float()
+    h = x.new_zeros(b * n, x.shape[-1])
+    for step in range(t):
+        h = m[:, step] * enc.agent_gru(x[:, step], h) + (1 - m[:, step]) * h
+    f = enc.map_mlp(poly).masked_fill(~pmask[..., None], float("-inf")).max(dim=2).values
+    f = torch.where(pmask.any(-1, keepdim=True), f, torch.zeros_like(f))
+    token_mask = torch.cat([amask[..., -1], pmask.any(-1)], dim=1)
+    h = torch.cat([h.view(b, n, -1), f], dim=1) * token_mask[..., None]
+    e = enc.pe(pose_features(rel_pose))  # (B, T, T, D): every pair's encoding, built in full
+    for layer in enc.layers:
+        h = h + naive_attention(layer, layer.norm1(h), e, token_mask)
+        h = (h + layer.ffn(layer.norm2(h))) * token_mask[..., None]
+    return enc.norm(h) * token_mask[..., None]
+
+
+@pytest.fixture(scope="module")
+def observations(smoke_cfg: Config) -> list[dict[str, NDArray[Any]]]:
+    """Every other observation of an IDM-driven test scenario: agents come and go, polylines pad."""
+    env = DrivingEnv(smoke_cfg, "test")
+    steps = play(env, make_policy("idm", smoke_cfg), Scenario("intersection", 900000))
+    return [r.obs for i, r in enumerate(steps) if i % 2 == 0]
+
+
+def test_recorded_observations_have_padding(observations: list[dict[str, NDArray[Any]]]) -> None:
+    present = [int(o["agents_mask"][:, -1].sum()) for o in observations]
+    assert len(observations) > 5 and min(present) < len(observations[0]["agents_mask"])
+
+
+def test_the_actor_encoder_equals_the_reference(smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]]) -> None:
+    agent = LearnedAgent(smoke_cfg, get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg))
+    with torch.inference_mode():
+        for obs in observations:
+            _, ctx, _ = encode_observation(agent.net, obs)
+            torch.testing.assert_close(
+                ctx.z, reference_encoding(agent.net.encoder, obs_to_batch([obs])), atol=1e-4, rtol=0
+            )
+
+
+def test_a_new_weight_version_is_used_without_a_restart(
+    smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]]
+) -> None:
+    agent = LearnedAgent(smoke_cfg, get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg))
+    obs = observations[len(observations) // 2]
+    with torch.inference_mode():
+        before = encode_observation(agent.net, obs)[1].z  # folds the pair weights of version 0
+    newer = Networks(smoke_cfg)
+    with torch.no_grad():
+        for p in newer.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    assert agent.update(newer.state_dict(), version=1)
+    with torch.inference_mode():
+        after = encode_observation(agent.net, obs)[1].z
+        want = reference_encoding(newer.encoder, obs_to_batch([obs]))
+    torch.testing.assert_close(after, want, atol=1e-4, rtol=0)
+    assert float((after - before).abs().max()) > 1e-2
+
+
+def test_a_batch_encodes_each_observation_as_alone(
+    smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]]
+) -> None:
+    """Training batches keep the tokens valid in any of their samples: the same encodings."""
+    net = Networks(smoke_cfg).eval()
+    with torch.no_grad():
+        together = net.encode(obs_to_batch(observations))[0]
+        alone = torch.cat([net.encode(obs_to_batch([o]))[0] for o in observations])
+    np.testing.assert_allclose(together.numpy(), alone.numpy(), atol=1e-5)
