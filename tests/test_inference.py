@@ -23,7 +23,7 @@ from actors.predictors import encode_observation
 from actors.scenarios import Scenario
 from common.config import Config
 from common.variants import get_variant
-from learner.models.encoder import SceneEncoder, naive_attention, pose_features
+from learner.models.encoder import QueryCentricAttention, SceneEncoder, naive_attention, pose_features
 from learner.models.networks import OBS_KEYS, Networks, obs_to_batch
 
 
@@ -42,6 +42,7 @@ def reference_encoding(enc: SceneEncoder, batch: dict[str, torch.Tensor]) -> tor
     h = torch.cat([h.view(b, n, -1), f], dim=1) * token_mask[..., None]
     e = enc.pe(pose_features(rel_pose))  # (B, T, T, D): every pair's encoding, built in full
     for layer in enc.layers:
+        assert isinstance(layer, QueryCentricAttention)
         h = h + naive_attention(layer, layer.norm1(h), e, token_mask)
         h = (h + layer.ffn(layer.norm2(h))) * token_mask[..., None]
     return enc.norm(h) * token_mask[..., None]
