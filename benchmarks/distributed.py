@@ -1,6 +1,7 @@
 """Distributed throughput on this machine: actors' env steps/s, learner ingest, weight latency, staleness.
 
     python benchmarks/distributed.py [--config configs/default.yaml] [--seconds 60] [--cpus 2]
+                                     [--set KEY=VALUE] [--training-only]
 
 1. Online learning on a private Ray (`--cpus` CPUs) with 1, then 2 rollout actors, each for
    `--seconds` after a warm-up: total env steps/s as the learner counts them, training included
@@ -12,6 +13,7 @@
    committed to replay by the learner service (no training), in this process; and the same
    through Ray calls to a learner actor.
 
+`--training-only`: part 1 with training only (the 1- and 2-actor figures), for comparing settings.
 Last line: one JSON object with steps_per_s_1, steps_per_s_2, ingest_per_s, publish_ms,
 staleness_median (and the other figures).
 """
@@ -187,8 +189,10 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--warmup", type=float, default=20.0)
     p.add_argument("--cpus", type=int, default=2)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    p.add_argument("--training-only", action="store_true", help="only the 1- and 2-actor runs with training")
     args = p.parse_args()
-    cfg = load_config(args.config, ["training.probe_every_steps=0", "training.online_steps=100000000"])
+    cfg = load_config(args.config, ["training.probe_every_steps=0", "training.online_steps=100000000", *args.set])
     connect(None, args.cpus)
     try:
         full = "mcts-dqn-online-ego"
@@ -201,6 +205,9 @@ def main() -> None:
             f"publish -> held {two['publish_ms']:.0f} ms median; pull itself {two['pull_ms']:.1f} ms; "
             f"sends that waited {two['waited']}; dropped {two['dropped']}"
         )
+        if args.training_only:
+            print(json.dumps({"steps_per_s_1": one["steps_per_s"], "steps_per_s_2": two["steps_per_s"]}))
+            return
         # the same without training (the learner only ingests): how the actors alone scale
         bare = {n: throughput(cfg, n, args.seconds, args.warmup, "mcts-offline")["steps_per_s"] for n in (1, 2)}
         print(

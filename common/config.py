@@ -245,6 +245,8 @@ class DistributedConfig:
     answer), or only between episodes."""
     learner_num_cpus: float = bounded(0.0, 0.0, 256.0)
     """CPUs the learner reserves (0 lets it share with the actors on a small machine)."""
+    learner_threads: int = bounded(1, 1, 256)
+    """Intra-op threads of the learner's updates (on 2 cores with 2 actors, 1: measured in the README)."""
     stats_every_s: float = bounded(2.0, 0.1, None)
     """Seconds between the launcher's progress / TensorBoard updates."""
     max_message_mb: float = bounded(64.0, 0.001, 4096.0)

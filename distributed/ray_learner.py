@@ -24,7 +24,7 @@ class LearnerActor:
     def __init__(self, cfg: Config, variant: str, init: str | None, resume: str | None) -> None:
         from learner.models.networks import InferenceSettings
 
-        InferenceSettings(threads=1).apply()
+        InferenceSettings(threads=cfg.distributed.learner_threads).apply()
         self.service = LearnerService(cfg, build_learner(cfg, get_variant(variant), Path(init) if init else None))
         self.resumed: dict[str, Any] = {}
         if resume is not None:
