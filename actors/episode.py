@@ -42,6 +42,8 @@ class EpisodeResult:
     """The env's ground-truth futures of the tracked agents for every step."""
     influenced: list[int] = field(default_factory=list, repr=False)
     """Ids of the agents whose decisions read the ego during the episode (`actors.traffic`)."""
+    prior_entropy: list[float] = field(default_factory=list, repr=False)
+    """Per searched decision, the root prior's entropy (nats), for policies that report one."""
 
     def row(self) -> dict[str, Any]:
         d = {
@@ -51,6 +53,8 @@ class EpisodeResult:
         }
         ms = d.pop("decision_ms")
         d["decision_ms_median"] = float(np.median(ms)) if ms else None
+        entropies = d.pop("prior_entropy")
+        d["prior_entropy"] = float(np.mean(entropies)) if entropies else None
         return d
 
 
@@ -140,13 +144,17 @@ def run_episode(
     """One evaluation episode; a predictor, if given, runs before the policy each step
     (info["prediction"]). Decision time covers prediction and planning; `on_step(env, info)` (e.g.
     a renderer) sees each step after the decision and before the env moves, outside the timing."""
-    total, dists, ms = 0.0, [], []
+    total, dists, ms, entropies = 0.0, [], [], []
     records: list[PredictionRecord] = []
     offline: list[PredictionRecord] = []
     last: StepRecord | None = None
     hook = on_step if on_step is not None else (lambda env, info: None)
     for last in play(env, policy, scenario, predictor, on_decision=hook):
         ms.append(last.decision_ms)
+        # a search policy reports its root prior's entropy as `prior_entropy` (None when it did not search)
+        h = getattr(policy, "prior_entropy", None)
+        if h is not None:
+            entropies.append(h)
         if predictor is not None:
             pred: Prediction = last.info["prediction"]
             records.append(PredictionRecord.of(pred))
@@ -171,4 +179,5 @@ def run_episode(
         offline_predictions=offline,
         hindsight=info["hindsight"] if predictor is not None else None,
         influenced=sorted(env.sim.influenced_ids()),
+        prior_entropy=entropies,
     )

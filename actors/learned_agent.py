@@ -87,6 +87,11 @@ class LearnedAgent:
         self.version = version
         return True
 
+    @property
+    def prior_entropy(self) -> float | None:
+        """The root prior's entropy of this decision's search (None without one)."""
+        return self.planner.prior_entropy
+
     def reset(self, env: DrivingEnv) -> None:
         self.tracker.reset()
         self._prev_plan = None
@@ -128,6 +133,7 @@ class LearnedAgent:
         """Epsilon-greedy: a random option with probability epsilon, else MCTS (or argmax Q)."""
         scene: Scene = info["scene"]
         pred: Prediction = info["prediction"]
+        self.planner.prior_entropy = None
         if self.rng.random() < self.epsilon:
             option = int(self.rng.integers(NUM_OPTIONS))
         elif not self.variant.search:

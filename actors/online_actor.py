@@ -73,7 +73,7 @@ class OnlineActor:
                 Transitions(
                     z=record["z_ego"][None],
                     action=np.array([record["option"]]),
-                    reward=np.array([last.reward], np.float32),
+                    reward=np.array([last.reward * self.cfg.training.reward_scale], np.float32),
                     z_next=agent.last["z_ego"][None],
                     done=np.array([last.terminated]),
                     version=np.array([agent.version]),

@@ -27,7 +27,7 @@ from common.config import ConfigError
 from distributed.experiments import Row, Spec, eval_dir, load_spec, row_seeds, trained_policies
 from learner.metrics import PREDICTION_KEYS, TASK_KEYS
 
-METRICS = (*TASK_KEYS, *PREDICTION_KEYS, "decision_ms_median", "decision_ms_p95")
+METRICS = (*TASK_KEYS, *PREDICTION_KEYS, "decision_ms_median", "decision_ms_p95", "prior_entropy")
 EPISODE_FIELDS = {
     "success_rate": "success",
     "task_time": "steps",

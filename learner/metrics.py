@@ -18,10 +18,12 @@ class EpisodeLike(Protocol):
     reward: float
     log_divergence: float
     decision_ms: list[float]
+    prior_entropy: list[float]
 
 
 def task_metrics(episodes: Sequence[EpisodeLike]) -> dict[str, Any]:
-    """success_rate, task_time (mean steps), log_divergence (m), episode_reward, decision latency."""
+    """success_rate, task_time (mean steps), log_divergence (m), episode_reward, decision latency,
+    and the mean root prior entropy (nats) over searched decisions (None for policies without)."""
     if not episodes:
         raise ValueError("no episodes to summarise")
     ms = np.concatenate([np.asarray(e.decision_ms, dtype=np.float64) for e in episodes])
@@ -33,7 +35,14 @@ def task_metrics(episodes: Sequence[EpisodeLike]) -> dict[str, Any]:
         "episode_reward": float(np.mean([e.reward for e in episodes])),
         "decision_ms_median": float(np.median(ms)) if ms.size else None,
         "decision_ms_p95": float(np.percentile(ms, 95)) if ms.size else None,
+        "prior_entropy": _mean_of_all([e.prior_entropy for e in episodes]),
     }
+
+
+def _mean_of_all(per_episode: Sequence[Sequence[float]]) -> float | None:
+    """Mean over every decision of every episode; None if there is none."""
+    flat = [x for xs in per_episode for x in xs]
+    return float(np.mean(flat)) if flat else None
 
 
 # ---- prediction metrics: one torch implementation; numpy inputs are converted ----------------

@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from common.config import Config
+from common.variants import get_variant
 from distributed.evaluate import main
 from tests.conftest import ROOT
 
@@ -25,6 +27,7 @@ REPORT_KEYS = {
     "score_accuracy",
     "decision_ms_median",
     "decision_ms_p95",
+    "prior_entropy",
     "scenarios",
 }
 
@@ -38,7 +41,7 @@ def test_idm_report(smoke_args: list[str], tmp_path: Path) -> None:
     report = json.loads((tmp_path / "report.json").read_text())
     assert set(report) == REPORT_KEYS
     assert report["policy"] == "idm" and report["episodes"] == 3 and len(report["scenarios"]) == 3
-    assert report["minADE"] is None  # IDM predicts nothing
+    assert report["minADE"] is None and report["prior_entropy"] is None  # IDM predicts nothing, searches nothing
     assert 0.0 <= report["success_rate"] <= 1.0
     rows = report["scenarios"]
     assert report["task_time"] == pytest.approx(sum(r["steps"] for r in rows) / 3)
@@ -80,6 +83,7 @@ def test_mcts_reports_prediction_metrics(smoke_args: list[str], tmp_path: Path, 
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["predictor"] == predictor
     assert report["minADE"] >= 0 and report["consistency"] >= 0 and report["score_accuracy"] == 1.0  # one mode
+    assert report["prior_entropy"] == pytest.approx(np.log(11))  # the uniform root prior
 
 
 def test_mcts_with_a_checkpoint_predictor(smoke_cfg: Config, smoke_args: list[str], tmp_path: Path) -> None:
@@ -171,6 +175,13 @@ def test_learned_variants_run_in_the_harness(
     report = json.loads((tmp_path / "o" / "report.json").read_text())
     assert report["policy"] == variant
     assert (report["minADE"] is None) == (variant == "dqn")
+    # the root prior's entropy: none without search, below uniform's log 11 where softmax(Q) sets it
+    prior = get_variant(variant).prior if get_variant(variant).search else None
+    if prior is None:
+        assert report["prior_entropy"] is None
+    else:
+        assert 0.0 < report["prior_entropy"] <= np.log(11) + 1e-9
+        assert (report["prior_entropy"] < np.log(11) - 1e-6) == (prior != "uniform")
 
 
 @pytest.mark.parametrize("keep_bias", [-30.0, 0.5])

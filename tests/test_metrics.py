@@ -69,10 +69,11 @@ class Ep:
     reward: float
     log_divergence: float
     decision_ms: list[float] = field(default_factory=list)
+    prior_entropy: list[float] = field(default_factory=list)
 
 
 def test_task_metrics() -> None:
-    m = task_metrics([Ep(True, 100, 10.0, 1.0, [1.0, 3.0]), Ep(False, 50, -2.0, 3.0, [2.0])])
+    m = task_metrics([Ep(True, 100, 10.0, 1.0, [1.0, 3.0], [2.0, 1.0]), Ep(False, 50, -2.0, 3.0, [2.0], [0.0])])
     assert m == {
         "episodes": 2,
         "success_rate": 0.5,
@@ -81,6 +82,8 @@ def test_task_metrics() -> None:
         "episode_reward": 4.0,
         "decision_ms_median": 2.0,
         "decision_ms_p95": pytest.approx(2.9),
+        "prior_entropy": 1.0,  # over decisions, not episodes
     }
+    assert task_metrics([Ep(True, 10, 1.0, 0.0, [1.0])])["prior_entropy"] is None  # no search, no prior
     with pytest.raises(ValueError):
         task_metrics([])

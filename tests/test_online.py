@@ -275,3 +275,19 @@ def test_the_shipped_model_is_the_default_start_only_where_it_fits(smoke_cfg: Co
     shipped = load_checkpoint(DEFAULT_INIT).config
     assert default_init(shipped) == DEFAULT_INIT
     assert default_init(smoke_cfg) is None
+
+
+def test_reward_scale_scales_what_q_learns_from_not_the_episode(smoke_cfg: Config) -> None:
+    rewards, totals = {}, {}
+    weights = Networks(smoke_cfg).state_dict()
+    for scale in (1.0, 0.25):
+        cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, reward_scale=scale))
+        net = Networks(smoke_cfg)
+        net.load_state_dict(weights)  # the same agent twice: only the scale differs
+        actor = OnlineActor(cfg, get_variant("mcts-dqn-online-ego"), net, seed=0, suite="test")
+        seen: list[Transitions] = []
+        stats, _ = actor.run_episode(Scenario("intersection", 900000), 0.3, seen.append)
+        rewards[scale], totals[scale] = np.concatenate([t.reward for t in seen]), stats.reward
+    assert np.abs(rewards[1.0]).max() > 0
+    np.testing.assert_allclose(rewards[0.25], 0.25 * rewards[1.0], rtol=1e-6)
+    assert totals[0.25] == totals[1.0]  # the episode's own reward is reported unscaled

@@ -30,6 +30,12 @@ def q_prior(q_values: NDArray[np.float64]) -> NDArray[np.float64]:
     return e / e.sum()
 
 
+def entropy(p: NDArray[np.float64]) -> float:
+    """-sum p log p (nats) of a root prior: log 11 = 2.40 for the uniform one, 0 for a certain one."""
+    q = p[p > 0]
+    return float(-(q * np.log(q)).sum())
+
+
 def il_prior(scene: Scene, pred: Prediction, cfg: PlannerConfig, dt: float) -> NDArray[np.float64]:
     if pred.ego_traj is None or pred.ego_probs is None:
         raise ValueError("the 'il' prior needs a predictor with an ego (imitation) head")
@@ -59,9 +65,12 @@ class MCTSPolicy:
         self.cfg, self.dt = cfg, dt
         self.planner = MCTS(cfg, dt)
         self.last: PlanResult | None = None
+        self.prior_entropy: float | None = None
+        """The last plan's root prior entropy (read per decision by the evaluation)."""
 
     def reset(self, env: DrivingEnv) -> None:
         self.last = None
+        self.prior_entropy = None
 
     def plan(self, scene: Scene, pred: Prediction) -> PlanResult:
         horizon_s = self.cfg.horizon * self.dt
@@ -76,7 +85,9 @@ class MCTSPolicy:
             pred.heading,
         )
         ego = EgoState(scene.s, scene.l, scene.speed, scene.acceleration)
-        return self.planner.plan(scene.path, ego, obstacles, root_prior(scene, pred, self.cfg, self.dt))
+        result = self.planner.plan(scene.path, ego, obstacles, root_prior(scene, pred, self.cfg, self.dt))
+        self.prior_entropy = entropy(result.prior)
+        return result
 
     def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:
         pred: Prediction | None = info.get("prediction")
