@@ -188,32 +188,34 @@ def backed_up(reward: float, discount: float, ret: float) -> float:
     return reward + discount * ret
 
 
+Tree = tuple[F, F, NDArray[np.int64], F, F, NDArray[np.int64], NDArray[np.int64]]
+"""The search tree's node arrays: state (s, l, v, acc), reward, visits, value_sum, q, children, node_depth."""
+Expansion = tuple[tuple[F, F], F, int, float, tuple[F, F, F, F, F], tuple[F, float], F]
+"""What an expansion scores children with: the path (table, interior), the options, the option
+length, dt, the obstacles (centre_xy, centres, radius, weight, extent), the ego's circles
+(offsets, radius) and the reward weights (`node_rewards`)."""
+
+
 @jit
 def search(
-    tree: tuple[F, F, NDArray[np.int64], F, F, NDArray[np.int64], NDArray[np.int64]],
+    tree: Tree,
     n: int,
     iterations: int,
-    path: tuple[F, F],
-    options: F,
-    option_length: int,
-    dt: float,
+    expansion: Expansion,
     depth: int,
     discount: float,
     cp_root: F,
     cp_below: F,
     inv_sqrt: F,
-    obstacles: tuple[F, F, F, F, F],
-    ego: tuple[F, float],
-    weights: F,
 ) -> int:
-    """`iterations` MCTS iterations on the tree (node arrays state, reward, visits, value_sum, q,
-    children, node_depth; `n` nodes in use, the root expanded); returns the nodes in use after.
+    """`iterations` MCTS iterations on the tree (the root expanded, `n` nodes in use); returns the
+    nodes in use after.
 
     Selection by Eq. (8) from the root; a leaf is expanded on its second visit (below `depth`) and
     selection continues into one of its new children; the reached node's return is its own
     reward, backed up the trail with `backed_up`. Ties in selection go to the lower option."""
     state, reward, visits, value_sum, q, children, node_depth = tree
-    k = options.shape[0]
+    k = expansion[1].shape[0]
     trail = np.empty(depth + 2, dtype=np.int64)
     for _ in range(iterations):
         node, length = 0, 1
@@ -223,7 +225,7 @@ def search(
                 # a leaf: expanded on its second visit (below the horizon), else evaluated
                 if visits[node] == 0 or node_depth[node] == depth:
                     break
-                n = expand(tree, n, node, path, options, option_length, dt, obstacles, ego, weights)
+                n = expand(tree, n, node, expansion)
             first = children[node]
             cp = cp_root if node == 0 else cp_below
             best, best_score = first, -np.inf
@@ -250,21 +252,11 @@ def search(
 
 
 @jit
-def expand(
-    tree: tuple[F, F, NDArray[np.int64], F, F, NDArray[np.int64], NDArray[np.int64]],
-    n: int,
-    node: int,
-    path: tuple[F, F],
-    options: F,
-    option_length: int,
-    dt: float,
-    obstacles: tuple[F, F, F, F, F],
-    ego: tuple[F, float],
-    weights: F,
-) -> int:
+def expand(tree: Tree, n: int, node: int, expansion: Expansion) -> int:
     """Give `node` its K children (contiguous from index n), each with its immediate reward as its
     first Q~ (its evaluation); returns the nodes in use after."""
     state, reward, visits, value_sum, q, children, node_depth = tree
+    path, options, option_length, dt, obstacles, ego, weights = expansion
     k = options.shape[0]
     if n + k > reward.shape[0]:
         raise RuntimeError("tree capacity exceeded")

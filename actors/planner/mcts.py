@@ -88,19 +88,18 @@ class MCTS:
         self.value_sum[0] = 0
         self.node_depth[0] = 0
         tree = (self.state, self.reward, self.visits, self.value_sum, self.q, self.children, self.node_depth)
-        geometry = (path.table, path.interior)
         obs = (obstacles.centre_xy, obstacles.centres, obstacles.radius, obstacles.weight, obstacles.extent)
-        circles = ego_circles(EGO_SIZE)
-        expand_args = (OPTIONS, cfg.option_length, self.dt, obs, circles, self.weights)
-        self.n = expand(tree, 1, 0, geometry, *expand_args)
-        search_args = (self.depth, self.discount, cp_root, cp_below, self._inv_sqrt, obs, circles, self.weights)
+        geometry = (path.table, path.interior)
+        expansion = (geometry, OPTIONS, cfg.option_length, self.dt, obs, ego_circles(EGO_SIZE), self.weights)
+        self.n = expand(tree, 1, 0, expansion)
+        search_args = (expansion, self.depth, self.discount, cp_root, cp_below, self._inv_sqrt)
         if cfg.time_budget_ms is None:
-            self.n = search(tree, self.n, cfg.iterations, geometry, OPTIONS, cfg.option_length, self.dt, *search_args)
+            self.n = search(tree, self.n, cfg.iterations, *search_args)
             return self._result(path, prior, cfg.iterations)
         deadline = time.perf_counter() + cfg.time_budget_ms / 1e3
         it = 0
         while it < cfg.iterations and (it == 0 or time.perf_counter() <= deadline):
-            self.n = search(tree, self.n, 1, geometry, OPTIONS, cfg.option_length, self.dt, *search_args)
+            self.n = search(tree, self.n, 1, *search_args)
             it += 1
         return self._result(path, prior, it)
 
