@@ -40,6 +40,22 @@ def episode_series(run: Path) -> dict[str, np.ndarray]:
     }
 
 
+def probe_series(run: Path) -> dict[str, np.ndarray] | None:
+    """Per greedy probe of a run (`probes.jsonl`: fixed held-out scenarios, no exploration): the env
+    step it ran at, its mean reward and success; None for a run without probes."""
+    f = run / "probes.jsonl"
+    if not f.is_file():
+        return None
+    rows = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+    if not rows:
+        return None
+    return {
+        "step": np.array([r["env_steps"] for r in rows], dtype=float),
+        "reward": np.array([r["reward"] for r in rows], dtype=float),
+        "success": np.array([r["success"] for r in rows], dtype=float),
+    }
+
+
 def binned(series: dict[str, np.ndarray], edges: np.ndarray, key: str) -> np.ndarray:
     """Mean of `key` over the episodes ending in each bin of env steps (NaN for an empty bin)."""
     idx = np.digitize(series["step"], edges[1:-1])
@@ -49,17 +65,34 @@ def binned(series: dict[str, np.ndarray], edges: np.ndarray, key: str) -> np.nda
 def training_curves(
     runs: Path, policies: list[str], seeds: tuple[int, ...], png: Path, bins: int = 10
 ) -> dict[str, Any]:
-    """Reward and success of training episodes against env steps, mean and spread over seeds."""
-    data = {p: [episode_series(runs / "train" / f"{p}-s{s}") for s in seeds] for p in policies}
-    top = max(float(s["step"].max()) for runs_ in data.values() for s in runs_)
-    edges = np.linspace(0.0, top, bins + 1)
-    centres = (edges[:-1] + edges[1:]) / 2
+    """Reward and success against env steps, mean and spread over seeds: from the greedy probes
+    where every run has them (the honest curve: fixed held-out scenarios, no exploration, probed at
+    the same env steps in every run), else from the training episodes, binned by env steps."""
+    dirs = {p: [runs / "train" / f"{p}-s{s}" for s in seeds] for p in policies}
+    probes = {p: [probe_series(d) for d in ds] for p, ds in dirs.items()}
+    use_probes = all(series is not None for ps in probes.values() for series in ps)
+    if use_probes:
+        data = {p: [s for s in ps if s is not None] for p, ps in probes.items()}
+        centres = np.unique(np.concatenate([s["step"] for ps in data.values() for s in ps]))
+        edges = None
+    else:
+        data = {p: [episode_series(d) for d in ds] for p, ds in dirs.items()}
+        top = max(float(s["step"].max()) for ps in data.values() for s in ps)
+        edges = np.linspace(0.0, top, bins + 1)
+        centres = (edges[:-1] + edges[1:]) / 2
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    out: dict[str, Any] = {"env_steps": centres.tolist(), "seeds": list(seeds)}
+    out: dict[str, Any] = {
+        "env_steps": centres.tolist(),
+        "seeds": list(seeds),
+        "source": "probes" if use_probes else "episodes",
+    }
     for p, series in data.items():
         out[p] = {}
         for ax, key in zip(axes, ("reward", "success"), strict=True):
-            curves = np.stack([binned(s, edges, key) for s in series])
+            if edges is None:  # a probe missing at some step (a run stopped early) stays NaN
+                curves = np.stack([np.interp(centres, s["step"], s[key], left=np.nan, right=np.nan) for s in series])
+            else:
+                curves = np.stack([binned(s, edges, key) for s in series])
             with warnings.catch_warnings():  # a bin no seed reached stays NaN, and is not drawn
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
@@ -67,12 +100,13 @@ def training_curves(
             v = get_variant(p)
             ax.plot(centres, mean, label=v.row + ("" if v.train_q or v.train_belief else " (control: learns nothing)"))
             ax.fill_between(centres, mean - std, mean + std, alpha=0.2)
+    what = "greedy probes on fixed held-out scenarios" if use_probes else "training episodes"
     for ax, title in zip(axes, ("average episodic reward", "average success rate"), strict=True):
         ax.set_xlabel("environment steps")
         ax.set_title(title)
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=7, loc="lower right")
-    fig.suptitle(f"Training episodes, mean ± std over {len(seeds)} seeds")
+    fig.suptitle(f"{what[0].upper()}{what[1:]}, mean ± std over {len(seeds)} seeds")
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=120)

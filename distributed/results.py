@@ -6,7 +6,8 @@ For each spec: OUT/SPEC.json maps every row name to the mean over seeds of its r
 (with `std`, `seeds`, the evaluations it came from and the paper's numbers), and each evaluation's
 report is copied to OUT/raw/ so the table can be recomputed from what is committed. Then
 OUT/findings.json tests the paper's claims on these numbers (see FINDINGS), OUT/fig4.png draws the
-training curves, and the tables in docs/RESULTS.md between `<!-- SPEC -->` markers are rewritten
+training curves (from the runs' greedy probes where every run has them, else from the training
+episodes), and the tables in docs/RESULTS.md between `<!-- SPEC -->` markers are rewritten
 from the JSON.
 """
 

@@ -262,3 +262,23 @@ def test_the_committed_tables_and_findings_follow_from_the_committed_raw_reports
         assert (out / name).read_bytes() == (docs / "results" / name).read_bytes(), name
     assert doc.read_bytes() == (docs / "RESULTS.md").read_bytes(), "a generated block of docs/RESULTS.md was edited"
     assert results.main(args) == 2, "the training curves need the runs"
+
+
+def test_fig4_is_drawn_from_the_greedy_probes_where_every_run_has_them(tmp_path: Path) -> None:
+    from distributed.plots import training_curves
+
+    for policy, base in (("mcts-dqn-offline", 0.5), ("mcts-offline", 0.7)):
+        for seed in (0, 1):
+            run = tmp_path / "train" / f"{policy}-s{seed}"
+            run.mkdir(parents=True)
+            rows = [
+                {"env_steps": s, "episodes": 10, "success": base + 0.1 * seed, "reward": 100.0 + s / 100 + seed}
+                for s in (0, 1000, 2000)
+            ]
+            (run / "probes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    curves = training_curves(tmp_path, ["mcts-dqn-offline", "mcts-offline"], (0, 1), tmp_path / "fig4.png")
+    assert curves["source"] == "probes" and curves["env_steps"] == [0.0, 1000.0, 2000.0]
+    assert curves["mcts-dqn-offline"]["success"]["mean"] == pytest.approx([0.55] * 3)
+    assert curves["mcts-offline"]["reward"]["mean"] == pytest.approx([100.5, 110.5, 120.5])
+    assert curves["mcts-offline"]["success"]["std"] == pytest.approx([0.05] * 3)
+    assert (tmp_path / "fig4.png").stat().st_size > 0
