@@ -37,7 +37,8 @@ eval: $(STAMP)
 # re-running resumes what stopped and skips what is done. RESULTS_ARGS=--address auto uses a cluster.
 SPECS := configs/experiments/table1.yaml configs/experiments/table2.yaml configs/experiments/table3.yaml
 RESULTS_RUNS := runs/results
-FIG5_ARGS := --scenario roundabout:900038 --steps 50 60 70
+# Fig. 5's scenario and steps by rule (distributed/plots.py, select_fig5) from the two rows' seed-0 evaluations
+FIG5_ARGS := --select-from $(RESULTS_RUNS)/eval/mcts-dqn-offline-s0/report.json $(RESULTS_RUNS)/eval/mcts-dqn-online-ego-s0/report.json
 results: $(STAMP)
 	$(PY) -m distributed.experiments $(SPECS) --out $(RESULTS_RUNS) $(RESULTS_ARGS)
 	$(PY) -m distributed.results $(SPECS) --runs $(RESULTS_RUNS) --out docs/results

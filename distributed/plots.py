@@ -2,7 +2,10 @@
 comparison of two models on one scenario (the paper's Fig. 5).
 
     python -m distributed.plots fig5 --config C --policy NAME CKPT --policy NAME CKPT \
-        --scenario intersection:900000 --steps 30 40 50 --out docs/results/fig5.png
+        (--scenario intersection:900000 --steps 30 40 50 | --select-from REPORT_A REPORT_B) --out PNG
+
+`--select-from` picks the scenario and steps by a rule (`select_fig5`) from the two policies'
+evaluation reports, so the figure is not chosen by eye.
 """
 
 from __future__ import annotations
@@ -155,6 +158,27 @@ def figure5(
     return outcomes
 
 
+FIG5_LEAD_STEPS = (30, 20, 10)
+"""Fig. 5's panels under the selection rule: 3, 2 and 1 s before the earlier of the two episodes ends."""
+
+
+def select_fig5(report_a: dict[str, Any], report_b: dict[str, Any]) -> tuple[Scenario, list[int]]:
+    """Fig. 5's scenario by rule, not by eye, from two evaluations of the same suite: the first
+    scenario in suite order whose outcome differs between them (one arrives, the other collides,
+    leaves the road or times out); failing that, the first whose episode lengths differ most.
+    The panels show `FIG5_LEAD_STEPS` before the earlier end (from step 0 if that is sooner)."""
+    rows_a = {r["scenario"]: r for r in report_a["scenarios"]}
+    shared = [r for r in report_b["scenarios"] if r["scenario"] in rows_a]
+    if not shared:
+        raise ValueError("the two reports share no scenario")
+    pairs = [(rows_a[r["scenario"]], r) for r in shared]
+    differ = [(a, b) for a, b in pairs if a["reason"] != b["reason"]]
+    a, b = differ[0] if differ else max(pairs, key=lambda ab: abs(ab[0]["steps"] - ab[1]["steps"]))
+    end = min(a["steps"], b["steps"])
+    template, _, seed = a["scenario"].partition(":")
+    return Scenario(template, int(seed)), sorted({max(0, end - lead) for lead in FIG5_LEAD_STEPS})
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m distributed.plots", description=__doc__)
     sub = p.add_subparsers(dest="figure", required=True)
@@ -162,8 +186,16 @@ def main(argv: list[str] | None = None) -> int:
     f5.add_argument("--config", type=Path, default=None)
     f5.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     f5.add_argument("--policy", nargs=2, action="append", required=True, metavar=("VARIANT", "CHECKPOINT"))
-    f5.add_argument("--scenario", required=True, help="TEMPLATE:SEED, e.g. intersection:900000")
-    f5.add_argument("--steps", type=int, nargs="+", default=[30, 40, 50])
+    which = f5.add_mutually_exclusive_group(required=True)
+    which.add_argument("--scenario", help="TEMPLATE:SEED, e.g. intersection:900000")
+    which.add_argument(
+        "--select-from",
+        nargs=2,
+        type=Path,
+        metavar=("REPORT_A", "REPORT_B"),
+        help="two evaluations' report.json: the scenario and steps by `select_fig5`'s rule",
+    )
+    f5.add_argument("--steps", type=int, nargs="+", default=[30, 40, 50], help="with --scenario")
     f5.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     from actors.scenarios import TEMPLATES
@@ -172,16 +204,20 @@ def main(argv: list[str] | None = None) -> int:
     from learner.checkpoint import CheckpointError
 
     try:
-        template, _, seed = args.scenario.partition(":")
-        if template not in TEMPLATES or not seed.isdigit():
-            raise ConfigError(f"--scenario must be TEMPLATE:SEED with TEMPLATE one of {sorted(TEMPLATES)}")
+        if args.select_from is not None:
+            scenario, steps = select_fig5(*(json.loads(Path(f).read_text()) for f in args.select_from))
+        else:
+            template, _, seed = args.scenario.partition(":")
+            if template not in TEMPLATES or not seed.isdigit():
+                raise ConfigError(f"--scenario must be TEMPLATE:SEED with TEMPLATE one of {sorted(TEMPLATES)}")
+            scenario, steps = Scenario(template, int(seed)), sorted(args.steps)
         cfg = load_config(args.config, args.set)
         models = [(name, Path(ckpt)) for name, ckpt in args.policy]
-        outcomes = figure5(cfg, models, Scenario(template, int(seed)), sorted(args.steps), args.out)
-    except (ConfigError, CheckpointError, ValueError) as exc:
+        outcomes = figure5(cfg, models, scenario, steps, args.out)
+    except (ConfigError, CheckpointError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps({"figure": str(args.out), "episodes": outcomes}))
+    print(json.dumps({"figure": str(args.out), "scenario": str(scenario), "steps": steps, "episodes": outcomes}))
     return 0
 
 

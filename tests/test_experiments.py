@@ -282,3 +282,20 @@ def test_fig4_is_drawn_from_the_greedy_probes_where_every_run_has_them(tmp_path:
     assert curves["mcts-offline"]["reward"]["mean"] == pytest.approx([100.5, 110.5, 120.5])
     assert curves["mcts-offline"]["success"]["std"] == pytest.approx([0.05] * 3)
     assert (tmp_path / "fig4.png").stat().st_size > 0
+
+
+def test_fig5_is_chosen_by_its_rule() -> None:
+    from actors.scenarios import Scenario
+    from distributed.plots import select_fig5
+
+    def report(*rows: tuple[str, str, int]) -> dict[str, Any]:
+        return {"scenarios": [{"scenario": s, "reason": r, "steps": n} for s, r, n in rows]}
+
+    a = report(("merge:1", "arrived", 90), ("roundabout:2", "arrived", 120), ("intersection:3", "collision", 40))
+    b = report(("merge:1", "arrived", 95), ("roundabout:2", "timeout", 200), ("intersection:3", "arrived", 80))
+    assert select_fig5(a, b) == (Scenario("roundabout", 2), [90, 100, 110])  # the first outcome that differs
+    same = report(("merge:1", "arrived", 90), ("roundabout:2", "arrived", 150), ("intersection:3", "collision", 25))
+    assert select_fig5(a, same) == (Scenario("roundabout", 2), [90, 100, 110])  # else the largest length gap
+    assert select_fig5(report(("merge:1", "collision", 15)), report(("merge:1", "arrived", 60)))[1] == [0, 5]
+    with pytest.raises(ValueError, match="share no scenario"):
+        select_fig5(a, report(("merge:9", "arrived", 1)))
