@@ -1,6 +1,7 @@
-"""Node costs: collision risk against predicted beliefs, comfort, route deviation, speed.
+"""What node costs are computed from: predicted agents as covering circles, mode weights, weights.
 
-Vehicles are covered by three circles along their length, each circumscribing one third of the
+The costs themselves (collision risk against predicted beliefs, comfort, route deviation, speed)
+run compiled in `kernels.py`. Vehicles are covered by three circles along their length, each circumscribing one third of the
 L x W rectangle, so circle overlap is implied by rectangle overlap (it never misses one; the
 property test checks this against an exact separating-axis test). Each cost is averaged over the
 node's steps, as the paper says.
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from actors.planner.kernels import collision_risk_sum, node_cost_terms
+from actors.planner.kernels import collision_risk_sum
 from actors.planner.macro_actions import Segment
 from common.config import PlannerConfig
 
@@ -123,16 +124,9 @@ def ego_circles(size: tuple[float, float]) -> tuple[F, float]:
     return EGO_CIRCLES_BY_SIZE[size]
 
 
-def node_costs(seg: Segment, acc_before: F | float, dt: float) -> F:
-    """(5, K): mean acceleration^2, jerk^2, lateral acceleration^2, route deviation^2, (speed - limit)^2."""
-    k = seg.states.shape[1]
-    before = np.ascontiguousarray(np.broadcast_to(np.asarray(acc_before, dtype=np.float64), (k,)))
-    return node_cost_terms(seg.states, before, dt)
-
-
 def cost_weights(cfg: PlannerConfig) -> F:
     """The weights of Eq. (6)'s node terms, in `kernels.node_rewards`' order: collision, off-road,
-    then the five `node_costs` terms."""
+    then the five `kernels.node_cost_terms` terms."""
     return np.array(
         [
             cfg.w_collision,

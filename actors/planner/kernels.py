@@ -3,9 +3,10 @@
 Why compiled: one expansion scores 11 options x 20 steps against ~20 kept agent-modes. In numpy
 that is about 40 array operations of a few thousand elements each, so the per-call overhead of
 each operation, not the arithmetic, was the cost of a plan (profile in the README). These loops do
-the same arithmetic in one pass per expansion. `macro_actions.rollout`, `costs.node_costs`,
-`costs.collision_risk` and `costs.node_reward` are their only callers; the plain-Python reference
-search in the tests checks the whole against an independent implementation.
+the same arithmetic in one pass per expansion. `mcts.MCTS` runs `search`; `macro_actions.rollout`
+(the ego's plan, the IL prior) and `costs.collision_risk` (Eq. 7 on a rollout) wrap the pieces for
+Python callers; the plain-Python reference search in the tests checks the whole against an
+independent implementation.
 
 Path table columns (one row per reference-path segment, `ReferencePath.table`):
 x, y, dir_x, dir_y, s_start, heading, curvature, speed_limit, l_min, l_max.
