@@ -1,10 +1,10 @@
 """What node costs are computed from: predicted agents as covering circles, mode weights, weights.
 
 The costs themselves (collision risk against predicted beliefs, comfort, route deviation, speed)
-run compiled in `kernels.py`. Vehicles are covered by three circles along their length, each circumscribing one third of the
-L x W rectangle, so circle overlap is implied by rectangle overlap (it never misses one; the
-property test checks this against an exact separating-axis test). Each cost is averaged over the
-node's steps, as the paper says.
+run compiled in `kernels.py`. Vehicles are covered by three circles along their length, each
+circumscribing one third of the L x W rectangle, so circle overlap is implied by rectangle overlap
+(it never misses one; the property test checks this against an exact separating-axis test). Each
+cost is averaged over the node's steps, as the paper says.
 """
 
 from __future__ import annotations
