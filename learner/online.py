@@ -139,13 +139,11 @@ def episodes_beliefs(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool
     row, step = torch.cat(rows), torch.cat(step_of)
     # step-major order: step t of every episode is one contiguous slice
     order = torch.sort(step, stable=True).indices
-    starts = torch.searchsorted(step[order], torch.arange(int(step.max()) + 2 if len(step) else 1)).tolist()
     table = BeliefTable.empty(offset, z.shape[-1])
     out: list[Tensor] = []
-    for t in range(len(starts) - 1):
+    for t, i in enumerate(torch.split(order, torch.bincount(step).tolist())):
         if bptt_steps and t % bptt_steps == 0:
             table = table.detached()
-        i = order[starts[t] : starts[t + 1]]
         b, table = step_beliefs(net.belief, table, row[i], z[i], x[i])
         out.append(b)
     beliefs = torch.cat(out) if out else z[:0]
@@ -159,18 +157,17 @@ def hindsight_predictions(
     known, re-run with the current f_rho (from the latents themselves without `recurrent`: the
     offline model), with those futures and their validity. The recurrence is sequential in time,
     the decoder is not: everything is decoded in one batch."""
-    latents, speeds, futures, valids = [], [], [], []
+    latents, keeps, speeds, futures, valids = [], [], [], [], []
     for ep in episodes:
-        filled = ep.ids >= 0
-        supervised = torch.from_numpy(filled & ep.future_valid.any(-1))
+        filled, known = ep.ids >= 0, np.asarray(ep.future_valid.any(-1))
+        supervised = torch.from_numpy(filled & known)
         latents.append(torch.from_numpy(ep.z)[supervised])
+        keeps.append(torch.from_numpy(known[filled]))  # the same pairs among the filled slots
         speeds.append(torch.from_numpy(ep.speed)[supervised])
         futures.append(torch.from_numpy(ep.futures)[supervised])
         valids.append(torch.from_numpy(ep.future_valid)[supervised])
-    latent = torch.cat(latents)
-    if recurrent:  # the beliefs of the same (episode, step, slot) rows, in the same order
-        keep = torch.cat([torch.from_numpy(np.asarray(ep.future_valid.any(-1))[ep.ids >= 0]) for ep in episodes])
-        latent = episodes_beliefs(net, episodes, use_ego, bptt_steps)[keep]
+    # the beliefs of the same (episode, step, slot) rows, in the same order
+    latent = episodes_beliefs(net, episodes, use_ego, bptt_steps)[torch.cat(keeps)] if recurrent else torch.cat(latents)
     return net.decoder(latent, torch.cat(speeds)), torch.cat(futures), torch.cat(valids)
 
 

@@ -113,15 +113,15 @@ def collision_risk(seg: Segment, start_step: int, obs: Obstacles, ego_size: tupl
     )
 
 
-EGO_CIRCLES_BY_SIZE: dict[tuple[float, float], tuple[F, float]] = {}
+_EGO_CIRCLES: dict[tuple[float, float], tuple[F, float]] = {}
 
 
 def ego_circles(size: tuple[float, float]) -> tuple[F, float]:
     """The ego's covering circles for an (L, W): centre offsets (3,) and radius, computed once."""
-    if size not in EGO_CIRCLES_BY_SIZE:
+    if size not in _EGO_CIRCLES:
         off, r = circle_geometry(np.array(size[0]), np.array(size[1]))
-        EGO_CIRCLES_BY_SIZE[size] = (off, float(r))
-    return EGO_CIRCLES_BY_SIZE[size]
+        _EGO_CIRCLES[size] = (off, float(r))
+    return _EGO_CIRCLES[size]
 
 
 def cost_weights(cfg: PlannerConfig) -> F:

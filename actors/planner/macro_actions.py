@@ -53,7 +53,7 @@ def rollout(
     from K states ((K,) arrays)."""
     k = len(options)
     s, l, v = (np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=np.float64), (k,))) for x in (s0, l0, v0))
-    opts = options if options is OPTIONS else np.ascontiguousarray(options, dtype=np.float64)
+    opts = np.ascontiguousarray(options, dtype=np.float64)  # OPTIONS itself passes through uncopied
     return Segment.of(rollout_states(path.table, path.interior, s, l, v, opts, steps, dt))
 
 

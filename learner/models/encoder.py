@@ -5,8 +5,9 @@ of token j in token i's frame. Computing W_k (h_j + e_ij) for every pair costs O
 exact rewrites make it cheap: projections are linear, so q_i . W_k (h_j + e_ij) = q_i . k_j +
 (W_k^T q_i) . e_ij and sum_j a_ij W_v (h_j + e_ij) = sum_j a_ij v_j + W_v sum_j a_ij e_ij; and PE
 ends in a linear layer, e_ij = W_2 g_ij + b_2 with g_ij only P = 64 wide, so e is never built and
-every pair term costs O(T^2 P). The weight products W_k^T W_2 and W_v W_2 are folded once per
-call (O(D^2 P), no token dimension). `naive_attention` keeps the direct form for the tests.
+every pair term costs O(T^2 P). The weight products W_k^T W_2 and W_v W_2 (O(D^2 P), no token
+dimension) are folded per call while training and once per weight version for frozen weights.
+`naive_attention` keeps the direct form for the tests.
 
 Only tokens valid in some sample of the batch are encoded: an invalid token is no key to anyone
 and its output is zero, so dropping it changes nothing but the cost. At batch one (an actor's
