@@ -97,9 +97,11 @@ def prediction_buffer(
     ids = np.full((t, n), -1, np.int64)
     plan = np.zeros((t, n, m.ego_plan_steps, 3), np.float32)
     speed = np.zeros((t, n), np.float32)
+    pose = np.zeros((t, n, 3), np.float32)
     for k, rec in enumerate(steps):
         a = len(rec["ids"])
         z[k, :a], ids[k, :a], plan[k, :a], speed[k, :a] = rec["z"], rec["ids"], rec["plan"], rec["speed"]
+        pose[k, :a] = rec["poses"]
     if not np.array_equal(truth["ids"][:t], ids):
         raise RuntimeError("tracked ids in the prediction buffer differ from the environment's hindsight ids")
-    return EpisodeBuffer(z, ids, plan, speed, truth["futures"][:t], truth["valid"][:t], version, scenario)
+    return EpisodeBuffer(z, ids, plan, speed, pose, truth["futures"][:t], truth["valid"][:t], version, scenario)

@@ -54,6 +54,7 @@ def main() -> None:
         np.tile(np.arange(tracked), (steps, 1)),
         np.zeros((steps, tracked, 20, 3), np.float32),
         np.ones((steps, tracked), np.float32),
+        np.zeros((steps, tracked, 3), np.float32),
         np.zeros((steps, tracked, 80, 2), np.float32),
         np.ones((steps, tracked, 80), bool),
         1,

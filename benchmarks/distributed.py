@@ -102,6 +102,7 @@ def fake_episode(cfg: Config, steps: int, version: int) -> tuple[list[Transition
         np.tile(np.arange(n), (t, 1)),
         np.zeros((t, n, cfg.model.ego_plan_steps, 3), np.float32),
         np.ones((t, n), np.float32),
+        np.zeros((t, n, 3), np.float32),
         rng.normal(size=(t, n, o.future_steps, 2)).astype(np.float32),
         np.ones((t, n, o.future_steps), bool),
         version,
@@ -153,7 +154,10 @@ def learner_capacity(cfg: Config, steps_per_episode: int = 100) -> dict[str, flo
     q_ms = (time.perf_counter() - t0) / 100 * 1e3
     ep = dataclasses.replace(
         ep,
-        **{f: getattr(ep, f)[:steps_per_episode] for f in ("z", "ids", "ego_plan", "speed", "futures", "future_valid")},
+        **{
+            f: getattr(ep, f)[:steps_per_episode]
+            for f in ("z", "ids", "ego_plan", "speed", "pose", "futures", "future_valid")
+        },
     )
     t0 = time.perf_counter()
     for _ in range(5):

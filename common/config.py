@@ -186,6 +186,11 @@ class TrainingConfig:
     """Episodes per belief update: the new one and up to this many minus one from the replay."""
     belief_bptt_steps: int = bounded(20, 0, 100_000)
     """Truncated back-propagation through time: steps the belief loss's gradient flows back (0: all)."""
+    belief_consistency_weight: float = bounded(1.0, 0.0, None)
+    """Weight of the paper's consistency metric (squared metres between consecutive steps' predictions
+    of an agent, every mode) added to the belief's hindsight GMM loss, online and in f_rho's
+    pre-training (0: the GMM loss alone). 1 halved consistency at 1.03x the minADE on held-out expert
+    episodes, 3 cost 1.10x (docs/MEASUREMENTS.md)."""
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
     """Offline pre-training of f_rho: expert episodes of the `offline` suite whose consecutive frames
     it learns from before any online step (0: off, f_rho starts untrained)."""

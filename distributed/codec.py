@@ -21,7 +21,7 @@ import numpy as np
 
 from common.experience import EpisodeBuffer, Transitions
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 # the only dtypes on the wire (little-endian); anything else is rejected before numpy parses it
 WIRE_DTYPES = {"<f4": np.float32, "<f8": np.float64, "<i8": np.int64, "<i4": np.int32, "|b1": np.bool_, "|u1": np.uint8}
 
@@ -81,6 +81,7 @@ EPISODE_SCHEMA: dict[str, tuple[str, tuple[Any, ...]]] = {
     "ids": ("int64", ("N",)),
     "ego_plan": ("float32", ("N", "To", 3)),
     "speed": ("float32", ("N",)),
+    "pose": ("float32", ("N", 3)),
     "futures": ("float32", ("N", "Tf", 2)),
     "future_valid": ("bool", ("N", "Tf")),
 }
@@ -94,7 +95,7 @@ def _pack_array(a: np.ndarray) -> dict[str, Any]:
 def _unpack_array(obj: Any, name: str, limits: Limits) -> np.ndarray:
     if not isinstance(obj, dict) or set(obj) != {"dtype", "shape", "data"}:
         raise CodecError(f"field '{name}' is not an array")
-    if obj["dtype"] not in WIRE_DTYPES:
+    if not isinstance(obj["dtype"], str) or obj["dtype"] not in WIRE_DTYPES:  # a list is unhashable
         raise CodecError(f"field '{name}': dtype {obj['dtype']!r} is not allowed on the wire")
     dtype = np.dtype(WIRE_DTYPES[obj["dtype"]])
     shape = obj["shape"]

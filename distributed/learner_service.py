@@ -138,7 +138,7 @@ class LearnerService:
             got = (p.z.shape[1], p.z.shape[2], p.ego_plan.shape[2], p.futures.shape[2])
             if got != want:
                 raise CodecError(f"episode: (tracked, latent, plan steps, future steps) = {got}, expected {want}")
-            if not all(np.isfinite(a).all() for a in (p.z, p.ego_plan, p.speed, p.futures)):
+            if not all(np.isfinite(a).all() for a in (p.z, p.ego_plan, p.speed, p.pose, p.futures)):
                 raise CodecError("episode: non-finite values")
         elif isinstance(p, Weights):
             raise CodecError("weights: the learner publishes weights, it does not accept them")

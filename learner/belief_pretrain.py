@@ -16,21 +16,25 @@ from tqdm import tqdm
 
 from common.config import Config
 from common.experience import EpisodeBuffer
-from learner.losses import gmm_loss
-from learner.metrics import min_ade
+from learner.losses import consistency_loss, gmm_loss
+from learner.metrics import min_ade, score_accuracy
 from learner.models.networks import Networks
 from learner.online import episode_beliefs, hindsight_belief_loss, hindsight_predictions
 
 
 @torch.no_grad()
 def belief_validation(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str, float]:
-    """GMM loss and minADE of the beliefs' predictions, and of the offline model's (the latents
-    decoded directly), on the same (step, agent) pairs; and the keep gate's mean opening."""
+    """GMM loss, minADE, score accuracy and consistency of the beliefs' predictions, and of the
+    offline model's (the latents decoded directly), on the same steps; and the keep gate's mean
+    opening."""
     out: dict[str, float] = {"keep": keep_gate_mean(net, episodes)}
     for name, recurrent in (("belief", True), ("offline", False)):
-        pred, target, valid = hindsight_predictions(net, episodes, use_ego=True, recurrent=recurrent)
+        h = hindsight_predictions(net, episodes, use_ego=True, recurrent=recurrent)
+        pred, target, valid = h.supervised()
         out[f"{name}_gmm"] = float(gmm_loss(pred, target, valid)[0])
         out[f"{name}_minADE"] = float(min_ade(pred.mean, target, valid))
+        out[f"{name}_score_accuracy"] = float(score_accuracy(pred.mean, pred.logits, target, valid))
+        out[f"{name}_consistency"] = float(consistency_loss(h.pred.mean, h.pose, h.pairs))
     return out
 
 
@@ -81,7 +85,7 @@ def pretrain_belief(
             [train[i] for i in idx] for idx in np.array_split(rng.permutation(len(train)), -(-len(train) // size))
         ]
         for batch in tqdm(batches, desc=f"f_rho epoch {epoch + 1}", disable=not progress):
-            loss = hindsight_belief_loss(net, batch, use_ego=True, bptt_steps=t.belief_bptt_steps)
+            loss, _ = hindsight_belief_loss(net, batch, True, t.belief_bptt_steps, t.belief_consistency_weight)
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.belief.parameters(), 5.0)

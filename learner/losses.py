@@ -1,4 +1,5 @@
-"""Losses: the paper's GMM loss on the positive mode, and the decoder's off-road term."""
+"""Losses: the paper's GMM loss on the positive mode, the belief's consistency term, and the
+decoder's off-road term."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import torch
 from torch import Tensor
 
 from learner.drivable import LANE_HALF_WIDTH_M, centreline_distance, lane_waypoints, on_map
+from learner.metrics import consistency
 from learner.models.decoder import GMMOutput
 
 
@@ -38,6 +40,30 @@ def gmm_loss(pred: GMMOutput, target: Tensor, valid: Tensor, best: Tensor | None
     log_p = torch.log_softmax(pred.logits, dim=-1).gather(-1, best[..., None]).squeeze(-1)
     cls = -(log_p * has).sum() / has.sum().clamp(min=1)
     return reg + cls, best
+
+
+def change_frame(points: Tensor, src: Tensor, dst: Tensor) -> Tensor:
+    """Points (n, ..., 2) given in frames src (n, 3: world x, y, heading), expressed in frames dst."""
+    d = src - dst
+    c, s = torch.cos(dst[:, 2]), torch.sin(dst[:, 2])
+    # the source frame's origin and heading seen from the destination frame
+    ox, oy = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+    shape = (-1,) + (1,) * (points.dim() - 2)
+    cr, sr = torch.cos(d[:, 2]).view(shape), torch.sin(d[:, 2]).view(shape)
+    x, y = points[..., 0], points[..., 1]
+    return torch.stack([cr * x - sr * y + ox.view(shape), sr * x + cr * y + oy.view(shape)], -1)
+
+
+def consistency_loss(mean: Tensor, pose: Tensor, pairs: Tensor) -> Tensor:
+    """The paper's prediction consistency (`learner.metrics.consistency`, squared metres) as a loss:
+    for each pair of rows (current, previous) of one agent at consecutive steps, every mode's
+    prediction against the previous step's one step further on, both in the current frame.
+    mean (R, M, T_f, 2) in each row's agent frame; pose (R, 3) each row's frame; pairs (P, 2).
+
+    The GMM loss scores only the mode nearest the ground truth; the others, and how a prediction
+    moves between frames, are free under it. This term is what asks a belief to hold."""
+    cur, prev = pairs[:, 0], pairs[:, 1]
+    return consistency(mean[cur], change_frame(mean[prev], pose[prev], pose[cur]))
 
 
 OFFROAD_EVERY = 10

@@ -221,6 +221,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="print the last checkpoint's validation metrics (with constant velocity's)",
     )
+    p.add_argument(
+        "--belief-only",
+        action="store_true",
+        help="only re-run f_rho's offline pre-training on OUT/checkpoints/last.pt (writes pretrained.pt)",
+    )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -229,6 +234,9 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.validate:
             print(json.dumps(validate(cfg, args.out)))
+            return 0
+        if args.belief_only:
+            print(f"checkpoint with f_rho pre-trained: {pretrain_stage(cfg, args.out, not args.no_progress)}")
             return 0
         log_offline_dataset(cfg, args.out / "dataset", progress=not args.no_progress)
         if not args.no_train:

@@ -3,7 +3,8 @@
 f_theta stays frozen (transitions carry its ego token). The Q update is CleanRL-style: twin q1/q2,
 target y = r + gamma (1 - done) min(q1_target, q2_target)(z', a*), a* = argmax_a q1(z', a), both
 heads regressed on y, targets Polyak-averaged. The belief update re-runs f_rho over each received
-episode with the current weights and applies the GMM loss at every step whose future is known.
+episode with the current weights and applies the GMM loss at every step whose future is known, plus
+`training.belief_consistency_weight` times the paper's consistency between consecutive steps.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
 from learner.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from learner.losses import gmm_loss
+from learner.losses import consistency_loss, gmm_loss
 from learner.models.belief import BeliefTable, step_beliefs
 from learner.models.decoder import GMMOutput
 from learner.models.networks import Networks
@@ -109,6 +110,12 @@ def episode_state(ep: EpisodeBuffer) -> dict[str, Any]:
 
 
 def episode_from_state(state: dict[str, Any]) -> EpisodeBuffer:
+    missing = {f.name for f in fields(EpisodeBuffer)} - set(state)
+    if missing:
+        raise ValueError(
+            f"a replayed episode lacks {sorted(missing)}: the run was saved by an older release (before "
+            "episode buffers carried the agents' poses); start a new run instead of resuming this one"
+        )
     values: dict[str, Any] = {k: v.numpy() if isinstance(v, Tensor) else v for k, v in state.items()}
     return EpisodeBuffer(**values)
 
@@ -150,34 +157,65 @@ def episodes_beliefs(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool
     return beliefs[torch.argsort(order)]  # back to (episode, step, slot) order
 
 
+def consecutive_pairs(episodes: list[EpisodeBuffer]) -> Tensor:
+    """(P, 2) row indices (current, previous) of one agent at consecutive steps, rows numbering the
+    filled (episode, step, slot) entries of the episodes as `episodes_beliefs` returns them."""
+    pairs, base = [], 0
+    for ep in episodes:
+        filled = ep.ids >= 0
+        row = np.cumsum(filled.ravel()).reshape(filled.shape) - 1 + base
+        same = (ep.ids[1:, :, None] == ep.ids[:-1, None, :]) & filled[1:, :, None]
+        t, now, before = np.nonzero(same)
+        pairs.append(np.stack([row[t + 1, now], row[t, before]], -1))
+        base += int(filled.sum())
+    return torch.from_numpy(np.concatenate(pairs)) if pairs else torch.zeros((0, 2), dtype=torch.long)
+
+
+@dataclass
+class Hindsight:
+    """Predictions for every filled (episode, step, slot) row of some episodes, with what is known
+    of them after the episode."""
+
+    pred: GMMOutput  # (R, M, T_f, ...)
+    futures: Tensor  # (R, T_f, 2) in each row's agent frame
+    valid: Tensor  # (R, T_f)
+    pose: Tensor  # (R, 3) each row's agent frame
+    pairs: Tensor  # (P, 2) consecutive rows of one agent (`consecutive_pairs`)
+
+    def supervised(self) -> tuple[GMMOutput, Tensor, Tensor]:
+        """The rows whose future is known: (predictions, futures, validity)."""
+        k = self.valid.any(-1)
+        return GMMOutput(self.pred.mean[k], self.pred.sigma[k], self.pred.logits[k]), self.futures[k], self.valid[k]
+
+
 def hindsight_predictions(
     net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int = 0, recurrent: bool = True
-) -> tuple[GMMOutput, Tensor, Tensor]:
-    """f_phi's predictions from the beliefs of every (step, agent) of the episodes whose future is
-    known, re-run with the current f_rho (from the latents themselves without `recurrent`: the
-    offline model), with those futures and their validity. The recurrence is sequential in time,
-    the decoder is not: everything is decoded in one batch."""
-    latents, keeps, speeds, futures, valids = [], [], [], [], []
-    for ep in episodes:
-        filled, known = ep.ids >= 0, np.asarray(ep.future_valid.any(-1))
-        supervised = torch.from_numpy(filled & known)
-        latents.append(torch.from_numpy(ep.z)[supervised])
-        keeps.append(torch.from_numpy(known[filled]))  # the same pairs among the filled slots
-        speeds.append(torch.from_numpy(ep.speed)[supervised])
-        futures.append(torch.from_numpy(ep.futures)[supervised])
-        valids.append(torch.from_numpy(ep.future_valid)[supervised])
-    # the beliefs of the same (episode, step, slot) rows, in the same order
-    latent = episodes_beliefs(net, episodes, use_ego, bptt_steps)[torch.cat(keeps)] if recurrent else torch.cat(latents)
-    return net.decoder(latent, torch.cat(speeds)), torch.cat(futures), torch.cat(valids)
+) -> Hindsight:
+    """f_phi's predictions from the beliefs of every (step, agent) of the episodes, re-run with the
+    current f_rho (from the latents themselves without `recurrent`: the offline model). The
+    recurrence is sequential in time, the decoder is not: everything is decoded in one batch."""
+
+    def rows(name: str) -> Tensor:
+        return torch.cat([torch.from_numpy(getattr(ep, name))[torch.from_numpy(ep.ids >= 0)] for ep in episodes])
+
+    latent = episodes_beliefs(net, episodes, use_ego, bptt_steps) if recurrent else rows("z")
+    pred = net.decoder(latent, rows("speed"))
+    return Hindsight(pred, rows("futures"), rows("future_valid"), rows("pose"), consecutive_pairs(episodes))
 
 
-def hindsight_belief_loss(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int) -> Tensor:
-    """Algorithm 2's hindsight loss: the GMM loss of the re-run beliefs' predictions, averaged over
-    every supervised (step, agent) of the episodes."""
-    pred, target, valid = hindsight_predictions(net, episodes, use_ego, bptt_steps)
-    if len(target) == 0:
-        return torch.zeros(())
-    return gmm_loss(pred, target, valid)[0]
+def hindsight_belief_loss(
+    net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int, consistency_weight: float
+) -> tuple[Tensor, dict[str, float]]:
+    """Algorithm 2's hindsight loss, the GMM loss of the re-run beliefs' predictions averaged over
+    every supervised (step, agent) of the episodes, plus `consistency_weight` times their
+    consistency (`learner.losses.consistency_loss`); returns (loss, its parts)."""
+    h = hindsight_predictions(net, episodes, use_ego, bptt_steps)
+    pred, target, valid = h.supervised()
+    zero = torch.zeros(())  # no gradient: nothing to learn from
+    gmm = gmm_loss(pred, target, valid)[0] if len(target) else zero
+    cons = consistency_loss(h.pred.mean, h.pose, h.pairs) if len(h.pairs) else zero
+    loss = gmm + consistency_weight * cons if consistency_weight else gmm
+    return loss, {"gmm_loss": float(gmm.detach()), "consistency_loss": float(cons.detach())}
 
 
 def clipped_double_q_target(
@@ -276,9 +314,9 @@ class Learner:
         self.counters.updates += 1
         return {"q_loss": float(loss.detach()), "q_mean": float(q1.detach().mean())}
 
-    def belief_loss(self, episodes: list[EpisodeBuffer]) -> Tensor:
-        use_ego = self.variant.belief == "online_ego"
-        return hindsight_belief_loss(self.net, episodes, use_ego, self.cfg.training.belief_bptt_steps)
+    def belief_loss(self, episodes: list[EpisodeBuffer]) -> tuple[Tensor, dict[str, float]]:
+        use_ego, t = self.variant.belief == "online_ego", self.cfg.training
+        return hindsight_belief_loss(self.net, episodes, use_ego, t.belief_bptt_steps, t.belief_consistency_weight)
 
     def add_episode(self, ep: EpisodeBuffer) -> dict[str, float]:
         """Learn f_rho (and f_phi) from a finished episode, with a few recent ones replayed beside
@@ -292,7 +330,7 @@ class Learner:
         return self.belief_update(batch)
 
     def belief_update(self, episodes: list[EpisodeBuffer]) -> dict[str, float]:
-        loss = self.belief_loss(episodes)
+        loss, parts = self.belief_loss(episodes)
         if not loss.requires_grad:
             return {}
         self.b_opt.zero_grad()
@@ -302,7 +340,7 @@ class Learner:
         lr = self.b_opt.param_groups[0]["lr"]
         self.b_sched.step()
         self.counters.belief_updates += 1
-        return {"gmm_loss": float(loss.detach()), "belief_lr": lr, "belief_episodes": len(episodes)}
+        return {**parts, "belief_loss": float(loss.detach()), "belief_lr": lr, "belief_episodes": len(episodes)}
 
     # ---- weights and state -------------------------------------------------------------------
     def publish(self) -> tuple[dict[str, Tensor], int]:

@@ -6,7 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+import torch
 
+from learner.losses import change_frame, consistency_loss
 from learner.metrics import consistency, min_ade, prediction_metrics, score_accuracy, task_metrics
 
 
@@ -42,6 +44,36 @@ class Rec:
     local: np.ndarray
     world: np.ndarray
     logits: np.ndarray
+
+
+def to_world(local: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    return local @ np.array([[c, s], [-s, c]]) + pose[:2]
+
+
+def test_the_consistency_loss_is_the_metric_between_moving_frames() -> None:
+    rng = np.random.default_rng(0)
+    # one agent on a curve: a world path, and its frames at two consecutive steps
+    t = np.arange(12) * 0.1
+    path = np.stack([10 * np.sin(t), 10 * (1 - np.cos(t))], -1) + [50.0, -20.0]
+    heading = t  # tangent of the circle
+    poses = np.array([[*path[0], heading[0]], [*path[1], heading[1]]])
+    # a prediction that is the true path, seen from each frame, is perfectly consistent
+    local = np.stack([to_world(path[k + 1 : k + 11] - poses[k, :2], np.array([0, 0, -poses[k, 2]])) for k in (0, 1)])[
+        :, None
+    ]  # (2 rows, 1 mode, 10 steps, 2)
+    mean = torch.tensor(local, dtype=torch.float32)
+    pose, pairs = torch.tensor(poses, dtype=torch.float32), torch.tensor([[1, 0]])
+    assert float(consistency_loss(mean, pose, pairs)) == pytest.approx(0.0, abs=1e-9)
+    # any predictions: the loss is the paper's metric on their world-frame versions
+    noisy = mean + torch.tensor(rng.normal(size=mean.shape), dtype=torch.float32)
+    worlds = [to_world(noisy[k].numpy().astype(np.float64), poses[k]) for k in (0, 1)]
+    assert float(consistency_loss(noisy, pose, pairs)) == pytest.approx(
+        float(consistency(worlds[1], worlds[0])), rel=1e-5
+    )
+    # a frame change and its inverse are the identity
+    back = change_frame(change_frame(noisy, pose[[0, 1]], pose[[1, 0]]), pose[[1, 0]], pose[[0, 1]])
+    torch.testing.assert_close(back, noisy, atol=1e-4, rtol=0)
 
 
 def test_prediction_metrics_pool_steps_and_match_agents_by_id() -> None:

@@ -21,7 +21,15 @@ from distributed.launch import main as launch_main
 from distributed.local import LocalRunner
 from distributed.probe import Probe
 from learner.models.networks import Networks
-from learner.online import Learner, ReplayBuffer, clipped_double_q_target, epsilon_at
+from learner.online import (
+    Learner,
+    ReplayBuffer,
+    clipped_double_q_target,
+    consecutive_pairs,
+    episode_from_state,
+    episode_state,
+    epsilon_at,
+)
 from tests.conftest import ROOT
 
 
@@ -136,14 +144,40 @@ def test_hindsight_belief_learning_lowers_the_loss(smoke_cfg: Config, episode: E
     torch.manual_seed(0)
     cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, lr=1e-3))
     learner = Learner(cfg, get_variant("mcts-dqn-online-ego"), Networks(cfg))
-    before = float(learner.belief_loss([episode]).detach())
+    before = float(learner.belief_loss([episode])[0].detach())
     for _ in range(20):
         learner.add_episode(episode)
-    after = float(learner.belief_loss([episode]).detach())
+    after = float(learner.belief_loss([episode])[0].detach())
     assert after < 0.7 * before
     assert learner.counters.belief_updates == 20
     # f_theta stays frozen
     assert not any(p.requires_grad for p in learner.net.encoder.parameters())
+
+
+def test_the_consistency_weight_makes_the_beliefs_predictions_steadier(
+    smoke_cfg: Config, episode: EpisodeBuffer
+) -> None:
+    assert len(consecutive_pairs([episode])) > 10
+    after = {}
+    for weight in (0.0, 10.0):
+        torch.manual_seed(0)
+        t = dataclasses.replace(smoke_cfg.training, belief_lr=1e-3, belief_consistency_weight=weight)
+        learner = Learner(
+            dataclasses.replace(smoke_cfg, training=t), get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg)
+        )
+        for _ in range(10):
+            stats = learner.add_episode(episode)
+        assert stats["belief_loss"] == pytest.approx(stats["gmm_loss"] + weight * stats["consistency_loss"], rel=1e-5)
+        after[weight] = learner.belief_loss([episode])[1]["consistency_loss"]
+    assert after[10.0] < 0.5 * after[0.0]
+
+
+def test_a_replayed_episode_without_poses_is_a_clear_error(episode: EpisodeBuffer) -> None:
+    state = episode_state(episode)
+    np.testing.assert_array_equal(episode_from_state(state).pose, episode.pose)
+    del state["pose"]  # what a run saved before buffers carried poses holds
+    with pytest.raises(ValueError, match="older release.*start a new run"):
+        episode_from_state(state)
 
 
 def test_a_variant_without_belief_learning_leaves_the_decoder_alone(smoke_cfg: Config, episode: EpisodeBuffer) -> None:
