@@ -33,16 +33,18 @@ run: $(STAMP)
 eval: $(STAMP)
 	$(PY) -m distributed.evaluate --config configs/experiments/results.yaml --policy mcts-dqn-online-ego --checkpoint checkpoints/full_method.pt --suite test --episodes 50 --num-actors 2 --out runs/eval-full-method
 
-# docs/RESULTS.md from scratch: 27 training runs and 46 evaluations (about three hours on 2 cores);
-# re-running resumes what stopped and skips what is done. RESULTS_ARGS=--address auto uses a cluster.
+# docs/RESULTS.md, Part 1 (replay traffic): 27 training runs of 30,000 steps and 46 evaluations on
+# 100 scenarios; re-running resumes what stopped and skips what is done (the reactive run of Part 2,
+# at a third of the steps and half the scenarios, took about three hours on 2 cores).
+# RESULTS_ARGS=--address auto uses a cluster.
 SPECS := configs/experiments/table1.yaml configs/experiments/table2.yaml configs/experiments/table3.yaml
 RESULTS_RUNS := runs/results
 # Fig. 5's scenario and steps by rule (distributed/plots.py, select_fig5) from the two rows' seed-0 evaluations
 FIG5_ARGS := --select-from $(RESULTS_RUNS)/eval/mcts-dqn-offline-s0/report.json $(RESULTS_RUNS)/eval/mcts-dqn-online-ego-s0/report.json
 results: $(STAMP)
 	$(PY) -m distributed.experiments $(SPECS) --out $(RESULTS_RUNS) $(RESULTS_ARGS)
-	$(PY) -m distributed.results $(SPECS) --runs $(RESULTS_RUNS) --out docs/results
-	$(PY) -m distributed.plots fig5 --config configs/experiments/results.yaml --policy mcts-dqn-offline $(RESULTS_RUNS)/train/mcts-dqn-offline-s0/checkpoints/last.pt --policy mcts-dqn-online-ego $(RESULTS_RUNS)/train/mcts-dqn-online-ego-s0/checkpoints/last.pt $(FIG5_ARGS) --out docs/results/fig5.png
+	$(PY) -m distributed.results $(SPECS) --runs $(RESULTS_RUNS) --out docs/results/replay
+	$(PY) -m distributed.plots fig5 --config configs/experiments/results.yaml --policy mcts-dqn-offline $(RESULTS_RUNS)/train/mcts-dqn-offline-s0/checkpoints/last.pt --policy mcts-dqn-online-ego $(RESULTS_RUNS)/train/mcts-dqn-online-ego-s0/checkpoints/last.pt $(FIG5_ARGS) --out docs/results/replay/fig5.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -1,14 +1,16 @@
 """Tables, findings and training curves from the experiments' reports.
 
-    python -m distributed.results configs/experiments/table*.yaml --runs runs/results --out docs/results
+    python -m distributed.results configs/experiments/table*.yaml --runs runs/results --out docs/results/replay
+    python -m distributed.results configs/experiments/reactive/table*.yaml --raw docs/results/reactive/raw \
+        --out docs/results/reactive --blocks reactive/ --no-plots
 
 For each spec: OUT/SPEC.json maps every row name to the mean over seeds of its report.json fields
 (with `std`, `seeds`, the evaluations it came from and the paper's numbers), and each evaluation's
 report is copied to OUT/raw/ so the table can be recomputed from what is committed. Then
 OUT/findings.json tests the paper's claims on these numbers (see FINDINGS), OUT/fig4.png draws the
 training curves (from the runs' greedy probes where every run has them, else from the training
-episodes), and the tables in docs/RESULTS.md between `<!-- SPEC -->` markers are rewritten
-from the JSON.
+episodes), and the tables in docs/RESULTS.md between `<!-- SPEC -->` markers (`<!-- PREFIXSPEC -->`
+with `--blocks PREFIX`: one page holds the runs of both traffic worlds) are rewritten from the JSON.
 """
 
 from __future__ import annotations
@@ -261,7 +263,7 @@ def check_findings(tables: dict[str, dict[str, Any]], results: Path) -> list[dic
 # ---- markdown -------------------------------------------------------------------------------
 
 COLUMNS = {
-    "table1": (*TASK_KEYS, *PREDICTION_KEYS),
+    "table1": (*TASK_KEYS, *PREDICTION_KEYS, "prior_entropy"),
     "table2": ("success_rate", "episode_reward", "log_divergence", "decision_ms_median"),
     "table3": ("success_rate", "episode_reward", "log_divergence"),
 }
@@ -274,6 +276,7 @@ HEADERS = {
     "consistency": "Consistency",
     "score_accuracy": "Score acc.",
     "decision_ms_median": "Runtime (ms)",
+    "prior_entropy": "Prior entropy",
 }
 
 
@@ -333,9 +336,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("specs", nargs="+", type=Path)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--runs", type=Path, help="the --out of distributed.experiments")
-    src.add_argument("--raw", type=Path, help="rebuild from the raw reports a previous run kept (docs/results/raw)")
-    p.add_argument("--out", type=Path, default=Path("docs/results"))
+    src.add_argument(
+        "--raw", type=Path, help="rebuild from the raw reports a previous run kept (docs/results/WORLD/raw)"
+    )
+    p.add_argument("--out", type=Path, default=Path("docs/results/replay"))
     p.add_argument("--doc", type=Path, default=Path("docs/RESULTS.md"), help="markdown with blocks to fill")
+    p.add_argument(
+        "--blocks",
+        default="",
+        metavar="PREFIX",
+        help="the doc's blocks are named PREFIX + table / findings name (one doc holds several runs)",
+    )
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--allow-missing", action="store_true", help="tables from the evaluations that exist")
     args = p.parse_args(argv)
@@ -349,8 +360,8 @@ def main(argv: list[str] | None = None) -> int:
             (args.out / f"{spec.name}.json").write_text(json.dumps(tables[spec.name], indent=2))
         found = check_findings(tables, args.out)
         (args.out / "findings.json").write_text(json.dumps(found, indent=2))
-        blocks = {name: markdown_table(name, t) for name, t in tables.items()}
-        blocks["findings"] = markdown_findings(found)
+        blocks = {args.blocks + name: markdown_table(name, t) for name, t in tables.items()}
+        blocks[args.blocks + "findings"] = markdown_findings(found)
         if not args.no_plots:
             from distributed.plots import training_curves
 

@@ -17,6 +17,8 @@ from distributed.experiments import Row, load_spec, plan
 
 ROOT = Path(__file__).resolve().parent.parent
 SPECS = sorted((ROOT / "configs" / "experiments").glob("table*.yaml"))
+REACTIVE_SPECS = sorted((ROOT / "configs" / "experiments" / "reactive").glob("table*.yaml"))
+"""The first run's specs, in reactive traffic: their committed reports rebuild Part 2 of docs/RESULTS.md."""
 
 
 def write_spec(tmp_path: Path, data: dict[str, Any]) -> Path:
@@ -29,11 +31,13 @@ def runner_args(**kw: Any) -> argparse.Namespace:
     return argparse.Namespace(**{"num_actors": 2, "num_cpus": 2, "address": None, **kw})
 
 
-@pytest.mark.parametrize("spec", SPECS, ids=lambda p: p.stem)
+@pytest.mark.parametrize("spec", [*SPECS, *REACTIVE_SPECS], ids=lambda p: f"{p.parent.name}/{p.stem}")
 def test_shipped_specs_load_and_name_the_paper_numbers(spec: Path) -> None:
     s = load_spec(spec)
     assert s.seeds == (0, 1, 2)
     assert set(s.paper) == {r.name for r in s.rows}  # every row has the paper's numbers beside it
+    traffic = experiments.spec_config(s).scenario.traffic
+    assert traffic == ("reactive" if spec in REACTIVE_SPECS else "replay")
 
 
 @pytest.mark.parametrize(
@@ -255,13 +259,18 @@ def test_the_committed_tables_and_findings_follow_from_the_committed_raw_reports
     docs = ROOT / "docs"
     doc = tmp_path / "RESULTS.md"
     doc.write_bytes((docs / "RESULTS.md").read_bytes())
-    out = tmp_path / "results"
-    args = [*map(str, SPECS), "--raw", str(docs / "results" / "raw"), "--out", str(out), "--doc", str(doc)]
-    assert results.main([*args, "--no-plots"]) == 0
-    for name in ("table1.json", "table2.json", "table3.json", "findings.json"):
-        assert (out / name).read_bytes() == (docs / "results" / name).read_bytes(), name
+    worlds = [("reactive", REACTIVE_SPECS)]
+    if (docs / "results" / "replay" / "raw").is_dir():
+        worlds.append(("replay", SPECS))
+    for world, specs in worlds:
+        committed, out = docs / "results" / world, tmp_path / world
+        prefix = "reactive/" if world == "reactive" else ""
+        args = [*map(str, specs), "--raw", str(committed / "raw"), "--out", str(out), "--doc", str(doc)]
+        assert results.main([*args, "--blocks", prefix, "--no-plots"]) == 0
+        for name in ("table1.json", "table2.json", "table3.json", "findings.json"):
+            assert (out / name).read_bytes() == (committed / name).read_bytes(), f"{world}/{name}"
+        assert results.main(args) == 2, "the training curves need the runs"
     assert doc.read_bytes() == (docs / "RESULTS.md").read_bytes(), "a generated block of docs/RESULTS.md was edited"
-    assert results.main(args) == 2, "the training curves need the runs"
 
 
 def test_fig4_is_drawn_from_the_greedy_probes_where_every_run_has_them(tmp_path: Path) -> None:

@@ -1,6 +1,7 @@
-# The results at 2-core scale (docs/RESULTS.md): configs/default.yaml with 10,000 online steps per
-# training run, no greedy probes (Fig. 4 is drawn from the training episodes, as in the paper) and
-# 50 test scenarios per evaluation. Every key and its meaning: common/config.py.
+# The results at 2-core scale in the paper's setting (docs/RESULTS.md): configs/default.yaml with
+# 30,000 online steps per training run (the paper: 300,000), a greedy probe on 10 fixed held-out
+# scenarios every 3,000 steps (Fig. 4), and the first 100 test scenarios per evaluation. Every key
+# and its meaning: common/config.py.
 seed: 0
 scenario:
   traffic: replay   # the paper's setting; 'reactive' = highway-env's traffic that yields to the ego
@@ -28,8 +29,9 @@ training:
   offline_lr: 0.0005
   offline_batch_size: 64
   online_scenarios: 500
-  online_steps: 10000
-  probe_every_steps: 0
+  online_steps: 30000
+  probe_every_steps: 3000
+  probe_episodes: 10
 evaluation:
   suite: test
-  episodes: 50
+  episodes: 100
