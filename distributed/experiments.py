@@ -5,8 +5,9 @@
 
 A spec names a base config, the seeds and the rows of one table; a row is a policy (a variant name,
 `idm` or `dipp`), optionally an attention predictor whose offline model replaces ours (`predictor:
-mtr`: checkpoints/offline_mtr.pt), plus `--set` overrides for its evaluation. Rows that learn are
-trained with the distributed launcher once per seed into OUT/train/POLICY[-PREDICTOR]-sSEED, shared
+mtr`: checkpoints/offline_mtr.pt), plus `--set` overrides for its evaluation and `train_set`
+overrides for its training (`training.reward_scale=0.25`: a training run of its own). Rows that learn
+are trained with the distributed launcher once per seed into OUT/train/POLICY[-PREDICTOR][_KEY-VALUE]-sSEED, shared
 by every table that names the same training; a stopped run is resumed, a finished one skipped.
 Each (row, seed) is then evaluated on the config's suite into OUT/eval/NAME/report.json, where NAME
 encodes the policy, predictor, overrides and seed, so the same evaluation named by two tables runs
@@ -51,6 +52,8 @@ class Row:
     """Config overrides for this row's evaluation (planner settings); training never sees them."""
     predictor: str | None = None
     """`mtr` or `gameformer`: the row predicts with that offline model (and its Q learns on top)."""
+    train_set: tuple[str, ...] = ()
+    """Config overrides for this row's training (e.g. `training.reward_scale=0.25`): a run of its own."""
 
     @property
     def trains(self) -> bool:
@@ -59,8 +62,14 @@ class Row:
 
     @property
     def run(self) -> str:
-        """What names its training run (and its evaluations): the policy, and the predictor if any."""
-        return self.policy + (f"-{self.predictor}" if self.predictor else "")
+        """What names its training run (and its evaluations): the policy, the predictor if any, and
+        the training overrides if any."""
+        return self.policy + (f"-{self.predictor}" if self.predictor else "") + _suffix(self.train_set)
+
+
+def _suffix(overrides: tuple[str, ...]) -> str:
+    """`_KEY-VALUE` per override, the key without its section: what names a run or evaluation."""
+    return "".join("_" + re.sub(r"[^A-Za-z0-9.]+", "-", s.split(".", 1)[-1]) for s in overrides)
 
 
 @dataclass(frozen=True)
@@ -76,7 +85,7 @@ class Spec:
     figure only: the same exploration schedule without learning, the control for the others."""
 
 
-ROW_KEYS = {"row", "policy", "set", "predictor"}
+ROW_KEYS = {"row", "policy", "set", "predictor", "train_set"}
 SPEC_KEYS = {"config", "seeds", "rows", "paper", "curves"}
 
 
@@ -91,12 +100,16 @@ def load_spec(path: Path) -> Spec:
     for i, r in enumerate(data.get("rows") or []):
         if not isinstance(r, dict) or (extra := set(r) - ROW_KEYS) or not {"row", "policy"} <= set(r):
             raise ConfigError(
-                f"{path}: rows[{i}] needs 'row' and 'policy' (and optionally 'set', 'predictor'), got {r!r}"
+                f"{path}: rows[{i}] needs 'row' and 'policy' (and optionally 'set', 'predictor', 'train_set'), "
+                f"got {r!r}"
             )
         if r["policy"] not in VARIANTS and r["policy"] not in FIXED:
             known = ", ".join([*FIXED, *VARIANTS])
             raise ConfigError(f"{path}: rows[{i}]: unknown policy {r['policy']!r} (known: {known})")
-        row = Row(str(r["row"]), r["policy"], tuple(str(s) for s in r.get("set") or ()), r.get("predictor"))
+        sets, train_sets = (tuple(str(s) for s in r.get(k) or ()) for k in ("set", "train_set"))
+        row = Row(str(r["row"]), r["policy"], sets, r.get("predictor"), train_sets)
+        if train_sets and not row.trains:
+            raise ConfigError(f"{path}: rows[{i}]: train_set on {row.policy!r}, which does not train")
         if row.predictor is not None:
             if row.predictor not in ATTENTION_PREDICTORS:
                 raise ConfigError(
@@ -134,8 +147,9 @@ def row_seeds(spec: Spec, row: Row) -> tuple[int, ...]:
 
 
 def trained_policies(spec: Spec) -> list[str]:
-    """The variants of the spec's rows that learn with our predictor, once each, in row order."""
-    return list(dict.fromkeys(r.policy for r in spec.rows if r.trains and r.predictor is None))
+    """The variants of the spec's rows that learn with our predictor and the base config, once
+    each, in row order (Fig. 4's curves)."""
+    return list(dict.fromkeys(r.policy for r in spec.rows if r.trains and r.predictor is None and not r.train_set))
 
 
 def trainings(spec: Spec) -> list[Row]:
@@ -149,8 +163,7 @@ def train_dir(out: Path, run: str, seed: int) -> Path:
 
 
 def eval_dir(out: Path, row: Row, seed: int) -> Path:
-    sets = "".join("_" + re.sub(r"[^A-Za-z0-9.]+", "-", s.split(".", 1)[-1]) for s in row.set)
-    return out / "eval" / f"{row.run}{sets}-s{seed}"
+    return out / "eval" / f"{row.run}{_suffix(row.set)}-s{seed}"
 
 
 def require_offline(row: Row) -> Path:
@@ -180,9 +193,10 @@ def train_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Nam
     if (run / "checkpoints" / "last.pt").is_file():
         return [sys.executable, "-m", "distributed.launch", "--resume", str(run), *common]
     model = ["--set", f"model.predictor={row.predictor}", "--init", str(require_offline(row))] if row.predictor else []
+    sets = [a for s in row.train_set for a in ("--set", s)]
     return [
         sys.executable, "-m", "distributed.launch", "--config", str(spec.config), "--variant", row.policy,
-        "--set", f"seed={seed}", *model, "--out", str(run), *common,
+        "--set", f"seed={seed}", *sets, *model, "--out", str(run), *common,
     ]  # fmt: skip
 
 

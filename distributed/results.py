@@ -164,6 +164,12 @@ FINDINGS = (
             *((f"{name} model", "MCTS + DQN + Online update", f"MCTS + DQN + {name}") for name in BASELINES),
         )
     ),
+    *(
+        Finding(f"(2) with the reward at the paper's scale, DQN prior beats {name} prior", "table1", scaled, other, m)
+        for name, other in (("uniform", "MCTS + Offline model"), ("IL", "MCTS + IL + Offline model"))
+        for scaled in ("MCTS + DQN + Offline model (reward x 0.25)",)
+        for m in ("success_rate", "episode_reward")
+    ),
     Finding(
         "(3) online belief estimates intention probabilities better (DQN prior)",
         "table1",

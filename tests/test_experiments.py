@@ -53,6 +53,7 @@ def test_shipped_specs_load_and_name_the_paper_numbers(spec: Path) -> None:
         ({"rows": [{"row": "a", "policy": "mcts-dqn-offline", "predictor": "mtrx"}]}, "unknown predictor 'mtrx'"),
         ({"rows": [{"row": "a", "policy": "mcts-dqn-online", "predictor": "mtr"}]}, "keeps the offline model"),
         ({"rows": [{"row": "a", "policy": "idm", "predictor": "gameformer"}]}, "not 'idm'"),
+        ({"rows": [{"row": "a", "policy": "idm", "train_set": ["training.lr=1"]}]}, "'idm', which does not train"),
     ],
 )
 def test_bad_specs_are_clear_errors(tmp_path: Path, data: dict[str, Any], needle: str) -> None:
@@ -82,15 +83,16 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     fake_finished_run(experiments.train_dir(out, "mcts-online", 0), target // 2)  # stopped: resumed
     todo = plan(specs, out, runner_args())
     trains = [cmd for what, cmd, _ in todo if what.startswith("train")]
-    # eight learning rows (two on the MTR / GameFormer models) and the Fig. 4 control, three seeds, one finished
-    assert len(trains) == (8 + 1) * 3 - 1
+    # ten learning rows (two on the MTR / GameFormer models, two on the scaled reward) and the Fig. 4
+    # control, three seeds, one finished
+    assert len(trains) == (10 + 1) * 3 - 1
     resumed = [cmd for cmd in trains if "--resume" in cmd]
     assert len(resumed) == 1 and resumed[0][resumed[0].index("--resume") + 1].endswith("mcts-online-s0")
     evals = [target for what, _, target in todo if what.startswith("evaluate")]
     assert len(evals) == len(set(evals))
-    # Table I: 4 fixed rows once + 8 learning rows x 3 seeds; Tables II and III add their
+    # Table I: 4 fixed rows once + 10 learning rows x 3 seeds; Tables II and III add their
     # non-default rows x 3 seeds (their default rows are Table I's full method)
-    assert len(evals) == 4 + 8 * 3 + 4 * 3 + 2 * 3
+    assert len(evals) == 4 + 10 * 3 + 4 * 3 + 2 * 3
     first_six = [t.name for t in evals[:9]]
     assert all(name.endswith("-s0") for name in first_six)  # seed 0 of every row comes first
 
@@ -132,6 +134,28 @@ def test_a_predictor_row_learns_on_its_own_offline_model(tmp_path: Path, monkeyp
     assert learned[learned.index("--checkpoint") + 1].endswith("train/mcts-dqn-offline-mtr-s0/checkpoints/last.pt")
     assert fixed[fixed.index("--checkpoint") + 1] == str(shipped / "offline_mtr.pt")
     assert experiments.trained_policies(spec) == ["mcts-dqn-offline"]  # Fig. 4 compares our predictor's rows
+
+
+def test_a_train_set_row_is_a_training_run_of_its_own(tmp_path: Path) -> None:
+    rows = [
+        {"row": "ours", "policy": "mcts-dqn-offline", "set": ["planner.p_threshold=0.0"]},
+        {"row": "scaled", "policy": "mcts-dqn-offline", "train_set": ["training.reward_scale=0.25"]},
+    ]
+    spec = load_spec(write_spec(tmp_path, {"rows": rows, "seeds": [0]}))
+    out = tmp_path / "runs"
+    todo = plan([spec], out, runner_args())
+    trains = {target.name: cmd for what, cmd, target in todo if what.startswith("train")}
+    assert set(trains) == {"mcts-dqn-offline-s0", "mcts-dqn-offline_reward-scale-0.25-s0"}
+    assert "training.reward_scale=0.25" in trains["mcts-dqn-offline_reward-scale-0.25-s0"]
+    assert "training.reward_scale=0.25" not in trains["mcts-dqn-offline-s0"]
+    evals = {target.name: cmd for what, cmd, target in todo if what.startswith("evaluate")}
+    scaled = evals["mcts-dqn-offline_reward-scale-0.25-s0"]
+    # evaluated on its own checkpoint, with the config's (unscaled) reward
+    assert scaled[scaled.index("--checkpoint") + 1].endswith(
+        "train/mcts-dqn-offline_reward-scale-0.25-s0/checkpoints/last.pt"
+    )
+    assert "training.reward_scale=0.25" not in scaled
+    assert experiments.trained_policies(spec) == ["mcts-dqn-offline"]
 
 
 def test_eval_dir_encodes_overrides_and_seed() -> None:

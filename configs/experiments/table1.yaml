@@ -16,6 +16,11 @@ rows:
   - {row: MCTS + DQN + GameFormer, policy: mcts-dqn-offline, predictor: gameformer}
   - {row: MCTS + DQN + Online update, policy: mcts-dqn-online}
   - {row: MCTS + DQN + Online update (w/ ego), policy: mcts-dqn-online-ego}
+  # The Q prior's sharpness: softmax(Q) has no temperature, and our episode reward is about four
+  # times the paper's per step, so our prior's logits are too. These rows learn Q on the reward
+  # scaled by 0.25 (the paper's per-step magnitude; reports keep the unscaled reward).
+  - {row: MCTS + DQN + Offline model (reward x 0.25), policy: mcts-dqn-offline, train_set: [training.reward_scale=0.25]}
+  - {row: MCTS + DQN + Online update (w/ ego) (reward x 0.25), policy: mcts-dqn-online-ego, train_set: [training.reward_scale=0.25]}
 # Also trained, for Fig. 4 only: MCTS with the offline model under the same exploration schedule,
 # learning nothing. Its curve is what exploration decay and the scenario order alone do.
 curves: [mcts-offline]
@@ -32,3 +37,6 @@ paper:
   MCTS + DQN + GameFormer: {success_rate: 0.94, task_time: 119.85, log_divergence: 10.47, episode_reward: 45.68, minADE: 0.833, consistency: 1.682, score_accuracy: 0.265}
   MCTS + DQN + Online update: {success_rate: 0.98, task_time: 122.24, log_divergence: 10.35, episode_reward: 46.21, minADE: 0.829, consistency: 0.570, score_accuracy: 0.320}
   MCTS + DQN + Online update (w/ ego): {success_rate: 0.98, task_time: 119.50, log_divergence: 10.27, episode_reward: 46.62, minADE: 0.878, consistency: 0.562, score_accuracy: 0.323}
+  # the paper's own rows, whose reward is at the per-step magnitude the scaled rows learn on
+  MCTS + DQN + Offline model (reward x 0.25): {success_rate: 0.94, task_time: 119.58, log_divergence: 10.43, episode_reward: 45.31, minADE: 0.847, consistency: 1.712, score_accuracy: 0.266}
+  MCTS + DQN + Online update (w/ ego) (reward x 0.25): {success_rate: 0.98, task_time: 119.50, log_divergence: 10.27, episode_reward: 46.62, minADE: 0.878, consistency: 0.562, score_accuracy: 0.323}
