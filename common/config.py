@@ -189,8 +189,8 @@ class TrainingConfig:
     belief_consistency_weight: float = bounded(1.0, 0.0, None)
     """Weight of the paper's consistency metric (squared metres between consecutive steps' predictions
     of an agent, every mode) added to the belief's hindsight GMM loss, online and in f_rho's
-    pre-training (0: the GMM loss alone). 1 halved consistency at 1.03x the minADE on held-out expert
-    episodes, 3 cost 1.10x (docs/MEASUREMENTS.md)."""
+    pre-training (0: the GMM loss alone). On held-out expert episodes 0.3 / 1 / 3 gave 0.69 / 0.55 /
+    0.50x the offline model's consistency at 0.97 / 1.03 / 1.10x its minADE (docs/MEASUREMENTS.md)."""
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
     """Offline pre-training of f_rho: expert episodes of the `offline` suite whose consecutive frames
     it learns from before any online step (0: off, f_rho starts untrained)."""
@@ -199,8 +199,11 @@ class TrainingConfig:
     belief_pretrain_lr: float = bounded(1e-3, 0.0, 1.0)
     """Adam learning rate of f_rho's offline pre-training (a few hundred updates must open the keep
     gate from its shut initialisation)."""
-    finetune_decoder: bool = True
-    """Fine-tune f_phi online along with f_rho (the paper); false trains f_rho alone."""
+    finetune_decoder: bool = False
+    """Fine-tune f_phi online along with f_rho (the paper's Algorithm 2); false, the default, trains
+    f_rho alone, as its offline pre-training does: with f_phi free, the consistency term collapses
+    the modes (minADE 1.33-1.38x the offline model's after 10,000 steps, against 1.13x with f_phi
+    kept; docs/MEASUREMENTS.md)."""
     lr_decay: float = bounded(0.7, 0.0, 1.0)
     """Multiplier applied to the online learning rate every `lr_decay_steps` (the paper: cut 30%)."""
     lr_decay_steps: int = bounded(50_000, 1, None)

@@ -131,6 +131,7 @@ def test_a_vanished_agent_keeps_its_belief(smoke_cfg: Config) -> None:
 
 @pytest.fixture(scope="module")
 def episode(smoke_cfg: Config) -> EpisodeBuffer:
+    torch.manual_seed(0)  # the same recorded episode whichever test builds it first
     actor = OnlineActor(smoke_cfg, get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg), seed=0, suite="test")
     seen: list[Transitions] = []
     stats, buf = actor.run_episode(Scenario("intersection", 900000), 0.3, seen.append)
@@ -140,15 +141,19 @@ def episode(smoke_cfg: Config) -> EpisodeBuffer:
     return buf
 
 
-def test_hindsight_belief_learning_lowers_the_loss(smoke_cfg: Config, episode: EpisodeBuffer) -> None:
+@pytest.mark.parametrize("finetune", [False, True])
+def test_hindsight_belief_learning_lowers_the_loss(smoke_cfg: Config, episode: EpisodeBuffer, finetune: bool) -> None:
     torch.manual_seed(0)
-    cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, lr=1e-3))
-    learner = Learner(cfg, get_variant("mcts-dqn-online-ego"), Networks(cfg))
+    t = dataclasses.replace(smoke_cfg.training, lr=1e-3, finetune_decoder=finetune)
+    learner = Learner(
+        dataclasses.replace(smoke_cfg, training=t), get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg)
+    )
     before = float(learner.belief_loss([episode])[0].detach())
     for _ in range(20):
         learner.add_episode(episode)
     after = float(learner.belief_loss([episode])[0].detach())
-    assert after < 0.7 * before
+    # f_rho alone, on an untrained decoder, gets less far in 20 updates than f_rho with f_phi
+    assert after < (0.7 if finetune else 0.95) * before
     assert learner.counters.belief_updates == 20
     # f_theta stays frozen
     assert not any(p.requires_grad for p in learner.net.encoder.parameters())
@@ -161,7 +166,9 @@ def test_the_consistency_weight_makes_the_beliefs_predictions_steadier(
     after = {}
     for weight in (0.0, 10.0):
         torch.manual_seed(0)
-        t = dataclasses.replace(smoke_cfg.training, belief_lr=1e-3, belief_consistency_weight=weight)
+        t = dataclasses.replace(
+            smoke_cfg.training, belief_lr=1e-3, belief_consistency_weight=weight, finetune_decoder=True
+        )
         learner = Learner(
             dataclasses.replace(smoke_cfg, training=t), get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg)
         )
