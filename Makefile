@@ -43,7 +43,7 @@ RESULTS_RUNS := runs/results
 FIG5_ARGS := --select-from $(RESULTS_RUNS)/eval/mcts-dqn-offline-s0/report.json $(RESULTS_RUNS)/eval/mcts-dqn-online-ego-s0/report.json
 results: $(STAMP)
 	$(PY) -m distributed.experiments $(SPECS) --out $(RESULTS_RUNS) $(RESULTS_ARGS)
-	$(PY) -m distributed.results $(SPECS) --runs $(RESULTS_RUNS) --out docs/results/replay
+	$(PY) -m distributed.results $(SPECS) --runs $(RESULTS_RUNS) --out docs/results/replay --beside docs/results/reactive/findings.json
 	$(PY) -m distributed.plots fig5 --config configs/experiments/results.yaml --policy mcts-dqn-offline $(RESULTS_RUNS)/train/mcts-dqn-offline-s0/checkpoints/last.pt --policy mcts-dqn-online-ego $(RESULTS_RUNS)/train/mcts-dqn-online-ego-s0/checkpoints/last.pt $(FIG5_ARGS) --out docs/results/replay/fig5.png
 
 test: $(STAMP)

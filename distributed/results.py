@@ -321,6 +321,21 @@ def markdown_findings(found: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def markdown_beside(found: list[dict[str, Any]], other: list[dict[str, Any]], here: str, there: str) -> str:
+    """Each claim's verdict in this run beside its verdict in another run's findings (by claim)."""
+    theirs = {f["claim"]: f for f in other}
+
+    def cell(f: dict[str, Any] | None) -> str:
+        if f is None:
+            return "–"
+        return f"**{f['verdict']}** ({f['difference']:+.3f} ± {f['standard_error']:.3f})"
+
+    lines = [f"| Claim | Metric | {here} | {there} |", "|---" * 4 + "|"]
+    for f in found:
+        lines.append(f"| {f['claim']} | {f['metric']} | {cell(f)} | {cell(theirs.get(f['claim']))} |")
+    return "\n".join(lines)
+
+
 def _between(body: str, m: re.Match[str]) -> str:
     return m.group(1) + body + "\n" + m.group(2)
 
@@ -353,6 +368,13 @@ def main(argv: list[str] | None = None) -> int:
         metavar="PREFIX",
         help="the doc's blocks are named PREFIX + table / findings name (one doc holds several runs)",
     )
+    p.add_argument(
+        "--beside",
+        type=Path,
+        default=None,
+        metavar="FINDINGS",
+        help="another run's findings.json: fill the PREFIXbeside block with each claim's verdict in both",
+    )
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--allow-missing", action="store_true", help="tables from the evaluations that exist")
     args = p.parse_args(argv)
@@ -368,6 +390,10 @@ def main(argv: list[str] | None = None) -> int:
         (args.out / "findings.json").write_text(json.dumps(found, indent=2))
         blocks = {args.blocks + name: markdown_table(name, t) for name, t in tables.items()}
         blocks[args.blocks + "findings"] = markdown_findings(found)
+        if args.beside is not None:
+            other = json.loads(args.beside.read_text())
+            here = args.out.resolve().name
+            blocks[args.blocks + "beside"] = markdown_beside(found, other, here, args.beside.resolve().parent.name)
         if not args.no_plots:
             from distributed.plots import training_curves
 

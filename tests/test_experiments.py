@@ -297,6 +297,27 @@ def test_the_committed_tables_and_findings_follow_from_the_committed_raw_reports
     assert doc.read_bytes() == (docs / "RESULTS.md").read_bytes(), "a generated block of docs/RESULTS.md was edited"
 
 
+def test_beside_puts_each_claims_verdict_next_to_another_runs(tmp_path: Path) -> None:
+    committed = ROOT / "docs" / "results" / "reactive"
+    doc = tmp_path / "RESULTS.md"
+    doc.write_text((ROOT / "docs" / "RESULTS.md").read_text() + "<!-- reactive/beside -->\n<!-- /reactive/beside -->\n")
+    other = json.loads((committed / "findings.json").read_text())
+    other[0]["verdict"] = "reversed"  # the other run disagrees on the first claim
+    del other[1]  # and never tested the second
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "findings.json").write_text(json.dumps(other))
+    args = [*map(str, REACTIVE_SPECS), "--raw", str(committed / "raw"), "--out", str(tmp_path / "reactive")]
+    args += ["--doc", str(doc), "--blocks", "reactive/", "--beside", str(tmp_path / "other" / "findings.json")]
+    assert results.main([*args, "--no-plots"]) == 0
+    block = doc.read_text().split("<!-- reactive/beside -->\n")[1].split("<!-- /reactive/beside -->")[0]
+    lines = block.strip().splitlines()
+    assert lines[0] == "| Claim | Metric | reactive | other |" and len(lines) == 2 + len(other) + 1
+    found = json.loads((committed / "findings.json").read_text())
+    first, second = lines[2].split(" | "), lines[3].split(" | ")
+    assert first[2].startswith(f"**{found[0]['verdict']}**") and first[3].startswith("**reversed**")
+    assert second[3] == "– |"
+
+
 def test_fig4_is_drawn_from_the_greedy_probes_where_every_run_has_them(tmp_path: Path) -> None:
     from distributed.plots import training_curves
 
