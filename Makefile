@@ -33,7 +33,7 @@ run: $(STAMP)
 eval: $(STAMP)
 	$(PY) -m distributed.evaluate --config configs/experiments/results.yaml --policy mcts-dqn-online-ego --checkpoint checkpoints/full_method.pt --suite test --episodes 50 --num-actors 2 --out runs/eval-full-method
 
-# docs/RESULTS.md, Part 1 (replay traffic): 27 training runs of 30,000 steps and 46 evaluations on
+# docs/RESULTS.md, Part 1 (replay traffic): 33 training runs of 30,000 steps and 52 evaluations on
 # 100 scenarios; re-running resumes what stopped and skips what is done (the reactive run of Part 2,
 # at a third of the steps and half the scenarios, took about three hours on 2 cores).
 # RESULTS_ARGS=--address auto uses a cluster.
