@@ -19,7 +19,13 @@ from common.experience import EpisodeBuffer
 from learner.losses import consistency_loss, gmm_loss
 from learner.metrics import min_ade, score_accuracy
 from learner.models.networks import Networks
-from learner.online import episode_beliefs, hindsight_belief_loss, hindsight_predictions
+from learner.online import (
+    consecutive_pairs,
+    episodes_beliefs,
+    filled_rows,
+    hindsight_belief_loss,
+    hindsight_predictions,
+)
 
 
 @torch.no_grad()
@@ -40,22 +46,16 @@ def belief_validation(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str,
 
 @torch.no_grad()
 def keep_gate_mean(net: Networks, episodes: list[EpisodeBuffer]) -> float:
-    """Mean of f_rho's keep gate k over every tracked agent's steps after its first: how much of
-    the previous belief the recurrence holds (0: none, the offline model; 1: all)."""
-    f = net.belief
-    keeps = []
-    for ep in episodes:
-        beliefs = episode_beliefs(net, ep, use_ego=True)
-        for t in range(1, len(ep)):
-            n = len(beliefs[t])
-            prev_rows = [int(np.flatnonzero(ep.ids[t - 1] == i)[0]) for i in ep.ids[t, :n] if i in ep.ids[t - 1]]
-            now = [k for k in range(n) if ep.ids[t, k] in ep.ids[t - 1]]
-            if not now:
-                continue
-            x = f.ego_input(torch.from_numpy(ep.z[t, now]), torch.from_numpy(ep.ego_plan[t, now]))
-            b = beliefs[t - 1][prev_rows]
-            keeps.append(f.keep_gate(x, b).mean(-1))
-    return float(torch.cat(keeps).mean()) if keeps else float("nan")
+    """Mean of f_rho's keep gate k over every tracked agent's steps after its first (seen at the
+    step before): how much of the previous belief the recurrence holds (0: none, the offline
+    model; 1: all)."""
+    pairs = consecutive_pairs(episodes)
+    if not len(pairs):
+        return float("nan")
+    now, before = pairs[:, 0], pairs[:, 1]
+    beliefs = episodes_beliefs(net, episodes, use_ego=True)
+    x = net.belief.ego_input(filled_rows(episodes, "z")[now], filled_rows(episodes, "ego_plan")[now])
+    return float(net.belief.keep_gate(x, beliefs[before]).mean())
 
 
 def pretrain_belief(

@@ -127,15 +127,20 @@ def episode_beliefs(net: Networks, ep: EpisodeBuffer, use_ego: bool, bptt_steps:
     return list(torch.split(episodes_beliefs(net, [ep], use_ego, bptt_steps), counts))
 
 
+def filled_rows(episodes: list[EpisodeBuffer], name: str) -> Tensor:
+    """One field of the episodes at every filled (episode, step, slot), in that order: the rows
+    `episodes_beliefs` and `consecutive_pairs` number."""
+    return torch.cat([torch.from_numpy(getattr(ep, name))[torch.from_numpy(ep.ids >= 0)] for ep in episodes])
+
+
 def episodes_beliefs(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int = 0) -> Tensor:
     """The beliefs of recorded episodes under the current f_rho, one row per filled (episode, step,
     slot) in that order: the actor's recurrence (`step_beliefs`) replayed, by agent id, for all
     episodes side by side (their step t at once). Gradients flow back at most `bptt_steps` steps
     (0: through the whole episode)."""
     filled = [torch.from_numpy(ep.ids >= 0) for ep in episodes]
-    z = torch.cat([torch.from_numpy(ep.z)[f] for ep, f in zip(episodes, filled, strict=True)])
-    plan = torch.cat([torch.from_numpy(ep.ego_plan)[f] for ep, f in zip(episodes, filled, strict=True)])
-    x = net.belief.ego_input(z, plan if use_ego else None)  # all steps in one batch
+    z = filled_rows(episodes, "z")
+    x = net.belief.ego_input(z, filled_rows(episodes, "ego_plan") if use_ego else None)  # all steps in one batch
     # each episode's agents get table rows of their own, by id
     rows, step_of, offset = [], [], 0
     for ep, f in zip(episodes, filled, strict=True):
@@ -194,13 +199,10 @@ def hindsight_predictions(
     """f_phi's predictions from the beliefs of every (step, agent) of the episodes, re-run with the
     current f_rho (from the latents themselves without `recurrent`: the offline model). The
     recurrence is sequential in time, the decoder is not: everything is decoded in one batch."""
-
-    def rows(name: str) -> Tensor:
-        return torch.cat([torch.from_numpy(getattr(ep, name))[torch.from_numpy(ep.ids >= 0)] for ep in episodes])
-
-    latent = episodes_beliefs(net, episodes, use_ego, bptt_steps) if recurrent else rows("z")
-    pred = net.decoder(latent, rows("speed"))
-    return Hindsight(pred, rows("futures"), rows("future_valid"), rows("pose"), consecutive_pairs(episodes))
+    latent = episodes_beliefs(net, episodes, use_ego, bptt_steps) if recurrent else filled_rows(episodes, "z")
+    pred = net.decoder(latent, filled_rows(episodes, "speed"))
+    futures, valid, pose = (filled_rows(episodes, k) for k in ("futures", "future_valid", "pose"))
+    return Hindsight(pred, futures, valid, pose, consecutive_pairs(episodes))
 
 
 def hindsight_belief_loss(
