@@ -156,7 +156,8 @@ def log_offline_dataset(cfg: Config, out: Path, progress: bool = True) -> Path:
         # the manifest is rewritten after every shard so an interrupted run resumes where it stopped
         _write_manifest(manifest_path, digest, fields, shards, cfg)
     bar.close()
-    _write_manifest(manifest_path, digest, fields, shards, cfg)
+    if shards != old.get("shards"):
+        _write_manifest(manifest_path, digest, fields, shards, cfg)
     return manifest_path
 
 
@@ -169,6 +170,7 @@ def _write_manifest(path: Path, digest: str, fields: dict[str, Any], shards: lis
         "shards": shards,
         "samples": sum(s["samples"] for s in shards),
     }
-    tmp = path.with_suffix(".tmp")
+    # per-process name: several trainers may share one dataset folder
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(manifest, indent=1))
     os.replace(tmp, path)

@@ -36,10 +36,12 @@ def test_the_manifest_describes_the_shards(dataset: Path, smoke_cfg: Config) -> 
 
 
 def test_a_rerun_reuses_existing_shards(dataset: Path, smoke_cfg: Config) -> None:
-    shard = dataset / "shard_00000.npz"
-    stamp = shard.stat().st_mtime_ns
+    shard, manifest = dataset / "shard_00000.npz", dataset / "manifest.json"
+    stamps = shard.stat().st_mtime_ns, manifest.stat().st_mtime_ns
     log_offline_dataset(smoke_cfg, dataset, progress=False)
-    assert shard.stat().st_mtime_ns == stamp
+    # a complete dataset is read-only to a rerun, so trainers can share one folder
+    assert (shard.stat().st_mtime_ns, manifest.stat().st_mtime_ns) == stamps
+    assert not list(dataset.glob(".*tmp*"))
 
 
 def test_the_split_is_by_episode(dataset: Path) -> None:
