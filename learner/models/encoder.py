@@ -54,56 +54,58 @@ class QueryCentricAttention(nn.Module):
         self.q, self.k, self.v, self.o = (nn.Linear(d, d) for _ in range(4))
         self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
         self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
-        self._folded: tuple[tuple[tuple[int, int], ...], tuple[Tensor, Tensor, Tensor, Tensor]] | None = None
+        self._folded: tuple[tuple[tuple[int, int], ...], tuple[Tensor, Tensor, Tensor, Tensor, Tensor]] | None = None
 
-    def attend(self, x: Tensor, g: Tensor, pe_out: nn.Linear, key_mask: Tensor) -> Tensor:
-        """x (B, T, D) tokens; pair encodings e = pe_out(g) with g (B, T, T, P); key_mask (B, T)."""
+    def attend(self, x: Tensor, g: Tensor, pe_out: nn.Linear, key_mask: Tensor, dense: bool = False) -> Tensor:
+        """x (B, T, D) tokens; pair encodings e = pe_out(g) with g (B, T, T, P); key_mask (B, T);
+        `dense`: every key is valid, so masking is skipped."""
         b, t, d = x.shape
-        q = self.q(x).view(b, t, self.h, self.dh).transpose(1, 2)  # (B, H, T, dh)
-        k = self.k(x).view(b, t, self.h, self.dh).transpose(1, 2)
-        v = self.v(x).view(b, t, self.h, self.dh).transpose(1, 2)
-        k_pe, k_bias, v_pe, v_bias = self.pair_weights(pe_out)
-        # (W_k^T q_i) . e_ij = q_i . (W_k W_2) g_ij + q_i . (W_k b_2); k's bias is already inside k_j
-        logits = (
-            q @ k.transpose(-1, -2)
-            + torch.einsum("bhip,bijp->bhij", q @ k_pe, g)
-            + (q @ k_bias[..., None])  # (B, H, T, 1)
-        )
-        logits = logits / math.sqrt(self.dh)
-        logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
+        w_qkv, b_qkv, k_pe, v_pe, v_bias = self.pair_weights(pe_out)
+        # one projection for q, k, v; q comes out already divided by sqrt(dh)
+        q, k, v = F.linear(x, w_qkv, b_qkv).view(b, t, 3, self.h, self.dh).permute(2, 0, 3, 1, 4)
+        # (W_k^T q_i) . e_ij = q_i . (W_k W_2) g_ij + q_i . (W_k b_2); the last term is the same for
+        # every key j of query i, so softmax cancels it; k's bias is already inside k_j
+        logits = (q @ k.transpose(-1, -2)).add_(torch.einsum("bhip,bijp->bhij", q @ k_pe, g))
+        if not dense:
+            logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
         a = torch.softmax(logits, dim=-1)
-        a = torch.nan_to_num(a)  # a query with no valid key (padding) attends to nothing
-        # W_v sum_j a_ij e_ij = (W_v W_2) sum_j a_ij g_ij + (W_v b_2) sum_j a_ij
-        out = a @ v + torch.einsum("bhij,bijp->bhip", a, g) @ v_pe + a.sum(-1, keepdim=True) * v_bias[:, None, :]
+        if not dense:
+            a = torch.nan_to_num(a)  # a query with no valid key (padding) attends to nothing
+        # W_v sum_j a_ij e_ij = (W_v W_2) sum_j a_ij g_ij + (W_v b_2) sum_j a_ij, and sum_j a_ij = 1
+        # wherever the output is kept (a query with no valid key is a padded token, zeroed after)
+        out = (a @ v).add_(torch.einsum("bhij,bijp->bhip", a, g) @ v_pe).add_(v_bias[:, None, :])
         return self.o(out.transpose(1, 2).reshape(b, t, d))
 
-    def pair_weights(self, pe_out: nn.Linear) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """W_k W_2 (H, dh, P), W_k b_2 (H, dh), W_v W_2 (H, P, dh), W_v b_2 (H, dh), per head.
+    def pair_weights(self, pe_out: nn.Linear) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """[W_q / sqrt(dh); W_k; W_v] (3 D, D) and its bias, W_k W_2 (H, dh, P), W_v W_2 (H, P, dh),
+        W_v b_2 (H, dh).
 
         Frozen weights (an actor's, no gradient) fold once per weight version: the key is each
         tensor's storage and in-place version counter, which `load_state_dict` and optimiser
         steps advance."""
-        tensors = (self.k.weight, self.v.weight, pe_out.weight, pe_out.bias)
+        tensors = [self.q.weight, self.q.bias, self.k.weight, self.k.bias, self.v.weight, self.v.bias]
+        tensors += [pe_out.weight, pe_out.bias]
         frozen = not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
         key = tuple((t.data_ptr(), t._version) for t in tensors)
         if frozen and self._folded is not None and self._folded[0] == key:
             return self._folded[1]
-        d = self.k.weight.shape[1]
+        d, scale = self.k.weight.shape[1], 1.0 / math.sqrt(self.dh)
         wk = self.k.weight.view(self.h, self.dh, d)  # per-head rows of W_k
         wv = self.v.weight.view(self.h, self.dh, d)
         folded = (
+            torch.cat([self.q.weight * scale, self.k.weight, self.v.weight]),
+            torch.cat([self.q.bias * scale, self.k.bias, self.v.bias]),
             torch.einsum("hde,ep->hdp", wk, pe_out.weight),
-            wk @ pe_out.bias,
             torch.einsum("hde,ep->hpd", wv, pe_out.weight),
             wv @ pe_out.bias,
         )
         self._folded = (key, folded) if frozen else None
         return folded
 
-    def forward(self, x: Tensor, g: Tensor, pe_out: nn.Linear, key_mask: Tensor) -> Tensor:
-        x = x + self.attend(self.norm1(x), g, pe_out, key_mask)
+    def forward(self, x: Tensor, g: Tensor, pe_out: nn.Linear, key_mask: Tensor, dense: bool = False) -> Tensor:
+        x = x + self.attend(self.norm1(x), g, pe_out, key_mask, dense)
         x = x + self.ffn(self.norm2(x))
-        return x * key_mask[..., None]
+        return x if dense else x * key_mask[..., None]
 
 
 def naive_attention(layer: QueryCentricAttention, x: Tensor, e: Tensor, key_mask: Tensor) -> Tensor:
@@ -138,29 +140,29 @@ class SceneEncoder(nn.Module):
     def encode_agents(self, agents: Tensor, mask: Tensor) -> Tensor:
         """Masked GRU over history: invalid steps leave the hidden state unchanged.
 
-        The GRUCell's own equations, with the input projection of every step in one product and
-        the steps before any agent is seen skipped (their state is the initial zero)."""
+        Because they do, the masked recurrence equals a plain GRU over each agent's valid steps
+        moved to the front in time order, so every agent's history runs in one fused recurrent
+        call (the GRUCell's own weights) instead of a Python loop over steps; the state after the
+        last valid step is the encoding, zero for an agent never seen."""
         b, n, t, _ = agents.shape
         cell = self.agent_gru
-        x = self.agent_in(agents.reshape(b * n, t, -1))
-        gi = F.linear(x, cell.weight_ih, cell.bias_ih)  # (B N, T, 3 D): r, z, n
         m = mask.reshape(b * n, t)
-        d = cell.hidden_size
-        h = x.new_zeros(b * n, d)
-        for step, (seen, full) in enumerate(zip(m.any(0).tolist(), m.all(0).tolist(), strict=True)):
-            if not seen:
-                continue
-            gh = F.linear(h, cell.weight_hh, cell.bias_hh)
-            g = gi[:, step]
-            rz = torch.sigmoid(g[:, : 2 * d] + gh[:, : 2 * d])
-            cand = torch.tanh(torch.addcmul(g[:, 2 * d :], rz[:, :d], gh[:, 2 * d :]))
-            new = torch.lerp(cand, h, rz[:, d:])  # (1 - z) n + z h
-            h = new if full else torch.where(m[:, step, None], new, h)
-        return h.view(b, n, -1)
+        lengths = m.sum(1)
+        steps = int(lengths.max()) if m.numel() else 0
+        if steps == 0:
+            return agents.new_zeros(b, n, cell.hidden_size)
+        order = torch.sort((~m).to(torch.uint8), dim=1, stable=True).indices[:, :steps]  # valid steps first
+        x = self.agent_in(agents.reshape(b * n, t, -1).gather(1, order[..., None].expand(-1, -1, agents.shape[-1])))
+        weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
+        out, _ = torch.gru(x, x.new_zeros(1, b * n, cell.hidden_size), weights, True, 1, 0.0, False, False, True)
+        last = out[torch.arange(b * n), (lengths - 1).clamp(min=0)]
+        return torch.where(lengths[:, None] > 0, last, torch.zeros_like(last)).view(b, n, -1)
 
     def encode_polylines(self, polylines: Tensor, mask: Tensor) -> Tensor:
-        f = self.map_mlp(polylines).masked_fill(~mask[..., None], float("-inf"))
-        pooled = f.amax(dim=2)
+        f = self.map_mlp(polylines)
+        if bool(mask.all()):  # nothing to mask (a fully mapped observation)
+            return f.amax(dim=2)
+        pooled = f.masked_fill_(~mask[..., None], float("-inf")).amax(dim=2)
         return torch.where(mask.any(-1, keepdim=True), pooled, torch.zeros_like(pooled))
 
     def forward(
@@ -185,13 +187,17 @@ class SceneEncoder(nn.Module):
             1,
         )
         kept_mask = token_mask[:, keep]
-        h = h * kept_mask[..., None]
+        dense = bool(kept_mask.all())  # an actor's single observation: every kept token is valid
+        if not dense:
+            h = h * kept_mask[..., None]
         # PE = Linear -> ReLU -> Linear; only its hidden features g are built (see module doc)
-        g = self.pe[1](self.pe[0](pose_features(rel_pose[:, keep][:, :, keep])))
+        g = torch.relu_(self.pe[0](pose_features(rel_pose[:, keep][:, :, keep])))
         pe_out = self.pe[2]
         assert isinstance(pe_out, nn.Linear)
         for layer in self.layers:
-            h = layer(h, g, pe_out, kept_mask)
-        h = self.norm(h) * kept_mask[..., None]
+            h = layer(h, g, pe_out, kept_mask, dense)
+        h = self.norm(h)
+        if not dense:
+            h = h * kept_mask[..., None]
         z = h.new_zeros(h.shape[0], token_mask.shape[1], h.shape[2]).index_copy(1, keep, h)
         return z, token_mask
