@@ -259,7 +259,7 @@ class Learner:
         self.net.encoder.requires_grad_(False)  # f_theta is frozen online
         self.replay = ReplayBuffer(t.replay_capacity, cfg.model.hidden_dim)
         q_params = [*networks.q.q1.parameters(), *networks.q.q2.parameters()]
-        self.q_opt = torch.optim.Adam(q_params, lr=t.lr)
+        self.q_opt = torch.optim.Adam(q_params, lr=t.lr, fused=True)  # one kernel, not a loop over tensors
         self.q_sched = torch.optim.lr_scheduler.StepLR(self.q_opt, t.lr_decay_steps, gamma=t.lr_decay)
         self.b_params = [*networks.belief.parameters()]
         if t.finetune_decoder:

@@ -31,6 +31,7 @@ class TwinQ(nn.Module):
 
     @torch.no_grad()
     def soft_update(self, tau: float) -> None:
-        for net, target in ((self.q1, self.q1_target), (self.q2, self.q2_target)):
-            for p, tp in zip(net.parameters(), target.parameters(), strict=True):
-                tp.lerp_(p, tau)
+        # all tensors in one call (as torch.optim.swa_utils' EMA does), not one lerp each
+        targets: list[Tensor] = [*self.q1_target.parameters(), *self.q2_target.parameters()]
+        online: list[Tensor] = [*self.q1.parameters(), *self.q2.parameters()]
+        torch._foreach_lerp_(targets, online, tau)
