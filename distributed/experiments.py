@@ -24,6 +24,7 @@ import json
 import re
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -243,6 +244,21 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
     return todo
 
 
+def record_duration(out: Path, what: str, start: float, rc: int) -> None:
+    """One line per command run (across sessions, a stopped run's resumptions included) in
+    OUT/durations.jsonl: what `make results` costs, summed by `total_hours`."""
+    line = {"what": what, "started": start, "seconds": round(time.time() - start, 1), "rc": rc}
+    with open(out / "durations.jsonl", "a") as f:
+        f.write(json.dumps(line) + "\n")
+
+
+def total_hours(out: Path) -> float:
+    """Wall-clock hours of every command recorded in OUT/durations.jsonl."""
+    path = out / "durations.jsonl"
+    lines = path.read_text().splitlines() if path.is_file() else []
+    return sum(json.loads(line)["seconds"] for line in lines) / 3600
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m distributed.experiments", description=__doc__)
     p.add_argument("specs", nargs="+", type=Path, help="experiment specs (configs/experiments/table*.yaml)")
@@ -258,14 +274,16 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, OSError, yaml.YAMLError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"{len(todo)} command(s) to run", file=sys.stderr)
+    print(f"{len(todo)} command(s) to run; {total_hours(args.out):.2f} h of commands recorded so far", file=sys.stderr)
     for i, (what, cmd, target) in enumerate(todo, 1):
         print(f"[{i}/{len(todo)}] {what}: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
         if args.dry_run:
             continue
         target.parent.mkdir(parents=True, exist_ok=True)
+        start = time.time()
         with open(target.with_name(target.name + ".log"), "a") as log:
             rc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT).returncode
+        record_duration(args.out, what, start, rc)
         if rc != 0:
             print(
                 f"error: '{what}' exited with {rc}; see {target}.log (re-run the same command to go on)",

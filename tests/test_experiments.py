@@ -233,6 +233,8 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
     assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--num-cpus", "2"]) == 0
     assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--dry-run"]) == 0
     assert plan([load_spec(spec)], out, runner_args(num_actors=1)) == []
+    runs = [json.loads(line) for line in (out / "durations.jsonl").read_text().splitlines()]
+    assert [r["rc"] for r in runs] == [0, 0, 0] and experiments.total_hours(out) > 0  # train, 2 evaluations
     doc = tmp_path / "RESULTS.md"
     doc.write_text("<!-- table1 -->\n<!-- /table1 -->\n<!-- findings -->\n<!-- /findings -->\n")
     docs = tmp_path / "docs"
@@ -254,6 +256,8 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
     [
         ("offline_default.pt", "gmm"),
         ("full_method.pt", "gmm"),
+        ("offline_mtr.pt", "mtr"),
+        ("offline_gameformer.pt", "gameformer"),
     ],
 )
 def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: PredictorName) -> None:
