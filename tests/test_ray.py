@@ -75,7 +75,11 @@ def test_a_killed_actor_is_restarted_resyncs_and_the_run_goes_on(
         elif killed and status["actors"].get(0, {}).get("incarnation") == 1.0:
             r.request_stop()  # the restarted actor has finished an episode: end the run gracefully
 
-    runner = RayRunner(steps(smoke_cfg, 100_000), VARIANT, tmp_path, num_actors=2, progress=False)
+    cfg = steps(smoke_cfg, 100_000)
+    # the run lasts until the restarted actor finishes an episode, however many steps that takes:
+    # a replay that never evicts keeps "every accepted transition is in the replay" exact
+    cfg = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, replay_capacity=100_000))
+    runner = RayRunner(cfg, VARIANT, tmp_path, num_actors=2, progress=False)
     runner.run(on_status=kill_once)
     s = runner.status
     assert killed and runner.deaths == [1, 0]
