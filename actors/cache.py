@@ -11,9 +11,9 @@ import dataclasses
 import hashlib
 import json
 import logging
-import os
 import zipfile
 from abc import ABC, abstractmethod
+from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar, Generic, TypeVar
 
@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from actors.scenarios import Scenario
 from actors.simulator import Simulator
 from common.config import ScenarioConfig
+from common.files import write_atomically
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -67,8 +68,6 @@ class ScenarioCache(ABC, Generic[T]):
         if result is None:
             result = self.compute(scenario)
             self.dir.mkdir(parents=True, exist_ok=True)
-            tmp = f.with_suffix(f".{os.getpid()}.tmp.npz")
-            np.savez(tmp, **self.encode(result))  # type: ignore[arg-type]
-            os.replace(tmp, f)
+            write_atomically(f, partial(np.savez, **self.encode(result)))  # type: ignore[arg-type]
         self._memo[scenario] = result
         return result

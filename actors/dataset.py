@@ -10,7 +10,7 @@ episodes; a re-run reuses every shard the manifest lists with a matching checksu
 from __future__ import annotations
 
 import json
-import os
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from common.config import Config
 from common.experience import EpisodeBuffer
 from common.files import DATASET_FORMAT_VERSION as FORMAT_VERSION
 from common.files import DATASET_SAMPLE_KEYS as SAMPLE_KEYS
-from common.files import sha256
+from common.files import sha256, write_atomically
 from common.variants import get_variant
 from learner.models.networks import Networks
 
@@ -141,9 +141,7 @@ def log_offline_dataset(cfg: Config, out: Path, progress: bool = True) -> Path:
         data["episode"] = np.concatenate(
             [np.full(len(e["agents"]), k * EPISODES_PER_SHARD + j) for j, e in enumerate(episodes)]
         )
-        tmp = out / f".{name}.{os.getpid()}.tmp.npz"
-        np.savez(tmp, **data)  # type: ignore[arg-type]
-        os.replace(tmp, out / name)
+        write_atomically(out / name, partial(np.savez, **data))  # type: ignore[arg-type]
         fields = {key: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for key, v in data.items()}
         shards.append(
             {
@@ -170,7 +168,4 @@ def _write_manifest(path: Path, digest: str, fields: dict[str, Any], shards: lis
         "shards": shards,
         "samples": sum(s["samples"] for s in shards),
     }
-    # per-process name: several trainers may share one dataset folder
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(manifest, indent=1))
-    os.replace(tmp, path)
+    write_atomically(path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))

@@ -11,7 +11,6 @@ the end, and stops with a clear message if the learner or the cluster goes away.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import sys
 import time
@@ -29,6 +28,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from common.config import Config
+from common.files import write_atomically
 from common.variants import Variant
 from distributed.probe import ProbeWorker, next_probe_step, record_probe
 from distributed.ray_learner import LearnerActor
@@ -210,9 +210,8 @@ class RayRunner:
 
     def _write_status(self, s: dict[str, Any]) -> None:
         """runs/NAME/status.json: the learner's latest counters, for people and scripts watching a run."""
-        tmp = self.out / ".status.json.tmp"
-        tmp.write_text(json.dumps({k: v for k, v in s.items() if k != "episodes"}, default=str))
-        os.replace(tmp, self.out / "status.json")
+        text = json.dumps({k: v for k, v in s.items() if k != "episodes"}, default=str)
+        write_atomically(self.out / "status.json", lambda tmp: tmp.write_text(text))
 
     def _abandon(self) -> None:
         for a in self.actors:

@@ -10,7 +10,6 @@ which one differs.
 from __future__ import annotations
 
 import io
-import os
 import pickle
 import subprocess
 import time
@@ -23,6 +22,7 @@ import torch
 from torch import nn
 
 from common.config import Config, ConfigError
+from common.files import write_atomically
 from common.loading import config_from_dict
 
 FORMAT_VERSION = 2
@@ -67,9 +67,7 @@ def save_checkpoint(path: Path, ckpt: Checkpoint, steps: int = 0) -> None:
         "metadata": {"git_commit": git_commit(), "time": time.time(), "steps": steps, **ckpt.metadata},
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    write_atomically(path, lambda tmp: torch.save(payload, tmp))
 
 
 def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Checkpoint:
