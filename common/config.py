@@ -169,6 +169,10 @@ class TrainingConfig:
     """Weight of the decoder's off-road term (metres beyond a lane's half-width, every mode) in
     offline training. 0, the default, trains on the paper's GMM loss alone: at 1 the term cost more
     accuracy than it bought (docs/MEASUREMENTS.md)."""
+    offline_offroad_score_weight: float = bounded(0.0, 0.0, None)
+    """Weight of the decoder's off-road score term (the expected metres beyond a lane's half-width
+    under the mode probabilities, distances fixed: it scores off-road modes down, moves none) in
+    offline training. 0, the default, keeps the paper's loss (docs/MEASUREMENTS.md)."""
     online_scenarios: int = bounded(2_000, 1, 10_000_000)
     """Online training draws from the first this-many `online` suite candidates that the expert filter
     admits (the paper: 2,000 scenarios)."""

@@ -67,19 +67,44 @@ def consistency_loss(mean: Tensor, pose: Tensor, pairs: Tensor) -> Tensor:
 
 
 OFFROAD_EVERY = 10
-"""Steps between the points the off-road term scores (a smooth path cannot leave the road between them)."""
+"""Steps between the points the off-road terms score (a smooth path cannot leave the road between them)."""
 
 
-def offroad_loss(mean: Tensor, target: Tensor, valid: Tensor, batch: dict[str, Tensor], first: int) -> Tensor:
-    """How far, beyond the lane's half-width, every mode's positions lie from the observed lane
-    centrelines (metres, averaged over modes and scored steps), at the steps whose ground truth is
-    on the observed map. mean (B, A, M, T, 2) of agent tokens first..first+A-1; target (B, A, T, 2)."""
+def mode_excess(
+    mean: Tensor, target: Tensor, valid: Tensor, batch: dict[str, Tensor], first: int
+) -> tuple[Tensor, Tensor]:
+    """How far, beyond the lane's half-width, each mode's positions lie from the observed lane
+    centrelines, at every `OFFROAD_EVERY`-th step: (B, A, M, K) metres, and (B, A, K) the steps
+    judged (ground truth on the observed map). mean (B, A, M, T, 2) of agent tokens
+    first..first+A-1; target (B, A, T, 2)."""
     steps = slice(OFFROAD_EVERY - 1, None, OFFROAD_EVERY)
     waypoints, wp_valid = lane_waypoints(batch, first, mean.shape[1])
-    judged = on_map(target[..., steps, :], valid[..., steps], waypoints, wp_valid)  # (B, A, K)
+    judged = on_map(target[..., steps, :], valid[..., steps], waypoints, wp_valid)
     pts = mean[..., steps, :]  # (B, A, M, K, 2)
     m, k = pts.shape[2], pts.shape[3]
     d = centreline_distance(pts.flatten(2, 3), waypoints, wp_valid).unflatten(2, (m, k))
-    w = judged[:, :, None, :].expand_as(d).to(mean.dtype)
-    excess = torch.relu(torch.where(w > 0, d, torch.zeros_like(d)) - LANE_HALF_WIDTH_M)
+    # unjudged steps may be infinitely far (no waypoint): zero them before relu, not after
+    d = torch.where(judged[:, :, None, :], d, torch.zeros_like(d))
+    return torch.relu(d - LANE_HALF_WIDTH_M), judged
+
+
+def offroad_loss(mean: Tensor, target: Tensor, valid: Tensor, batch: dict[str, Tensor], first: int) -> Tensor:
+    """Every mode's excess distance off the drivable area (`mode_excess`, metres), averaged over
+    modes and judged steps: moves the modes themselves toward the lanes."""
+    excess, judged = mode_excess(mean, target, valid, batch, first)
+    w = judged[:, :, None, :].expand_as(excess).to(mean.dtype)
     return (excess * w).sum() / w.sum().clamp(min=1.0)
+
+
+def offroad_score_loss(pred: GMMOutput, target: Tensor, valid: Tensor, batch: dict[str, Tensor], first: int) -> Tensor:
+    """The expected excess distance off the drivable area under the mode probabilities, with the
+    distances held fixed: it moves no mode, it only scores an off-road one down, so the most likely
+    mode is an on-road one without the GMM loss's positions paying for it. Averaged over agents with
+    a judged step. pred of agent tokens first..first+A-1 (mean (B, A, M, T, 2))."""
+    with torch.no_grad():
+        excess, judged = mode_excess(pred.mean, target, valid, batch, first)
+        w = judged.to(pred.mean.dtype)  # (B, A, K)
+        per_mode = (excess * w[:, :, None, :]).sum(-1) / w.sum(-1, keepdim=True).clamp(min=1.0)  # (B, A, M)
+        has = w.sum(-1) > 0
+    expected = (pred.probs * per_mode).sum(-1)  # (B, A)
+    return (expected * has).sum() / has.sum().clamp(min=1)

@@ -1,0 +1,120 @@
+"""The drivable-area geometry that the off-road metric and the decoder's two off-road terms share:
+distances to observed lane centrelines through each agent's pose of the polylines, the steps it can
+judge, and what each term moves (positions, or only the mode probabilities)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
+from learner.losses import OFFROAD_EVERY, offroad_loss, offroad_score_loss
+from learner.models.decoder import GMMOutput
+from learner.offline import trajectory_quality
+
+NA, T, M = 3, 2 * OFFROAD_EVERY, 2  # ego + 2 other agents, 20 future steps, 2 modes
+
+
+def scene(polyline_valid: bool = True) -> dict[str, torch.Tensor]:
+    """One straight lane, 60 waypoints 1 m apart along its own x axis. Agent 1 sees it through its
+    own origin along its heading; agent 2 sees it rotated, as the line x = 5 along its y axis."""
+    xs = torch.arange(60, dtype=torch.float32)
+    polylines = torch.stack([xs, torch.zeros_like(xs)], -1)[None, None]  # (1, 1, 60, 2)
+    rel_pose = torch.zeros(1, NA + 1, NA + 1, 3)
+    rel_pose[0, 2, NA] = torch.tensor([5.0, 0.0, math.pi / 2])
+    return {
+        "agents": torch.zeros(1, NA, 4),
+        "rel_pose": rel_pose,
+        "polylines": polylines,
+        "polylines_mask": torch.full((1, 1, 60), polyline_valid),
+    }
+
+
+def along_lane(agent: int, offset: float) -> torch.Tensor:
+    """(T, 2) positions 1 m apart along the lane, `offset` metres to its side, in agent's frame."""
+    t = torch.arange(1, T + 1, dtype=torch.float32)
+    side = torch.full_like(t, offset)
+    return torch.stack([t, side], -1) if agent == 1 else torch.stack([5.0 - side, t], -1)
+
+
+def test_distances_follow_each_agents_pose_of_the_lane() -> None:
+    batch = scene()
+    waypoints, valid = lane_waypoints(batch, 1, NA - 1)
+    points = torch.stack([along_lane(1, 0.0)[:2], along_lane(2, 3.0)[:2]])[None]  # (1, 2, 2, 2)
+    d = centreline_distance(points, waypoints, valid)
+    torch.testing.assert_close(d, torch.tensor([[[0.0, 0.0], [3.0, 3.0]]]), atol=1e-5, rtol=0)
+
+
+def test_an_agent_that_sees_no_waypoint_is_infinitely_far_and_never_judged() -> None:
+    batch = scene(polyline_valid=False)
+    waypoints, valid = lane_waypoints(batch, 1, NA - 1)
+    target = torch.stack([along_lane(1, 0.0), along_lane(2, 0.0)])[None]
+    assert torch.isinf(centreline_distance(target, waypoints, valid)).all()
+    assert not on_map(target, torch.ones(1, 2, T, dtype=torch.bool), waypoints, valid).any()
+
+
+def predictions(off_mode_offset: float, logits: tuple[float, float] = (0.0, 0.0)) -> GMMOutput:
+    """Both other agents: mode 0 on the lane, mode 1 `off_mode_offset` metres to its side."""
+    mean = torch.stack([torch.stack([along_lane(a, 0.0), along_lane(a, off_mode_offset)]) for a in (1, 2)])[
+        None
+    ].requires_grad_(True)  # (1, 2, M, T, 2)
+    return GMMOutput(mean, torch.ones_like(mean), torch.tensor([[logits, logits]], requires_grad=True))
+
+
+def futures(offset: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    target = torch.stack([along_lane(1, offset), along_lane(2, offset)])[None]
+    return target, torch.ones(1, 2, T, dtype=torch.bool)
+
+
+@pytest.mark.parametrize("offset, excess", [(1.5, 0.0), (3.0, 1.0), (4.5, 2.5)])
+def test_the_position_term_is_the_metres_beyond_the_lane_edge_and_moves_the_modes(offset: float, excess: float) -> None:
+    pred = predictions(offset)
+    target, valid = futures()
+    loss = offroad_loss(pred.mean, target, valid, scene(), 1)
+    assert float(loss.detach()) == pytest.approx(excess / M, abs=1e-5)  # averaged over the two modes
+    if excess > 0:
+        loss.backward()
+        grad = pred.mean.grad
+        assert grad is not None and grad[:, :, 0].abs().sum() == 0 and grad[:, :, 1].abs().sum() > 0
+
+
+def test_the_score_term_moves_no_mode_and_scores_the_off_road_one_down() -> None:
+    logits = torch.zeros(1, 2, M, requires_grad=True)
+    target, valid = futures()
+    batch = scene()
+    values = []
+    for _ in range(50):
+        mean = predictions(3.0).mean
+        loss = offroad_score_loss(GMMOutput(mean, torch.ones_like(mean), logits), target, valid, batch, 1)
+        values.append(float(loss.detach()))
+        logits.grad = None
+        loss.backward()
+        assert mean.grad is None and logits.grad is not None
+        with torch.no_grad():
+            logits -= 5.0 * logits.grad
+    assert values[0] == pytest.approx(0.5, abs=1e-5)  # half the probability on a mode 1 m beyond the edge
+    assert float(torch.softmax(logits.detach(), -1)[..., 1].max()) < 0.1 and values[-1] < 0.1
+
+
+def test_steps_whose_ground_truth_is_off_the_map_are_not_judged() -> None:
+    pred = predictions(6.0)
+    target, valid = futures(offset=10.0)  # the agents leave the observed map: nothing to judge
+    assert float(offroad_loss(pred.mean, target, valid, scene(), 1).detach()) == 0.0
+    assert float(offroad_score_loss(pred, target, valid, scene(), 1).detach()) == 0.0
+
+
+@pytest.mark.parametrize("likely, off", [((2.0, 0.0), 0.0), ((0.0, 2.0), 1.0)])
+def test_the_metric_counts_the_most_likely_modes_points_off_the_area(likely: tuple[float, float], off: float) -> None:
+    pred = predictions(OFFROAD_M + 0.5, likely)
+    target, valid = futures()
+    batch = {
+        **scene(),
+        "futures": torch.cat([target[:, :1], target], 1),
+        "futures_valid": torch.cat([valid[:, :1], valid], 1),
+    }
+    quality = trajectory_quality(pred.mean.detach(), pred.logits.detach(), batch)
+    assert quality["ml_offroad"] == pytest.approx(off)
+    if off == 0.0:  # the most likely mode is the ground truth itself
+        assert quality["ml_second_diff"] == pytest.approx(quality["gt_second_diff"])
