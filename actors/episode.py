@@ -96,8 +96,8 @@ def _predict(predictor: Predictor | None, obs: dict[str, NDArray[Any]], info: di
     if predictor is None:
         return 0.0
     t0 = time.perf_counter()
-    info["prediction"] = predictor.predict(obs, info["scene"])
-    return (time.perf_counter() - t0) * 1e3
+    info["prediction"] = pred = predictor.predict(obs, info["scene"])
+    return (time.perf_counter() - t0) * 1e3 - pred.offline_ms
 
 
 def play(

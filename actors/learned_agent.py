@@ -8,6 +8,7 @@ the online actor wraps it to emit transitions and prediction buffers. Weights ar
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any
 
 import numpy as np
@@ -116,7 +117,9 @@ class LearnedAgent:
             latent = self.tracker.update(self.net, ids, z_tr, ego_input)
         pred = decode_prediction(self.net, z[0], latent, speed, rows, scene, ctx, ego_head=self.variant.prior == "il")
         if self.offline is not None:
+            t0 = time.perf_counter()
             pred.offline = self.offline.predict(obs, scene)
+            pred.offline_ms = (time.perf_counter() - t0) * 1e3
         assert pred.q_values is not None
         self.last = {
             "z_ego": z[0, 0].numpy().copy(),

@@ -41,6 +41,8 @@ class Prediction:
     offline: Prediction | None = None
     """An offline model's prediction of the same agents at the same step, when a belief model is
     compared with one (`LearnedAgent(offline=...)`)."""
+    offline_ms: float = 0.0
+    """What computing `offline` took: measurement only, so not part of the decision's time."""
 
     def local(self) -> F:
         """Predictions in each agent's frame at the current step (for metrics)."""

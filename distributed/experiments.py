@@ -12,7 +12,10 @@ by every table that names the same training; a stopped run is resumed, a finishe
 Each (row, seed) is then evaluated on the config's suite into OUT/eval/NAME/report.json, where NAME
 encodes the policy, predictor, overrides and seed, so the same evaluation named by two tables runs
 once. A row that learns nothing (IDM, DIPP, MCTS
-with the offline model) is deterministic for a scenario set and is evaluated once.
+with the offline model) is deterministic for a scenario set and is evaluated once. A row whose
+belief learns online, evaluated with the planner as trained (no `set`), also records the offline
+model it started from on the same steps (`--compare-offline`), so the belief is compared with it on
+the same scenes.
 
 `python -m distributed.results` turns the reports into docs/results/ (tables, findings, plots).
 """
@@ -206,6 +209,8 @@ def eval_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Name
     if row.policy in VARIANTS:
         ckpt = train_dir(out, row.run, seed) / "checkpoints" / "last.pt" if row.trains else require_offline(row)
         cmd += [*(("--predictor", row.predictor) if row.predictor else ()), "--checkpoint", str(ckpt)]
+        if row.trains and VARIANTS[row.policy].belief != "offline" and not row.set:
+            cmd += ["--compare-offline", str(require_offline(row))]
     else:
         cmd += FIXED[row.policy]
     for s in (f"seed={seed}", *row.set):

@@ -30,7 +30,9 @@ from common.config import ConfigError
 from distributed.experiments import Row, Spec, eval_dir, load_spec, row_seeds, trained_policies
 from learner.metrics import PREDICTION_KEYS, TASK_KEYS
 
-METRICS = (*TASK_KEYS, *PREDICTION_KEYS, "decision_ms_median", "decision_ms_p95", "prior_entropy")
+OFFLINE_KEYS = tuple(f"offline_{k}" for k in PREDICTION_KEYS)
+"""A belief row's offline model measured on the same steps (`distributed.evaluate --compare-offline`)."""
+METRICS = (*TASK_KEYS, *PREDICTION_KEYS, *OFFLINE_KEYS, "decision_ms_median", "decision_ms_p95", "prior_entropy")
 EPISODE_FIELDS = {
     "success_rate": "success",
     "task_time": "steps",
@@ -109,6 +111,9 @@ class Finding:
     alike: bool = False
     """The claim is that the two rows perform alike: it holds when they differ by no more than
     2 s.e. (which only says no difference was detected at this sample size)."""
+    against: str | None = None
+    """Compare `metric` with this metric of the same evaluations instead of another row's
+    (`better` and `worse` name one row): its offline model on the same steps."""
 
 
 BASELINES = ("MTR", "GameFormer")
@@ -170,6 +175,26 @@ FINDINGS = (
         for scaled in ("MCTS + DQN + Offline model (reward x 0.25)",)
         for m in ("success_rate", "episode_reward")
     ),
+    *(
+        Finding(
+            f"(3) on the same scenes, the belief is more {what} than its offline model ({p})",
+            "table1",
+            row,
+            row,
+            metric,
+            higher,
+            against=f"offline_{metric}",
+        )
+        for p, row in (
+            ("uniform prior", "MCTS + Online update"),
+            ("DQN prior", "MCTS + DQN + Online update"),
+            ("full method", "MCTS + DQN + Online update (w/ ego)"),
+        )
+        for what, metric, higher in (
+            ("consistent", "consistency", False),
+            ("accurate in its scores", "score_accuracy", True),
+        )
+    ),
     Finding(
         "(3) online belief estimates intention probabilities better (DQN prior)",
         "table1",
@@ -191,6 +216,16 @@ FINDINGS = (
     Finding("p_th 0.15 beats the most likely mode only (success)", "table3", "0.15", "p_max", "success_rate"),
     Finding("p_th 0.15 beats the most likely mode only (reward)", "table3", "0.15", "p_max", "episode_reward"),
 )
+
+
+def same_steps_difference(reports: list[dict[str, Any]], metric: str, against: str) -> tuple[float, float, str]:
+    """metric − against within each evaluation (two models measured on the same steps), and the
+    standard error of its mean over the evaluations (seeds)."""
+    d = np.array([r[metric] - r[against] for r in reports if r.get(metric) is not None and r.get(against) is not None])
+    if not len(d):
+        raise ValueError(f"{metric} and {against} are not both reported")
+    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+    return float(d.mean()), se, f"paired within {len(d)} evaluations"
 
 
 def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]], metric: str) -> tuple[float, float, str]:
@@ -247,15 +282,24 @@ def check_findings(tables: dict[str, dict[str, Any]], results: Path) -> list[dic
         if f.better not in t or f.worse not in t:
             print(f"note: not tested (rows not in {f.table}): {f.claim}", file=sys.stderr)
             continue
-        diff, se, how = paired_difference(load_raw(results, t[f.better]), load_raw(results, t[f.worse]), f.metric)
-        paper_a, paper_b = t[f.better]["paper"].get(f.metric), t[f.worse]["paper"].get(f.metric)
+        if f.against is not None:
+            if t[f.better].get(f.against) is None:
+                print(f"note: not tested ({f.against} not reported): {f.claim}", file=sys.stderr)
+                continue
+            diff, se, how = same_steps_difference(load_raw(results, t[f.better]), f.metric, f.against)
+            ours = [t[f.better][f.metric], t[f.better][f.against]]
+            paper_a, paper_b = t[f.better]["paper"].get(f.metric), None
+        else:
+            diff, se, how = paired_difference(load_raw(results, t[f.better]), load_raw(results, t[f.worse]), f.metric)
+            ours = [t[f.better][f.metric], t[f.worse][f.metric]]
+            paper_a, paper_b = t[f.better]["paper"].get(f.metric), t[f.worse]["paper"].get(f.metric)
         found.append(
             {
                 "claim": f.claim,
                 "metric": f.metric,
                 "better": f.better,
                 "worse": f.worse,
-                "ours": [t[f.better][f.metric], t[f.worse][f.metric]],
+                "ours": ours,
                 "difference": diff,
                 "standard_error": se,
                 "test": how,
@@ -318,6 +362,38 @@ def markdown_findings(found: list[dict[str, Any]]) -> str:
             f"| {f['claim']} | {f['metric']} | {a:.3f} vs {b:.3f} | {f['difference']:+.3f} ± "
             f"{f['standard_error']:.3f} ({f['test']}) | **{f['verdict']}** | {paper} |"
         )
+    return "\n".join(lines)
+
+
+def belief_ratios(table: dict[str, Any], results: Path) -> dict[str, dict[str, list[float]]]:
+    """For each row whose evaluations measured its offline model on the same steps: each
+    prediction metric's belief ÷ offline ratio, one per evaluation (seed)."""
+    out: dict[str, dict[str, list[float]]] = {}
+    for row, entry in table.items():
+        if entry.get("offline_consistency") is None:
+            continue
+        reports = load_raw(results, entry)
+        out[row] = {
+            k: [r[k] / r[f"offline_{k}"] for r in reports if r.get(k) is not None and r.get(f"offline_{k}")]
+            for k in PREDICTION_KEYS
+        }
+    return out
+
+
+def markdown_belief(table: dict[str, Any], ratios: dict[str, dict[str, list[float]]]) -> str:
+    """The belief against the offline model it started from, on the same steps of the same episodes:
+    both values (mean over seeds) and the ratio's mean ± std over seeds."""
+    lines = [
+        "| Row | " + " | ".join(f"{HEADERS[k]}: belief / offline (ratio)" for k in PREDICTION_KEYS) + " |",
+        "|---" * (len(PREDICTION_KEYS) + 1) + "|",
+    ]
+    for row, per in ratios.items():
+        cells = []
+        for k in PREDICTION_KEYS:
+            r = np.array(per[k])
+            spread = f" ± {r.std(ddof=1):.2f}" if len(r) > 1 else ""
+            cells.append(f"{table[row][k]:.3f} / {table[row][f'offline_{k}']:.3f} ({r.mean():.2f}{spread}×)")
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -390,6 +466,10 @@ def main(argv: list[str] | None = None) -> int:
         (args.out / "findings.json").write_text(json.dumps(found, indent=2))
         blocks = {args.blocks + name: markdown_table(name, t) for name, t in tables.items()}
         blocks[args.blocks + "findings"] = markdown_findings(found)
+        ratios = belief_ratios(tables.get("table1", {}), args.out)
+        if ratios:
+            (args.out / "belief.json").write_text(json.dumps(ratios, indent=1))
+            blocks[args.blocks + "belief"] = markdown_belief(tables["table1"], ratios)
         if args.beside is not None:
             other = json.loads(args.beside.read_text())
             here = args.out.resolve().name

@@ -208,3 +208,36 @@ def test_a_belief_model_is_compared_with_the_offline_model_on_the_same_steps(
         assert report[f"offline_{k}"] is not None
     same = [report[k] == pytest.approx(report[f"offline_{k}"], abs=1e-6) for k in ("minADE", "consistency")]
     assert all(same) == (keep_bias < 0)
+
+
+def test_the_compared_offline_models_time_is_not_the_decisions(smoke_cfg: Config) -> None:
+    import time
+
+    from actors.env import DrivingEnv, Scene
+    from actors.episode import play
+    from actors.learned_agent import LearnedAgent
+    from actors.policies import ConstantPolicy
+    from actors.predictors import Prediction
+    from actors.scenarios import Scenario
+    from learner.models.networks import Networks
+
+    agent = LearnedAgent(smoke_cfg, get_variant("mcts-online"), Networks(smoke_cfg), offline=Networks(smoke_cfg))
+    assert agent.offline is not None
+    model = agent.offline
+
+    class SlowOffline:  # the offline model, taking a known 0.3 s longer per step
+        name = model.name
+
+        def reset(self, env: DrivingEnv) -> None:
+            model.reset(env)
+
+        def predict(self, obs: dict[str, np.ndarray], scene: Scene) -> Prediction:
+            time.sleep(0.3)
+            return model.predict(obs, scene)
+
+    agent.offline = SlowOffline()  # type: ignore[assignment]
+    # the agent predicts; a fixed action is the decision, so its time is the prediction's alone
+    steps = play(DrivingEnv(smoke_cfg, "test"), ConstantPolicy(), Scenario("intersection", 900000), agent)
+    for _, record in zip(range(3), steps, strict=False):
+        assert record.info["prediction"].offline_ms >= 300
+        assert record.decision_ms < 300

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
@@ -95,6 +96,30 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     assert len(evals) == 4 + 10 * 3 + 4 * 3 + 2 * 3
     first_six = [t.name for t in evals[:9]]
     assert all(name.endswith("-s0") for name in first_six)  # seed 0 of every row comes first
+
+
+def test_belief_rows_are_evaluated_beside_their_offline_model_on_the_same_steps(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for name in ("default", "mtr", "gameformer"):
+        (tmp_path / f"offline_{name}.pt").write_bytes(b"")
+    shipped = tmp_path / "offline_default.pt"
+    monkeypatch.setattr(experiments, "offline_checkpoint", lambda p=None: tmp_path / f"offline_{p or 'default'}.pt")
+    todo = plan([load_spec(p) for p in SPECS], tmp_path / "runs", runner_args())
+    compared = {t.name for what, cmd, t in todo if "--compare-offline" in cmd}
+    # Table I's five rows whose belief learns online, three seeds; Tables II and III's planner
+    # settings are not re-measured against it
+    belief = (
+        "mcts-online",
+        "mcts-il-online",
+        "mcts-dqn-online",
+        "mcts-dqn-online-ego",
+        "mcts-dqn-online-ego_reward-scale-0.25",
+    )
+    assert compared == {f"{run}-s{seed}" for run in belief for seed in (0, 1, 2)}
+    for _, cmd, _ in todo:
+        if "--compare-offline" in cmd:
+            assert cmd[cmd.index("--compare-offline") + 1] == str(shipped)
 
 
 def test_plan_skips_finished_evaluations(tmp_path: Path) -> None:
@@ -198,6 +223,50 @@ def test_paired_difference_pairs_scenarios_and_averages_seeds() -> None:
     assert se == pytest.approx(0.7500 / 2, rel=1e-3)  # sample std of the differences / sqrt(4)
     diff, se, how = results.paired_difference(a, b, "consistency")
     assert diff == pytest.approx(-2.5) and se == pytest.approx(0.5)  # Welch: only a has a spread
+
+
+def belief_report(seed: int, consistency: float, offline: float) -> dict[str, Any]:
+    measured = {"minADE": 1.0, "score_accuracy": 0.5, "consistency": consistency}
+    return {
+        **{k: None for k in results.METRICS},
+        **measured,
+        **{f"offline_{k}": v for k, v in measured.items()},
+        "offline_consistency": offline,
+        "episodes": 2,
+        "suite": "test",
+        "scenarios": [],
+        "seed": seed,
+    }
+
+
+def test_the_belief_is_compared_with_its_offline_model_within_each_evaluation(tmp_path: Path) -> None:
+    spec = load_spec(
+        write_spec(tmp_path, {"rows": [{"row": "MCTS + Online update", "policy": "mcts-online"}], "seeds": [0, 1, 2]})
+    )
+    runs = tmp_path / "runs"
+    # seeds 0-2: the belief at 0.4, 0.5 and 0.6 of the offline model's consistency
+    for seed, (belief, offline) in enumerate([(2.0, 5.0), (2.0, 4.0), (3.0, 5.0)]):
+        d = experiments.eval_dir(runs, spec.rows[0], seed)
+        d.mkdir(parents=True)
+        (d / "report.json").write_text(json.dumps(belief_report(seed, belief, offline)))
+    docs = tmp_path / "docs"
+    table = results.collect(spec, runs, docs)
+    ratios = results.belief_ratios(table, docs)
+    assert ratios["MCTS + Online update"]["consistency"] == pytest.approx([0.4, 0.5, 0.6])
+    assert ratios["MCTS + Online update"]["minADE"] == pytest.approx([1.0, 1.0, 1.0])
+    block = results.markdown_belief(table, ratios)
+    assert "| MCTS + Online update | 1.000 / 1.000 (1.00 ± 0.00×) | 2.333 / 4.667 (0.50 ± 0.10×) |" in block
+    diff, se, how = results.same_steps_difference(
+        results.load_raw(docs, table["MCTS + Online update"]), "consistency", "offline_consistency"
+    )
+    assert diff == pytest.approx(-7 / 3) and how == "paired within 3 evaluations"
+    assert se == pytest.approx(float(np.std([-3.0, -2.0, -2.0], ddof=1) / np.sqrt(3)))
+    found = results.check_findings({"table1": table}, docs)
+    (claim,) = [f for f in found if f["claim"].startswith("(3) on the same scenes, the belief is more consistent")]
+    assert claim["ours"] == pytest.approx([7 / 3, 14 / 3]) and claim["verdict"] == "holds"
+    # a row evaluated without its offline model beside it: that claim is not tested
+    del table["MCTS + Online update"]["offline_consistency"]
+    assert not [f for f in results.check_findings({"table1": table}, docs) if "more consistent than its" in f["claim"]]
 
 
 def test_fill_markers_rewrites_only_its_blocks(tmp_path: Path) -> None:
