@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -257,6 +258,29 @@ def record_duration(out: Path, what: str, start: float, rc: int) -> None:
         f.write(json.dumps(line) + "\n")
 
 
+def run_recorded(cmd: list[str], log: Path, out: Path, what: str) -> tuple[int, bool]:
+    """Run one command (output appended to `log`) and record its wall time. SIGTERM or SIGINT to
+    this process is passed on to the command, which checkpoints and stops, and its time is still
+    recorded: one signal stops the whole runner cleanly. Returns (exit code, stopped by a signal)."""
+    stopped: list[int] = []
+    start = time.time()
+    with open(log, "a") as f:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
+
+        def forward(signum: int, _frame: object) -> None:
+            stopped.append(signum)
+            proc.send_signal(signal.SIGTERM)
+
+        previous = {s: signal.signal(s, forward) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            rc = proc.wait()
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+    record_duration(out, what, start, rc)
+    return rc, bool(stopped)
+
+
 def total_hours(out: Path) -> float:
     """Wall-clock hours of every command recorded in OUT/durations.jsonl."""
     path = out / "durations.jsonl"
@@ -285,10 +309,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.dry_run:
             continue
         target.parent.mkdir(parents=True, exist_ok=True)
-        start = time.time()
-        with open(target.with_name(target.name + ".log"), "a") as log:
-            rc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT).returncode
-        record_duration(args.out, what, start, rc)
+        rc, stopped = run_recorded(cmd, target.with_name(target.name + ".log"), args.out, what)
+        if stopped:
+            print(f"stopped during '{what}' (exit {rc}); re-run the same command to go on", file=sys.stderr)
+            return 143
         if rc != 0:
             print(
                 f"error: '{what}' exited with {rc}; see {target}.log (re-run the same command to go on)",

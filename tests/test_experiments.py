@@ -122,6 +122,41 @@ def test_belief_rows_are_evaluated_beside_their_offline_model_on_the_same_steps(
             assert cmd[cmd.index("--compare-offline") + 1] == str(shipped)
 
 
+CHILD = """
+import signal, sys, time
+signal.signal(signal.SIGTERM, lambda *a: sys.exit(7))  # a launcher checkpoints, then exits
+print("ready", flush=True)
+time.sleep(60)
+"""
+RUNNER = """
+import sys
+from pathlib import Path
+from distributed.experiments import run_recorded
+out = Path(sys.argv[1])
+print(*run_recorded([sys.executable, "-c", sys.argv[2]], out / "child.log", out, "train x seed 0"), flush=True)
+"""
+
+
+def test_a_signal_to_the_runner_stops_its_command_cleanly_and_records_its_time(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    runner = subprocess.Popen(
+        [sys.executable, "-c", RUNNER, str(tmp_path), CHILD], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    log = tmp_path / "child.log"
+    deadline = time.time() + 60
+    while not (log.is_file() and "ready" in log.read_text()):
+        assert time.time() < deadline and runner.poll() is None, "the command never started"
+        time.sleep(0.1)
+    runner.terminate()
+    stdout, _ = runner.communicate(timeout=30)
+    assert stdout.split() == ["7", "True"]  # the command's own exit code, and stopped by a signal
+    (line,) = (tmp_path / "durations.jsonl").read_text().splitlines()
+    assert json.loads(line)["rc"] == 7 and json.loads(line)["what"] == "train x seed 0"
+
+
 def test_plan_skips_finished_evaluations(tmp_path: Path) -> None:
     spec = load_spec(write_spec(tmp_path, {"rows": [{"row": "IDM", "policy": "idm"}], "seeds": [0, 1]}))
     out = tmp_path / "runs"
