@@ -250,10 +250,11 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
     return todo
 
 
-def record_duration(out: Path, what: str, start: float, rc: int) -> None:
+def record_duration(out: Path, what: str, start: float, rc: int, stopped: bool = False) -> None:
     """One line per command run (across sessions, a stopped run's resumptions included) in
-    OUT/durations.jsonl: what `make results` costs, summed by `total_hours`."""
-    line = {"what": what, "started": start, "seconds": round(time.time() - start, 1), "rc": rc}
+    OUT/durations.jsonl: what `make results` costs, summed by `total_hours`; `stopped`: by a signal
+    (a launcher then exits 0 after its checkpoint, so the exit code does not say so)."""
+    line = {"what": what, "started": start, "seconds": round(time.time() - start, 1), "rc": rc, "stopped": stopped}
     with open(out / "durations.jsonl", "a") as f:
         f.write(json.dumps(line) + "\n")
 
@@ -277,7 +278,7 @@ def run_recorded(cmd: list[str], log: Path, out: Path, what: str) -> tuple[int, 
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
-    record_duration(out, what, start, rc)
+    record_duration(out, what, start, rc, bool(stopped))
     return rc, bool(stopped)
 
 

@@ -154,7 +154,13 @@ def test_a_signal_to_the_runner_stops_its_command_cleanly_and_records_its_time(t
     stdout, _ = runner.communicate(timeout=30)
     assert stdout.split() == ["7", "True"]  # the command's own exit code, and stopped by a signal
     (line,) = (tmp_path / "durations.jsonl").read_text().splitlines()
-    assert json.loads(line)["rc"] == 7 and json.loads(line)["what"] == "train x seed 0"
+    assert json.loads(line) | {"started": 0, "seconds": 0} == {
+        "what": "train x seed 0",
+        "started": 0,
+        "seconds": 0,
+        "rc": 7,
+        "stopped": True,
+    }
 
 
 def test_plan_skips_finished_evaluations(tmp_path: Path) -> None:
