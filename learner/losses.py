@@ -88,23 +88,21 @@ def mode_excess(
     return torch.relu(d - LANE_HALF_WIDTH_M), judged
 
 
-def offroad_loss(mean: Tensor, target: Tensor, valid: Tensor, batch: dict[str, Tensor], first: int) -> Tensor:
-    """Every mode's excess distance off the drivable area (`mode_excess`, metres), averaged over
-    modes and judged steps: moves the modes themselves toward the lanes."""
-    excess, judged = mode_excess(mean, target, valid, batch, first)
-    w = judged[:, :, None, :].expand_as(excess).to(mean.dtype)
-    return (excess * w).sum() / w.sum().clamp(min=1.0)
-
-
-def offroad_score_loss(pred: GMMOutput, target: Tensor, valid: Tensor, batch: dict[str, Tensor], first: int) -> Tensor:
-    """The expected excess distance off the drivable area under the mode probabilities, with the
-    distances held fixed: it moves no mode, it only scores an off-road one down, so the most likely
-    mode is an on-road one without the GMM loss's positions paying for it. Averaged over agents with
-    a judged step. pred of agent tokens first..first+A-1 (mean (B, A, M, T, 2))."""
-    with torch.no_grad():
-        excess, judged = mode_excess(pred.mean, target, valid, batch, first)
-        w = judged.to(pred.mean.dtype)  # (B, A, K)
-        per_mode = (excess * w[:, :, None, :]).sum(-1) / w.sum(-1, keepdim=True).clamp(min=1.0)  # (B, A, M)
-        has = w.sum(-1) > 0
-    expected = (pred.probs * per_mode).sum(-1)  # (B, A)
-    return (expected * has).sum() / has.sum().clamp(min=1)
+def offroad_losses(
+    pred: GMMOutput, target: Tensor, valid: Tensor, batch: dict[str, Tensor], first: int
+) -> tuple[Tensor, Tensor]:
+    """The decoder's two off-road terms from one nearest-waypoint search (`mode_excess`), for agent
+    tokens first..first+A-1 (pred.mean (B, A, M, T, 2)):
+    - on the positions: every mode's excess distance off the drivable area (metres), averaged over
+      modes and judged steps; it moves the modes themselves toward the lanes;
+    - on the scores: the expected excess under the mode probabilities with the distances held
+      fixed, averaged over agents with a judged step; it moves no mode, it only scores an off-road
+      one down, so the most likely mode is an on-road one without the GMM loss's positions paying."""
+    excess, judged = mode_excess(pred.mean, target, valid, batch, first)
+    w = judged.to(pred.mean.dtype)  # (B, A, K)
+    per_step = w[:, :, None, :].expand_as(excess)
+    position = (excess * per_step).sum() / per_step.sum().clamp(min=1.0)
+    per_mode = (excess.detach() * per_step).sum(-1) / w.sum(-1, keepdim=True).clamp(min=1.0)  # (B, A, M)
+    has = w.sum(-1) > 0
+    score = ((pred.probs * per_mode).sum(-1) * has).sum() / has.sum().clamp(min=1)
+    return position, score

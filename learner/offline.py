@@ -28,7 +28,7 @@ from learner.belief_pretrain import pretrain_belief
 from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, load_part, save_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
-from learner.losses import gmm_loss, offroad_loss, offroad_score_loss
+from learner.losses import gmm_loss, offroad_losses
 from learner.metrics import min_ade, most_likely, second_difference
 from learner.models.decoder import GMMOutput
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
@@ -43,8 +43,8 @@ def offline_losses(
     net: Networks, batch: dict[str, torch.Tensor], offroad_weight: float = 0.0, offroad_score_weight: float = 0.0
 ) -> tuple[dict[str, torch.Tensor], GMMOutput]:
     """f_phi's own loss on every other agent (the GMM loss, or the MTR / GameFormer variants of
-    it) plus its two off-road terms (`offroad_loss` on the modes' positions, `offroad_score_loss`
-    on their probabilities) at the given weights, the GMM loss of the IL ego head, and minADE;
+    it) plus its two off-road terms (`offroad_losses`: on the modes' positions, and on their
+    probabilities) at the given weights, the GMM loss of the IL ego head, and minADE;
     with the other agents' predictions."""
     ctx = net.context(batch)
     z, na = ctx.z, batch["agents"].shape[1]
@@ -52,8 +52,7 @@ def offline_losses(
     fut, valid = batch["futures"], batch["futures_valid"] & ctx.mask[:, :na, None]
     agent_loss, others = net.decoder.loss(z[:, 1:na], speed[:, 1:], fut[:, 1:], valid[:, 1:], ctx, other_tokens(z, na))
     ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], speed[:, :1]), fut[:, :1], valid[:, :1])
-    offroad = offroad_loss(others.mean, fut[:, 1:], valid[:, 1:], batch, 1)
-    offroad_score = offroad_score_loss(others, fut[:, 1:], valid[:, 1:], batch, 1)
+    offroad, offroad_score = offroad_losses(others, fut[:, 1:], valid[:, 1:], batch, 1)
     with torch.no_grad():
         ade = min_ade(others.mean, fut[:, 1:], valid[:, 1:])
     total = agent_loss + ego_loss + offroad_weight * offroad + offroad_score_weight * offroad_score

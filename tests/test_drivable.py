@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
-from learner.losses import OFFROAD_EVERY, offroad_loss, offroad_score_loss
+from learner.losses import OFFROAD_EVERY, offroad_losses
 from learner.models.decoder import GMMOutput
 from learner.offline import trajectory_quality
 
@@ -72,7 +72,7 @@ def futures(offset: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
 def test_the_position_term_is_the_metres_beyond_the_lane_edge_and_moves_the_modes(offset: float, excess: float) -> None:
     pred = predictions(offset)
     target, valid = futures()
-    loss = offroad_loss(pred.mean, target, valid, scene(), 1)
+    loss, _ = offroad_losses(pred, target, valid, scene(), 1)
     assert float(loss.detach()) == pytest.approx(excess / M, abs=1e-5)  # averaged over the two modes
     if excess > 0:
         loss.backward()
@@ -87,7 +87,7 @@ def test_the_score_term_moves_no_mode_and_scores_the_off_road_one_down() -> None
     values = []
     for _ in range(50):
         mean = predictions(3.0).mean
-        loss = offroad_score_loss(GMMOutput(mean, torch.ones_like(mean), logits), target, valid, batch, 1)
+        _, loss = offroad_losses(GMMOutput(mean, torch.ones_like(mean), logits), target, valid, batch, 1)
         values.append(float(loss.detach()))
         logits.grad = None
         loss.backward()
@@ -101,8 +101,9 @@ def test_the_score_term_moves_no_mode_and_scores_the_off_road_one_down() -> None
 def test_steps_whose_ground_truth_is_off_the_map_are_not_judged() -> None:
     pred = predictions(6.0)
     target, valid = futures(offset=10.0)  # the agents leave the observed map: nothing to judge
-    assert float(offroad_loss(pred.mean, target, valid, scene(), 1).detach()) == 0.0
-    assert float(offroad_score_loss(pred, target, valid, scene(), 1).detach()) == 0.0
+    position, score = offroad_losses(pred, target, valid, scene(), 1)
+    assert float(position.detach()) == 0.0
+    assert float(score.detach()) == 0.0
 
 
 @pytest.mark.parametrize("likely, off", [((2.0, 0.0), 0.0), ((0.0, 2.0), 1.0)])
