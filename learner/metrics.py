@@ -61,9 +61,16 @@ def ade_per_mode(mean: Any, target: Any, valid: Any) -> torch.Tensor:
 
 def min_ade(mean: Any, target: Any, valid: Any) -> torch.Tensor:
     """Over agents with any valid future step: mean of (min over modes of the ADE)."""
+    total, count = min_ade_total(mean, target, valid)
+    return total / count.clamp(min=1)
+
+
+def min_ade_total(mean: Any, target: Any, valid: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """`min_ade` as (sum, number of agents), so a data set pools it over its agents: a mean of
+    per-batch means weights an agent of a sparse batch above one of a crowded batch."""
     has = _t(valid).any(-1)
     best = ade_per_mode(mean, target, valid).min(-1).values
-    return (best * has).sum() / has.sum().clamp(min=1)
+    return (best * has).sum(), has.sum()
 
 
 def score_accuracy(mean: Any, logits: Any, target: Any, valid: Any) -> torch.Tensor:
@@ -137,13 +144,14 @@ def most_likely(mean: Any, logits: Any) -> torch.Tensor:
     return mean.gather(-3, idx).squeeze(-3)
 
 
-def second_difference(traj: Any, valid: Any) -> torch.Tensor:
-    """Mean |p[t+1] - 2 p[t] + p[t-1]| (metres) of trajectories (..., T, 2) that start from the
-    agent's current position (its frame's origin), over triples of valid steps: how much a path
-    bends or jerks from one step to the next (a zig-zag of a metre per step shows here as ~2 m)."""
+def second_difference_total(traj: Any, valid: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """|p[t+1] - 2 p[t] + p[t-1]| (metres) of trajectories (..., T, 2) that start from the agent's
+    current position (its frame's origin), summed over triples of valid steps, and their number
+    (the mean is how much a path bends or jerks from one step to the next: a zig-zag of a metre per
+    step shows as ~2 m)."""
     traj, valid = _t(traj), _t(valid).bool()
     full = torch.cat([torch.zeros_like(traj[..., :1, :]), traj], -2)
     ok = torch.cat([torch.ones_like(valid[..., :1]), valid], -1)
     d2 = (full[..., 2:, :] - 2 * full[..., 1:-1, :] + full[..., :-2, :]).norm(dim=-1)
     m = (ok[..., 2:] & ok[..., 1:-1] & ok[..., :-2]).to(d2.dtype)
-    return (d2 * m).sum() / m.sum().clamp(min=1)
+    return (d2 * m).sum(), m.sum()

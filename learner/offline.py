@@ -29,7 +29,7 @@ from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, loa
 from learner.dataset import DatasetError, OfflineDataset
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
 from learner.losses import gmm_loss, offroad_losses
-from learner.metrics import min_ade, most_likely, second_difference
+from learner.metrics import min_ade, min_ade_total, most_likely, second_difference_total
 from learner.models.decoder import GMMOutput
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
 from learner.models.networks import Networks, current_speed, other_tokens
@@ -37,6 +37,13 @@ from learner.models.networks import Networks, current_speed, other_tokens
 
 def offline_parameters(net: Networks) -> list[torch.nn.Parameter]:
     return [*net.encoder.parameters(), *net.decoder.parameters(), *net.ego_head.parameters()]
+
+
+def scored_futures(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every agent's future (B, N_a, T_f, 2) and the steps a prediction is scored on: those of the
+    agents present now (the encoder's agent tokens; an absent agent has no prediction)."""
+    present = batch["agents_mask"][..., -1].bool()
+    return batch["futures"], batch["futures_valid"].bool() & present[..., None]
 
 
 def offline_losses(
@@ -49,7 +56,7 @@ def offline_losses(
     ctx = net.context(batch)
     z, na = ctx.z, batch["agents"].shape[1]
     speed = current_speed(batch["agents"])
-    fut, valid = batch["futures"], batch["futures_valid"] & ctx.mask[:, :na, None]
+    fut, valid = scored_futures(batch)
     agent_loss, others = net.decoder.loss(z[:, 1:na], speed[:, 1:], fut[:, 1:], valid[:, 1:], ctx, other_tokens(z, na))
     ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], speed[:, :1]), fut[:, :1], valid[:, :1])
     offroad, offroad_score = offroad_losses(others, fut[:, 1:], valid[:, 1:], batch, 1)
@@ -137,31 +144,39 @@ def intention_points(data: OfflineDataset, index: np.ndarray, cfg: Config) -> np
     return kmeans(np.concatenate(ends).astype(np.float64), cfg.model.modes, seed=cfg.seed)
 
 
-def constant_velocity_ade(batch: dict[str, torch.Tensor], dt: float) -> torch.Tensor:
+def constant_velocity_ade(batch: dict[str, torch.Tensor], dt: float) -> tuple[torch.Tensor, torch.Tensor]:
     """minADE of constant-velocity predictions (each agent's current speed along its own heading)
-    for the other agents of a batch, the same agents and futures `offline_losses` scores."""
-    fut, valid = batch["futures"][:, 1:], batch["futures_valid"][:, 1:]
+    for the other agents of a batch, the same agents and steps `offline_losses` scores, as
+    `min_ade_total`'s (sum, count)."""
+    fut, valid = scored_futures(batch)
+    fut, valid = fut[:, 1:], valid[:, 1:]
     times = dt * torch.arange(1, fut.shape[-2] + 1, dtype=fut.dtype)
     mean = torch.zeros(*fut.shape[:-2], 1, fut.shape[-2], 2, dtype=fut.dtype)
     mean[..., 0] = current_speed(batch["agents"])[:, 1:, None, None] * times
-    return min_ade(mean, fut, valid)
+    return min_ade_total(mean, fut, valid)
 
 
-def trajectory_quality(mean: torch.Tensor, logits: torch.Tensor, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-    """What a motion-prediction reviewer looks at first, for the other agents' most likely mode:
-    its mean absolute second difference against the ground truth's on the same steps, and the
-    fraction of its points off the drivable area (`learner.drivable`) among the steps whose ground
-    truth lies on the observed map."""
-    na = batch["agents"].shape[1]
-    fut, valid = batch["futures"][:, 1:], batch["futures_valid"][:, 1:]
+Pooled = tuple[torch.Tensor, torch.Tensor]
+"""A metric as (sum, count) over a batch, so a data set pools it over its own units (agents,
+points, triples of steps) rather than averaging per-batch means."""
+
+
+def trajectory_quality(
+    mean: torch.Tensor, logits: torch.Tensor, fut: torch.Tensor, valid: torch.Tensor, batch: dict[str, torch.Tensor]
+) -> dict[str, Pooled]:
+    """What a motion-prediction reviewer looks at first, for the other agents' most likely mode
+    (mean (B, A, M, T, 2) for agent tokens 1..A, their futures and scored steps (B, A, T)): its
+    mean absolute second difference against the ground truth's on the same steps, and the fraction
+    of its points off the drivable area (`learner.drivable`) among the steps whose ground truth
+    lies on the observed map."""
     best = most_likely(mean, logits)
-    waypoints, wp_valid = lane_waypoints(batch, 1, na - 1)
+    waypoints, wp_valid = lane_waypoints(batch, 1, mean.shape[1])
     judged = on_map(fut, valid, waypoints, wp_valid)
     off = (centreline_distance(best, waypoints, wp_valid) > OFFROAD_M) & judged
     return {
-        "ml_second_diff": float(second_difference(best, valid)),
-        "gt_second_diff": float(second_difference(fut, valid)),
-        "ml_offroad": float(off.sum() / judged.sum().clamp(min=1)),
+        "ml_second_diff": second_difference_total(best, valid),
+        "gt_second_diff": second_difference_total(fut, valid),
+        "ml_offroad": (off.sum(), judged.sum()),
     }
 
 
@@ -169,21 +184,30 @@ def trajectory_quality(mean: torch.Tensor, logits: torch.Tensor, batch: dict[str
 def evaluate_offline(
     net: Networks, data: OfflineDataset, index: np.ndarray, batch_size: int, dt: float
 ) -> dict[str, float]:
-    """Validation losses and minADE, constant velocity's minADE on the same samples, and the most
-    likely mode's smoothness and off-road fraction (`trajectory_quality`)."""
+    """Validation losses (per-batch means, weighted by samples) and, pooled over the whole split
+    so that batching changes nothing: minADE and constant velocity's on the same agents, and the
+    most likely mode's smoothness and off-road fraction (`trajectory_quality`)."""
     net.eval()
-    sums: dict[str, float] = {}
-    n = 0
+    sums: dict[str, list[float]] = {}
+
+    def add(name: str, total: torch.Tensor | float, count: torch.Tensor | float) -> None:
+        acc = sums.setdefault(name, [0.0, 0.0])
+        acc[0] += float(total)
+        acc[1] += float(count)
+
     for batch in data.batches(index, batch_size, None):
         b = len(batch["agents"])
         losses, others = offline_losses(net, batch)
-        found: dict[str, float] = {k: float(v) for k, v in losses.items()}
-        found["cv_minADE"] = float(constant_velocity_ade(batch, dt))
-        found.update(trajectory_quality(others.mean, others.logits, batch))
-        for k, v in found.items():
-            sums[k] = sums.get(k, 0.0) + v * b
-        n += b
-    return {k: v / max(n, 1) for k, v in sums.items()}
+        for k, v in losses.items():
+            if k != "minADE":
+                add(k, float(v) * b, b)
+        fut, valid = scored_futures(batch)
+        fut, valid = fut[:, 1:], valid[:, 1:]  # the other agents
+        add("minADE", *min_ade_total(others.mean, fut, valid))
+        add("cv_minADE", *constant_velocity_ade(batch, dt))
+        for k, (total, count) in trajectory_quality(others.mean, others.logits, fut, valid, batch).items():
+            add(k, total, count)
+    return {k: total / max(count, 1.0) for k, (total, count) in sums.items()}
 
 
 def validate(cfg: Config, out: Path) -> dict[str, float]:

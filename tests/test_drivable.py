@@ -110,12 +110,8 @@ def test_steps_whose_ground_truth_is_off_the_map_are_not_judged() -> None:
 def test_the_metric_counts_the_most_likely_modes_points_off_the_area(likely: tuple[float, float], off: float) -> None:
     pred = predictions(OFFROAD_M + 0.5, likely)
     target, valid = futures()
-    batch = {
-        **scene(),
-        "futures": torch.cat([target[:, :1], target], 1),
-        "futures_valid": torch.cat([valid[:, :1], valid], 1),
-    }
-    quality = trajectory_quality(pred.mean.detach(), pred.logits.detach(), batch)
+    pooled = trajectory_quality(pred.mean.detach(), pred.logits.detach(), target, valid, scene())
+    quality = {k: float(total / count) for k, (total, count) in pooled.items()}
     assert quality["ml_offroad"] == pytest.approx(off)
     if off == 0.0:  # the most likely mode is the ground truth itself
         assert quality["ml_second_diff"] == pytest.approx(quality["gt_second_diff"])

@@ -5,12 +5,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from actors.dataset import log_offline_dataset
 from common.config import Config
 from learner.checkpoint import load_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
+from learner.models.networks import Networks
+from learner.offline import evaluate_offline
 from learner.offline import main as offline_main
 
 
@@ -49,6 +52,19 @@ def test_the_split_is_by_episode(dataset: Path) -> None:
     train, val = data.split(0.25, seed=0)
     assert len(train) and len(val)
     assert not set(data.data["episode"][train]) & set(data.data["episode"][val])
+
+
+def test_validation_metrics_pool_over_the_split_not_over_batches(dataset: Path, smoke_cfg: Config) -> None:
+    # minADE is a mean over agents, off-road a fraction of points: a batch of few agents must not
+    # weigh like a crowded one, so the batch size changes nothing but the losses' rounding
+    data = OfflineDataset(dataset)
+    index = np.arange(len(data))
+    net = Networks(smoke_cfg)
+    one, whole = (evaluate_offline(net, data, index, size, 0.1) for size in (1, len(index)))
+    agents = data.batch(index)["agents_mask"][:, 1:, -1].sum(1)
+    assert len(set(agents.tolist())) > 1  # samples of different crowding, else the check is empty
+    for key in ("minADE", "cv_minADE", "ml_second_diff", "gt_second_diff", "ml_offroad"):
+        assert one[key] == pytest.approx(whole[key], rel=1e-5), key
 
 
 def test_a_corrupt_shard_is_named(dataset: Path, tmp_path: Path) -> None:
