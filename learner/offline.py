@@ -29,7 +29,7 @@ from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, loa
 from learner.dataset import DatasetError, OfflineDataset
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
 from learner.losses import gmm_loss, offroad_losses
-from learner.metrics import min_ade, min_ade_total, most_likely, second_difference_total
+from learner.metrics import ade_per_mode, min_ade, min_ade_total, most_likely, second_difference_total
 from learner.models.decoder import GMMOutput
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
 from learner.models.networks import Networks, current_speed, other_tokens
@@ -180,13 +180,46 @@ def trajectory_quality(
     }
 
 
+def offroad_breakdown(
+    mean: torch.Tensor,
+    logits: torch.Tensor,
+    fut: torch.Tensor,
+    valid: torch.Tensor,
+    batch: dict[str, torch.Tensor],
+    span: int,
+) -> dict[str, Pooled]:
+    """Where the most likely mode's off-road points are, which says what could remove them: by
+    horizon (`ml_offroad_K`: steps K-span+1..K), and beside it the off-road fraction of the mode
+    closest to the ground truth (a better score cannot go below it without leaving the truth) and
+    of points where every mode is off (no score can avoid those). Six times the distance search of
+    `trajectory_quality`, so only `--validate` asks for it."""
+    waypoints, wp_valid = lane_waypoints(batch, 1, mean.shape[1])
+    judged = on_map(fut, valid, waypoints, wp_valid)
+    b, a, m, t, _ = mean.shape
+    off = centreline_distance(mean.reshape(b, a, m * t, 2), waypoints, wp_valid).view(b, a, m, t) > OFFROAD_M
+    off &= judged[:, :, None]
+
+    def of_mode(index: torch.Tensor) -> torch.Tensor:
+        return off.gather(2, index[..., None, None].expand(b, a, 1, t)).squeeze(2)
+
+    likely = of_mode(logits.argmax(-1))
+    out: dict[str, Pooled] = {
+        f"ml_offroad_{end}": (likely[..., end - span : end].sum(), judged[..., end - span : end].sum())
+        for end in range(span, t + 1, span)
+    }
+    out["closest_offroad"] = (of_mode(ade_per_mode(mean, fut, valid).argmin(-1)).sum(), judged.sum())
+    out["every_mode_offroad"] = (off.all(2).sum(), judged.sum())
+    return out
+
+
 @torch.no_grad()
 def evaluate_offline(
-    net: Networks, data: OfflineDataset, index: np.ndarray, batch_size: int, dt: float
+    net: Networks, data: OfflineDataset, index: np.ndarray, batch_size: int, dt: float, breakdown: bool = False
 ) -> dict[str, float]:
     """Validation losses (per-batch means, weighted by samples) and, pooled over the whole split
     so that batching changes nothing: minADE and constant velocity's on the same agents, and the
-    most likely mode's smoothness and off-road fraction (`trajectory_quality`)."""
+    most likely mode's smoothness and off-road fraction (`trajectory_quality`); with `breakdown`,
+    where its off-road points are (`offroad_breakdown`, by 2 s of horizon)."""
     net.eval()
     sums: dict[str, list[float]] = {}
 
@@ -205,7 +238,10 @@ def evaluate_offline(
         fut, valid = fut[:, 1:], valid[:, 1:]  # the other agents
         add("minADE", *min_ade_total(others.mean, fut, valid))
         add("cv_minADE", *constant_velocity_ade(batch, dt))
-        for k, (total, count) in trajectory_quality(others.mean, others.logits, fut, valid, batch).items():
+        quality = trajectory_quality(others.mean, others.logits, fut, valid, batch)
+        if breakdown:
+            quality |= offroad_breakdown(others.mean, others.logits, fut, valid, batch, round(2.0 / dt))
+        for k, (total, count) in quality.items():
             add(k, total, count)
     return {k: total / max(count, 1.0) for k, (total, count) in sums.items()}
 
@@ -216,7 +252,7 @@ def validate(cfg: Config, out: Path) -> dict[str, float]:
     _, val_idx = data.split(cfg.training.offline_val_fraction, cfg.seed)
     net = Networks(cfg)
     net.load_state_dict(load_checkpoint(out / "checkpoints" / "last.pt", expect=cfg).model)
-    return evaluate_offline(net, data, val_idx, cfg.training.offline_batch_size, cfg.scenario.dt)
+    return evaluate_offline(net, data, val_idx, cfg.training.offline_batch_size, cfg.scenario.dt, breakdown=True)
 
 
 def pretrain_stage(cfg: Config, out: Path, progress: bool = True) -> Path:
@@ -251,7 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--validate",
         action="store_true",
-        help="print the last checkpoint's validation metrics (with constant velocity's)",
+        help="print the last checkpoint's validation metrics (with constant velocity's minADE, and where the "
+        "most likely mode's off-road points are)",
     )
     p.add_argument(
         "--belief-only",

@@ -12,7 +12,7 @@ import torch
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
 from learner.losses import OFFROAD_EVERY, offroad_losses
 from learner.models.decoder import GMMOutput
-from learner.offline import trajectory_quality
+from learner.offline import offroad_breakdown, trajectory_quality
 
 NA, T, M = 3, 2 * OFFROAD_EVERY, 2  # ego + 2 other agents, 20 future steps, 2 modes
 
@@ -115,3 +115,42 @@ def test_the_metric_counts_the_most_likely_modes_points_off_the_area(likely: tup
     assert quality["ml_offroad"] == pytest.approx(off)
     if off == 0.0:  # the most likely mode is the ground truth itself
         assert quality["ml_second_diff"] == pytest.approx(quality["gt_second_diff"])
+
+
+def side_path(agent: int, offsets: torch.Tensor) -> torch.Tensor:
+    """(T, 2) positions 1 m apart along the lane at a per-step sideways offset, in agent's frame."""
+    t = torch.arange(1, T + 1, dtype=torch.float32)
+    return torch.stack([t, offsets], -1) if agent == 1 else torch.stack([5.0 - offsets, t], -1)
+
+
+OFF = OFFROAD_M + 1.0
+HALF = T // 2
+
+
+@pytest.mark.parametrize(
+    "modes, expected",
+    [
+        # the likely mode (1) off throughout, the truth's mode on the lane: a score could fix it
+        ((0.0, OFF), {"ml_offroad_10": 1.0, "ml_offroad_20": 1.0, "closest_offroad": 0.0, "every_mode_offroad": 0.0}),
+        # the likely mode leaves the lane halfway: only the later span counts it
+        (
+            (0.0, "late"),
+            {"ml_offroad_10": 0.0, "ml_offroad_20": 1.0, "closest_offroad": 0.0, "every_mode_offroad": 0.0},
+        ),
+        # both modes off, on either side: no score can avoid it
+        ((-OFF, OFF), {"ml_offroad_10": 1.0, "ml_offroad_20": 1.0, "closest_offroad": 1.0, "every_mode_offroad": 1.0}),
+    ],
+)
+def test_the_breakdown_says_when_and_whether_a_score_could_avoid_the_off_road_points(
+    modes: tuple[float, float | str], expected: dict[str, float]
+) -> None:
+    def offsets(mode: float | str) -> torch.Tensor:
+        if mode == "late":
+            return torch.cat([torch.zeros(HALF), torch.full((T - HALF,), OFF)])
+        return torch.full((T,), float(mode))
+
+    mean = torch.stack([torch.stack([side_path(a, offsets(m)) for m in modes]) for a in (1, 2)])[None]
+    logits = torch.tensor([[[0.0, 2.0], [0.0, 2.0]]])  # mode 1 the more likely
+    target, valid = futures()
+    pooled = offroad_breakdown(mean, logits, target, valid, scene(), HALF)
+    assert {k: float(total / count) for k, (total, count) in pooled.items()} == pytest.approx(expected)
