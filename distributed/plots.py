@@ -27,6 +27,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from actors.scenarios import Scenario  # noqa: E402
 from common.config import Config  # noqa: E402
 from common.variants import get_variant  # noqa: E402
+from distributed.probe import probe_bin  # noqa: E402
 
 
 def episode_series(run: Path) -> dict[str, np.ndarray]:
@@ -59,6 +60,11 @@ def probe_series(run: Path) -> dict[str, np.ndarray] | None:
     }
 
 
+def at_points(series: dict[str, np.ndarray], points: np.ndarray, key: str) -> np.ndarray:
+    """Mean of `key` over a run's probes standing for each point (`series["bin"]`); NaN where none."""
+    return np.array([series[key][series["bin"] == b].mean() if (series["bin"] == b).any() else np.nan for b in points])
+
+
 def binned(series: dict[str, np.ndarray], edges: np.ndarray, key: str) -> np.ndarray:
     """Mean of `key` over the episodes ending in each bin of env steps (NaN for an empty bin)."""
     idx = np.digitize(series["step"], edges[1:-1])
@@ -66,17 +72,23 @@ def binned(series: dict[str, np.ndarray], edges: np.ndarray, key: str) -> np.nda
 
 
 def training_curves(
-    runs: Path, policies: list[str], seeds: tuple[int, ...], png: Path, bins: int = 10
+    runs: Path, policies: list[str], seeds: tuple[int, ...], png: Path, probe_every: int, bins: int = 10
 ) -> dict[str, Any]:
     """Reward and success against env steps, mean and spread over seeds: from the greedy probes
-    where every run has them (the honest curve: fixed held-out scenarios, no exploration, probed at
-    the same env steps in every run), else from the training episodes, binned by env steps."""
+    where every run has them (the honest curve: fixed held-out scenarios, no exploration), each
+    at the multiple of `probe_every` it stands for (`probe_bin`; a probe skipped while the previous
+    one still ran leaves its seed out of that point, nothing is interpolated: `seeds_per_point`
+    says how many seeds each point has), else from the training episodes, binned by env steps."""
     dirs = {p: [runs / "train" / f"{p}-s{s}" for s in seeds] for p in policies}
     probes = {p: [probe_series(d) for d in ds] for p, ds in dirs.items()}
-    use_probes = all(series is not None for ps in probes.values() for series in ps)
+    use_probes = probe_every > 0 and all(series is not None for ps in probes.values() for series in ps)
     if use_probes:
         data = {p: [s for s in ps if s is not None] for p, ps in probes.items()}
-        centres = np.unique(np.concatenate([s["step"] for ps in data.values() for s in ps]))
+        for ps in data.values():
+            for run_probes in ps:
+                run_probes["bin"] = np.array([probe_bin(x, probe_every) for x in run_probes["step"]], dtype=float)
+        points = np.unique(np.concatenate([s["bin"] for ps in data.values() for s in ps]))
+        centres = points * probe_every
         edges = None
     else:
         data = {p: [episode_series(d) for d in ds] for p, ds in dirs.items()}
@@ -92,8 +104,9 @@ def training_curves(
     for p, series in data.items():
         out[p] = {}
         for ax, key in zip(axes, ("reward", "success"), strict=True):
-            if edges is None:  # a probe missing at some step (a run stopped early) stays NaN
-                curves = np.stack([np.interp(centres, s["step"], s[key], left=np.nan, right=np.nan) for s in series])
+            if edges is None:  # a seed without a probe at a point stays NaN there
+                curves = np.stack([at_points(s, points, key) for s in series])
+                out[p]["seeds_per_point"] = np.isfinite(curves).sum(0).tolist()
             else:
                 curves = np.stack([binned(s, edges, key) for s in series])
             with warnings.catch_warnings():  # a bin no seed reached stays NaN, and is not drawn

@@ -41,6 +41,25 @@ def next_probe_step(env_steps: int, every: int) -> int:
     return (env_steps // every + 1) * every
 
 
+def probe_bin(env_steps: float, every: int) -> int:
+    """The multiple of `every` (as its index) a probe stands for: a probe starts at the first status
+    tick past its due step, or later when the previous probe was still running, so it is taken
+    at the nearest multiple."""
+    return int(round(env_steps / every))
+
+
+def resume_probe_step(out: Path, restored_steps: int, every: int) -> int:
+    """Where a resumed run's next probe falls due: at once when the last probe due by its
+    checkpoint is missing from OUT/probes.jsonl (it was still running when the run stopped, and
+    its weights are gone), so the curve has no gap a resume made; else the next multiple."""
+    f = out / "probes.jsonl"
+    done = [json.loads(line)["env_steps"] for line in f.read_text().splitlines() if line.strip()] if f.is_file() else []
+    due = restored_steps // every
+    if not any(probe_bin(s, every) >= due for s in done):
+        return restored_steps
+    return next_probe_step(restored_steps, every)
+
+
 class Probe:
     def __init__(
         self, cfg: Config, variant: Variant, networks: Networks, cache: ExpertCache, offline: Networks | None = None

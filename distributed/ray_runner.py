@@ -30,7 +30,7 @@ from tqdm import tqdm
 from common.config import Config
 from common.files import write_atomically
 from common.variants import Variant
-from distributed.probe import ProbeWorker, next_probe_step, record_probe
+from distributed.probe import ProbeWorker, next_probe_step, record_probe, resume_probe_step
 from distributed.ray_learner import LearnerActor
 from distributed.rollout import RolloutWorker
 
@@ -103,7 +103,7 @@ class RayRunner:
                 .remote(cfg, variant.name, reference.read_bytes() if reference is not None else None)
             )
         restored_steps = int(self.restored["env_steps"]) if self.restored else 0
-        self._probe_next = next_probe_step(restored_steps, every) if every and restored_steps else 0
+        self._probe_next = resume_probe_step(self.out, restored_steps, every) if every and restored_steps else 0
         self._probe_pending: tuple[Any, int, int] | None = None
         self.reports: dict[int, dict[str, Any]] = {}
         self.status: dict[str, Any] = {}

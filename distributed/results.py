@@ -475,10 +475,12 @@ def main(argv: list[str] | None = None) -> int:
             here = args.out.resolve().name
             blocks[args.blocks + "beside"] = markdown_beside(found, other, here, args.beside.resolve().parent.name)
         if not args.no_plots:
+            from common.loading import load_config
             from distributed.plots import training_curves
 
             policies = [*trained_policies(specs[0]), *specs[0].curves]
-            curves = training_curves(args.runs, policies, specs[0].seeds, args.out / "fig4.png")
+            every = load_config(specs[0].config, []).training.probe_every_steps
+            curves = training_curves(args.runs, policies, specs[0].seeds, args.out / "fig4.png", every)
             (args.out / "curves.json").write_text(json.dumps(curves, indent=1))
         if args.doc.is_file():
             fill_markers(args.doc, blocks)

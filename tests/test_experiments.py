@@ -435,21 +435,48 @@ def test_beside_puts_each_claims_verdict_next_to_another_runs(tmp_path: Path) ->
 def test_fig4_is_drawn_from_the_greedy_probes_where_every_run_has_them(tmp_path: Path) -> None:
     from distributed.plots import training_curves
 
+    # probes start at the first status tick past their due step: 0, ~1000, ~2000 env steps; seed 1
+    # of mcts-offline lost its 1000 probe (still running when the next fell due)
+    steps = {0: (0, 1012, 2040), 1: (0, 1003, 1998)}
     for policy, base in (("mcts-dqn-offline", 0.5), ("mcts-offline", 0.7)):
         for seed in (0, 1):
             run = tmp_path / "train" / f"{policy}-s{seed}"
             run.mkdir(parents=True)
             rows = [
-                {"env_steps": s, "episodes": 10, "success": base + 0.1 * seed, "reward": 100.0 + s / 100 + seed}
-                for s in (0, 1000, 2000)
+                {"env_steps": s, "episodes": 10, "success": base + 0.1 * seed, "reward": 100.0 + 10 * i + seed}
+                for i, s in enumerate(steps[seed])
+                if not (policy == "mcts-offline" and seed == 1 and i == 1)
             ]
             (run / "probes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    curves = training_curves(tmp_path, ["mcts-dqn-offline", "mcts-offline"], (0, 1), tmp_path / "fig4.png")
+    curves = training_curves(tmp_path, ["mcts-dqn-offline", "mcts-offline"], (0, 1), tmp_path / "fig4.png", 1000)
     assert curves["source"] == "probes" and curves["env_steps"] == [0.0, 1000.0, 2000.0]
     assert curves["mcts-dqn-offline"]["success"]["mean"] == pytest.approx([0.55] * 3)
-    assert curves["mcts-offline"]["reward"]["mean"] == pytest.approx([100.5, 110.5, 120.5])
-    assert curves["mcts-offline"]["success"]["std"] == pytest.approx([0.05] * 3)
+    assert curves["mcts-dqn-offline"]["seeds_per_point"] == [2, 2, 2]
+    # the lost probe is left out, not interpolated between its neighbours
+    assert curves["mcts-offline"]["reward"]["mean"] == pytest.approx([100.5, 110.0, 120.5])
+    assert curves["mcts-offline"]["reward"]["std"] == pytest.approx([0.5, 0.0, 0.5])
+    assert curves["mcts-offline"]["seeds_per_point"] == [2, 1, 2]
     assert (tmp_path / "fig4.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "recorded, restored, expected",
+    [
+        ([0, 3046], 6200, 6200),  # the 6000 probe was still running at the stop: probe at once
+        ([0, 3046, 6045], 7600, 9000),  # nothing lost: the next multiple
+        ([0, 3046, 10310], 11000, 12000),  # the 9000 probe started late, at 10310: it stands for 9000
+        ([], 1800, 1800),  # even the first probe was lost
+        (None, 1200, 1200),  # no probes file at all
+    ],
+)
+def test_a_resumed_run_reprobes_at_once_when_its_last_due_probe_was_lost(
+    tmp_path: Path, recorded: list[int] | None, restored: int, expected: int
+) -> None:
+    from distributed.probe import resume_probe_step
+
+    if recorded is not None:
+        (tmp_path / "probes.jsonl").write_text("".join(json.dumps({"env_steps": s}) + "\n" for s in recorded))
+    assert resume_probe_step(tmp_path, restored, 3000) == expected
 
 
 def test_fig5_is_chosen_by_its_rule() -> None:
