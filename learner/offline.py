@@ -191,8 +191,8 @@ def offroad_breakdown(
     """Where the most likely mode's off-road points are, which says what could remove them: by
     horizon (`ml_offroad_K`: steps K-span+1..K), and beside it the off-road fraction of the mode
     closest to the ground truth (a better score cannot go below it without leaving the truth) and
-    of points where every mode is off (no score can avoid those). Six times the distance search of
-    `trajectory_quality`, so only `--validate` asks for it."""
+    of points where every mode is off (no score can avoid those). It searches the nearest waypoint
+    for every mode, M times `trajectory_quality`'s search, so only `--validate` asks for it."""
     waypoints, wp_valid = lane_waypoints(batch, 1, mean.shape[1])
     judged = on_map(fut, valid, waypoints, wp_valid)
     b, a, m, t, _ = mean.shape
