@@ -27,7 +27,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from actors.scenarios import Scenario  # noqa: E402
 from common.config import Config  # noqa: E402
 from common.variants import get_variant  # noqa: E402
-from distributed.probe import probe_bin  # noqa: E402
+from distributed.probe import probe_bin, read_probes  # noqa: E402
 
 
 def episode_series(run: Path) -> dict[str, np.ndarray]:
@@ -47,10 +47,7 @@ def episode_series(run: Path) -> dict[str, np.ndarray]:
 def probe_series(run: Path) -> dict[str, np.ndarray] | None:
     """Per greedy probe of a run (`probes.jsonl`: fixed held-out scenarios, no exploration): the env
     step it ran at, its mean reward and success; None for a run without probes."""
-    f = run / "probes.jsonl"
-    if not f.is_file():
-        return None
-    rows = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+    rows = read_probes(run)
     if not rows:
         return None
     return {
@@ -60,15 +57,9 @@ def probe_series(run: Path) -> dict[str, np.ndarray] | None:
     }
 
 
-def at_points(series: dict[str, np.ndarray], points: np.ndarray, key: str) -> np.ndarray:
-    """Mean of `key` over a run's probes standing for each point (`series["bin"]`); NaN where none."""
-    return np.array([series[key][series["bin"] == b].mean() if (series["bin"] == b).any() else np.nan for b in points])
-
-
-def binned(series: dict[str, np.ndarray], edges: np.ndarray, key: str) -> np.ndarray:
-    """Mean of `key` over the episodes ending in each bin of env steps (NaN for an empty bin)."""
-    idx = np.digitize(series["step"], edges[1:-1])
-    return np.array([series[key][idx == i].mean() if (idx == i).any() else np.nan for i in range(len(edges) - 1)])
+def group_means(values: np.ndarray, groups: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Mean of `values` over the entries of each label in `groups`; NaN for a label with none."""
+    return np.array([values[groups == g].mean() if (groups == g).any() else np.nan for g in labels])
 
 
 def training_curves(
@@ -86,14 +77,17 @@ def training_curves(
         data = {p: [s for s in ps if s is not None] for p, ps in probes.items()}
         for ps in data.values():
             for run_probes in ps:
-                run_probes["bin"] = np.array([probe_bin(x, probe_every) for x in run_probes["step"]], dtype=float)
-        points = np.unique(np.concatenate([s["bin"] for ps in data.values() for s in ps]))
-        centres = points * probe_every
-        edges = None
+                run_probes["group"] = np.array([probe_bin(x, probe_every) for x in run_probes["step"]])
+        labels = np.unique(np.concatenate([s["group"] for ps in data.values() for s in ps]))
+        centres = labels * float(probe_every)
     else:
         data = {p: [episode_series(d) for d in ds] for p, ds in dirs.items()}
         top = max(float(s["step"].max()) for ps in data.values() for s in ps)
         edges = np.linspace(0.0, top, bins + 1)
+        for ps in data.values():
+            for run_episodes in ps:
+                run_episodes["group"] = np.digitize(run_episodes["step"], edges[1:-1])
+        labels = np.arange(bins)
         centres = (edges[:-1] + edges[1:]) / 2
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     out: dict[str, Any] = {
@@ -104,11 +98,10 @@ def training_curves(
     for p, series in data.items():
         out[p] = {}
         for ax, key in zip(axes, ("reward", "success"), strict=True):
-            if edges is None:  # a seed without a probe at a point stays NaN there
-                curves = np.stack([at_points(s, points, key) for s in series])
+            # a seed without a probe at a point, or an episode in a bin, stays NaN there
+            curves = np.stack([group_means(s[key], s["group"], labels) for s in series])
+            if use_probes:
                 out[p]["seeds_per_point"] = np.isfinite(curves).sum(0).tolist()
-            else:
-                curves = np.stack([binned(s, edges, key) for s in series])
             with warnings.catch_warnings():  # a bin no seed reached stays NaN, and is not drawn
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)

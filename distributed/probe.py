@@ -48,14 +48,18 @@ def probe_bin(env_steps: float, every: int) -> int:
     return int(round(env_steps / every))
 
 
+def read_probes(out: Path) -> list[dict[str, Any]]:
+    """The probes `record_probe` wrote to OUT/probes.jsonl, oldest first (none without the file)."""
+    f = out / "probes.jsonl"
+    return [json.loads(line) for line in f.read_text().splitlines() if line.strip()] if f.is_file() else []
+
+
 def resume_probe_step(out: Path, restored_steps: int, every: int) -> int:
     """Where a resumed run's next probe falls due: at once when the last probe due by its
     checkpoint is missing from OUT/probes.jsonl (it was still running when the run stopped, and
     its weights are gone), so the curve has no gap a resume made; else the next multiple."""
-    f = out / "probes.jsonl"
-    done = [json.loads(line)["env_steps"] for line in f.read_text().splitlines() if line.strip()] if f.is_file() else []
     due = restored_steps // every
-    if not any(probe_bin(s, every) >= due for s in done):
+    if not any(probe_bin(r["env_steps"], every) >= due for r in read_probes(out)):
         return restored_steps
     return next_probe_step(restored_steps, every)
 

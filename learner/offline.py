@@ -144,12 +144,12 @@ def intention_points(data: OfflineDataset, index: np.ndarray, cfg: Config) -> np
     return kmeans(np.concatenate(ends).astype(np.float64), cfg.model.modes, seed=cfg.seed)
 
 
-def constant_velocity_ade(batch: dict[str, torch.Tensor], dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+def constant_velocity_ade(
+    batch: dict[str, torch.Tensor], fut: torch.Tensor, valid: torch.Tensor, dt: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """minADE of constant-velocity predictions (each agent's current speed along its own heading)
-    for the other agents of a batch, the same agents and steps `offline_losses` scores, as
-    `min_ade_total`'s (sum, count)."""
-    fut, valid = scored_futures(batch)
-    fut, valid = fut[:, 1:], valid[:, 1:]
+    for the other agents of a batch, on their futures and scored steps (B, A, T) as `offline_losses`
+    scores them, as `min_ade_total`'s (sum, count)."""
     times = dt * torch.arange(1, fut.shape[-2] + 1, dtype=fut.dtype)
     mean = torch.zeros(*fut.shape[:-2], 1, fut.shape[-2], 2, dtype=fut.dtype)
     mean[..., 0] = current_speed(batch["agents"])[:, 1:, None, None] * times
@@ -162,53 +162,48 @@ points, triples of steps) rather than averaging per-batch means."""
 
 
 def trajectory_quality(
-    mean: torch.Tensor, logits: torch.Tensor, fut: torch.Tensor, valid: torch.Tensor, batch: dict[str, torch.Tensor]
-) -> dict[str, Pooled]:
-    """What a motion-prediction reviewer looks at first, for the other agents' most likely mode
-    (mean (B, A, M, T, 2) for agent tokens 1..A, their futures and scored steps (B, A, T)): its
-    mean absolute second difference against the ground truth's on the same steps, and the fraction
-    of its points off the drivable area (`learner.drivable`) among the steps whose ground truth
-    lies on the observed map."""
-    best = most_likely(mean, logits)
-    waypoints, wp_valid = lane_waypoints(batch, 1, mean.shape[1])
-    judged = on_map(fut, valid, waypoints, wp_valid)
-    off = (centreline_distance(best, waypoints, wp_valid) > OFFROAD_M) & judged
-    return {
-        "ml_second_diff": second_difference_total(best, valid),
-        "gt_second_diff": second_difference_total(fut, valid),
-        "ml_offroad": (off.sum(), judged.sum()),
-    }
-
-
-def offroad_breakdown(
     mean: torch.Tensor,
     logits: torch.Tensor,
     fut: torch.Tensor,
     valid: torch.Tensor,
     batch: dict[str, torch.Tensor],
-    span: int,
+    span: int | None = None,
 ) -> dict[str, Pooled]:
-    """Where the most likely mode's off-road points are, which says what could remove them: by
-    horizon (`ml_offroad_K`: steps K-span+1..K), and beside it the off-road fraction of the mode
-    closest to the ground truth (a better score cannot go below it without leaving the truth) and
-    of points where every mode is off (no score can avoid those). It searches the nearest waypoint
-    for every mode, M times `trajectory_quality`'s search, so only `--validate` asks for it."""
+    """What a motion-prediction reviewer looks at first, for the other agents' most likely mode
+    (mean (B, A, M, T, 2) for agent tokens 1..A, their futures and scored steps (B, A, T)): its
+    mean absolute second difference against the ground truth's on the same steps, and the fraction
+    of its points off the drivable area (`learner.drivable`) among the steps whose ground truth
+    lies on the observed map.
+
+    With `span`, also where those off-road points are, which says what could remove them: by
+    horizon (`ml_offroad_K`: steps K-span+1..K), the off-road fraction of the mode closest to the
+    ground truth (a better score cannot go below it without leaving the truth) and of points where
+    every mode is off (no score can avoid those). That searches the nearest waypoint for every
+    mode, M times the work, so only `--validate` asks for it."""
+    best = most_likely(mean, logits)
     waypoints, wp_valid = lane_waypoints(batch, 1, mean.shape[1])
     judged = on_map(fut, valid, waypoints, wp_valid)
+    out: dict[str, Pooled] = {
+        "ml_second_diff": second_difference_total(best, valid),
+        "gt_second_diff": second_difference_total(fut, valid),
+    }
+    if span is None:
+        off = (centreline_distance(best, waypoints, wp_valid) > OFFROAD_M) & judged
+        out["ml_offroad"] = (off.sum(), judged.sum())
+        return out
     b, a, m, t, _ = mean.shape
-    off = centreline_distance(mean.reshape(b, a, m * t, 2), waypoints, wp_valid).view(b, a, m, t) > OFFROAD_M
-    off &= judged[:, :, None]
+    every = centreline_distance(mean.reshape(b, a, m * t, 2), waypoints, wp_valid).view(b, a, m, t) > OFFROAD_M
+    every &= judged[:, :, None]
 
     def of_mode(index: torch.Tensor) -> torch.Tensor:
-        return off.gather(2, index[..., None, None].expand(b, a, 1, t)).squeeze(2)
+        return every.gather(2, index[..., None, None].expand(b, a, 1, t)).squeeze(2)
 
-    likely = of_mode(logits.argmax(-1))
-    out: dict[str, Pooled] = {
-        f"ml_offroad_{end}": (likely[..., end - span : end].sum(), judged[..., end - span : end].sum())
-        for end in range(span, t + 1, span)
-    }
+    likely = of_mode(logits.argmax(-1))  # the mode `most_likely` picks
+    out["ml_offroad"] = (likely.sum(), judged.sum())
+    for end in range(span, t + 1, span):
+        out[f"ml_offroad_{end}"] = (likely[..., end - span : end].sum(), judged[..., end - span : end].sum())
     out["closest_offroad"] = (of_mode(ade_per_mode(mean, fut, valid).argmin(-1)).sum(), judged.sum())
-    out["every_mode_offroad"] = (off.all(2).sum(), judged.sum())
+    out["every_mode_offroad"] = (every.all(2).sum(), judged.sum())
     return out
 
 
@@ -219,7 +214,7 @@ def evaluate_offline(
     """Validation losses (per-batch means, weighted by samples) and, pooled over the whole split
     so that batching changes nothing: minADE and constant velocity's on the same agents, and the
     most likely mode's smoothness and off-road fraction (`trajectory_quality`); with `breakdown`,
-    where its off-road points are (`offroad_breakdown`, by 2 s of horizon)."""
+    where its off-road points are (by 2 s of horizon)."""
     net.eval()
     sums: dict[str, list[float]] = {}
 
@@ -237,11 +232,9 @@ def evaluate_offline(
         fut, valid = scored_futures(batch)
         fut, valid = fut[:, 1:], valid[:, 1:]  # the other agents
         add("minADE", *min_ade_total(others.mean, fut, valid))
-        add("cv_minADE", *constant_velocity_ade(batch, dt))
-        quality = trajectory_quality(others.mean, others.logits, fut, valid, batch)
-        if breakdown:
-            quality |= offroad_breakdown(others.mean, others.logits, fut, valid, batch, round(2.0 / dt))
-        for k, (total, count) in quality.items():
+        add("cv_minADE", *constant_velocity_ade(batch, fut, valid, dt))
+        span = round(2.0 / dt) if breakdown else None
+        for k, (total, count) in trajectory_quality(others.mean, others.logits, fut, valid, batch, span).items():
             add(k, total, count)
     return {k: total / max(count, 1.0) for k, (total, count) in sums.items()}
 

@@ -12,7 +12,7 @@ import torch
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
 from learner.losses import OFFROAD_EVERY, offroad_losses
 from learner.models.decoder import GMMOutput
-from learner.offline import offroad_breakdown, trajectory_quality
+from learner.offline import trajectory_quality
 
 NA, T, M = 3, 2 * OFFROAD_EVERY, 2  # ego + 2 other agents, 20 future steps, 2 modes
 
@@ -152,5 +152,8 @@ def test_the_breakdown_says_when_and_whether_a_score_could_avoid_the_off_road_po
     mean = torch.stack([torch.stack([side_path(a, offsets(m)) for m in modes]) for a in (1, 2)])[None]
     logits = torch.tensor([[[0.0, 2.0], [0.0, 2.0]]])  # mode 1 the more likely
     target, valid = futures()
-    pooled = offroad_breakdown(mean, logits, target, valid, scene(), HALF)
-    assert {k: float(total / count) for k, (total, count) in pooled.items()} == pytest.approx(expected)
+    pooled = trajectory_quality(mean, logits, target, valid, scene(), HALF)
+    assert {k: float(pooled[k][0] / pooled[k][1]) for k in expected} == pytest.approx(expected)
+    # the most likely mode's whole-horizon fraction from the per-mode search equals the plain one
+    plain = trajectory_quality(mean, logits, target, valid, scene())
+    assert float(pooled["ml_offroad"][0]) == float(plain["ml_offroad"][0])
