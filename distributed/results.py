@@ -398,8 +398,9 @@ def markdown_belief(table: dict[str, Any], ratios: dict[str, dict[str, list[floa
 
 
 def markdown_beside(found: list[dict[str, Any]], other: list[dict[str, Any]], here: str, there: str) -> str:
-    """Each claim's verdict in this run beside its verdict in another run's findings (by claim)."""
-    theirs = {f["claim"]: f for f in other}
+    """Each claim's verdict in this run beside its verdict in another run's findings (by claim and
+    metric: one claim is often judged on two)."""
+    theirs = {(f["claim"], f["metric"]): f for f in other}
 
     def cell(f: dict[str, Any] | None) -> str:
         if f is None:
@@ -408,7 +409,7 @@ def markdown_beside(found: list[dict[str, Any]], other: list[dict[str, Any]], he
 
     lines = [f"| Claim | Metric | {here} | {there} |", "|---" * 4 + "|"]
     for f in found:
-        lines.append(f"| {f['claim']} | {f['metric']} | {cell(f)} | {cell(theirs.get(f['claim']))} |")
+        lines.append(f"| {f['claim']} | {f['metric']} | {cell(f)} | {cell(theirs.get((f['claim'], f['metric'])))} |")
     return "\n".join(lines)
 
 

@@ -430,6 +430,11 @@ def test_beside_puts_each_claims_verdict_next_to_another_runs(tmp_path: Path) ->
     first, second = lines[2].split(" | "), lines[3].split(" | ")
     assert first[2].startswith(f"**{found[0]['verdict']}**") and first[3].startswith("**reversed**")
     assert second[3] == "– |"
+    # every other row is the run beside itself, metric by metric (one claim is judged on two)
+    assert len({f["claim"] for f in found}) < len(found)
+    for line in lines[4:]:
+        cells = line.split(" | ")
+        assert cells[2] == cells[3].removesuffix(" |"), line
 
 
 def test_fig4_is_drawn_from_the_greedy_probes_where_every_run_has_them(tmp_path: Path) -> None:
