@@ -100,7 +100,7 @@ class LearnedAgent:
 
     @torch.inference_mode()
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
-        rows, ctx, speed = encode_observation(self.net, obs)
+        rows, ctx, anchor = encode_observation(self.net, obs)
         z = ctx.z
         poses = scene.agents.pose[rows]
         ids = scene.agents.ids[rows]
@@ -115,7 +115,7 @@ class LearnedAgent:
         else:
             ego_input = torch.from_numpy(plan) if self.variant.belief == "online_ego" else None
             latent = self.tracker.update(self.net, ids, z_tr, ego_input)
-        pred = decode_prediction(self.net, z[0], latent, speed, rows, scene, ctx, ego_head=self.variant.prior == "il")
+        pred = decode_prediction(self.net, z[0], latent, anchor, rows, scene, ctx, ego_head=self.variant.prior == "il")
         if self.offline is not None:
             t0 = time.perf_counter()
             pred.offline = self.offline.predict(obs, scene)
@@ -127,7 +127,7 @@ class LearnedAgent:
             "ids": ids.copy(),
             "plan": plan,
             "poses": poses,
-            "speed": speed[rows].numpy().copy(),
+            "anchor": anchor[rows].numpy().copy(),
             "q": pred.q_values,
         }
         return pred

@@ -22,6 +22,7 @@ from actors.scenarios import Scenario
 from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
+from learner.models.anchor import ANCHORS, anchor_times
 from learner.models.networks import Networks
 
 
@@ -90,18 +91,18 @@ def prediction_buffer(
     cfg: Config, steps: list[dict[str, Any]], truth: dict[str, Any], scenario: str, version: int
 ) -> EpisodeBuffer:
     """An episode's prediction buffer from the learned agent's per-decision records (`LearnedAgent.last`:
-    tracked latents, ids, ego plans, speeds) and the environment's hindsight futures."""
+    tracked latents, ids, ego plans, anchors) and the environment's hindsight futures."""
     o, m = cfg.observation, cfg.model
     t, n = len(steps), o.num_tracked
     z = np.zeros((t, n, m.hidden_dim), np.float32)
     ids = np.full((t, n), -1, np.int64)
     plan = np.zeros((t, n, m.ego_plan_steps, 3), np.float32)
-    speed = np.zeros((t, n), np.float32)
+    anchor = np.zeros((t, n, len(ANCHORS[m.anchor]), len(anchor_times(o.future_steps, cfg.scenario.dt)), 2), np.float32)
     pose = np.zeros((t, n, 3), np.float32)
     for k, rec in enumerate(steps):
         a = len(rec["ids"])
-        z[k, :a], ids[k, :a], plan[k, :a], speed[k, :a] = rec["z"], rec["ids"], rec["plan"], rec["speed"]
+        z[k, :a], ids[k, :a], plan[k, :a], anchor[k, :a] = rec["z"], rec["ids"], rec["plan"], rec["anchor"]
         pose[k, :a] = rec["poses"]
     if not np.array_equal(truth["ids"][:t], ids):
         raise RuntimeError("tracked ids in the prediction buffer differ from the environment's hindsight ids")
-    return EpisodeBuffer(z, ids, plan, speed, pose, truth["futures"][:t], truth["valid"][:t], version, scenario)
+    return EpisodeBuffer(z, ids, plan, anchor, pose, truth["futures"][:t], truth["valid"][:t], version, scenario)

@@ -22,7 +22,7 @@ from actors.geometry import to_global, to_local
 from actors.scenario_log import LogCache, ScenarioLog
 from learner.models.context import SceneContext
 from learner.models.decoder import GMMOutput
-from learner.models.networks import Networks, current_speed, obs_to_batch
+from learner.models.networks import Networks, obs_to_batch
 
 F = NDArray[np.float64]
 
@@ -162,16 +162,16 @@ def encode_observation(
     net: Networks, obs: dict[str, NDArray[Any]]
 ) -> tuple[NDArray[np.intp], SceneContext, torch.Tensor]:
     """f_theta on one observation: the tracked agents' token rows, the scene context (its tokens
-    z, (1, T, D)) and every agent's current speed (T_a,)."""
+    z, (1, T, D)) and every agent token's anchors (T_a, R, K, 2)."""
     batch = obs_to_batch([obs])
-    return tracked_rows(obs), net.context(batch), current_speed(batch["agents"])[0]
+    return tracked_rows(obs), net.context(batch), net.anchors(batch)[0]
 
 
 def decode_prediction(
     net: Networks,
     z: torch.Tensor,
     latent: torch.Tensor,
-    speed: torch.Tensor,
+    anchor: torch.Tensor,
     rows: NDArray[np.intp],
     scene: Scene,
     ctx: SceneContext,
@@ -179,12 +179,12 @@ def decode_prediction(
 ) -> Prediction:
     """Decode tracked agents' latents (z or beliefs) and the ego token into a world-frame Prediction.
 
-    z (T, D) token encodings of one observation; latent (N, D) for the tracked rows; speed (T,);
+    z (T, D) token encodings of one observation; latent (N, D) for the tracked rows; anchor (T_a, R, K, 2);
     ctx the observation's tokens and relative poses (batch of one), for the attention decoders.
     `ego_head`: decode the IL head's ego trajectory too (only the `il` prior reads it).
     """
     tokens = torch.as_tensor(rows, dtype=torch.long)[None]
-    agents = net.decoder(latent[None], speed[rows][None], ctx, tokens)
+    agents = net.decoder(latent[None], anchor[rows][None], ctx, tokens)
     agents = GMMOutput(agents.mean[0], agents.sigma[0], agents.logits[0])
     q = net.q.q1(z[0])
     pose = scene.agents.pose[rows]
@@ -198,7 +198,7 @@ def decode_prediction(
         q_values=q.double().numpy(),
     )
     if ego_head:
-        ego = net.ego_head(z[0], speed[0])
+        ego = net.ego_head(z[0], anchor[0])
         pred.ego_traj = to_global(ego.mean.double().numpy(), scene.agents.pose[0])
         pred.ego_probs = ego.probs.double().numpy()
     return pred

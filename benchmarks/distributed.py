@@ -46,6 +46,7 @@ from distributed.codec import Source, encode  # noqa: E402
 from distributed.launch import default_init  # noqa: E402
 from distributed.learner_service import LearnerService  # noqa: E402
 from distributed.ray_runner import RayRunner  # noqa: E402
+from learner.models.anchor import anchor_times  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -101,7 +102,7 @@ def fake_episode(cfg: Config, steps: int, version: int) -> tuple[list[Transition
         rng.normal(size=(t, n, d)).astype(np.float32),
         np.tile(np.arange(n), (t, 1)),
         np.zeros((t, n, cfg.model.ego_plan_steps, 3), np.float32),
-        np.ones((t, n), np.float32),
+        np.ones((t, n, 1, len(anchor_times(o.future_steps, cfg.scenario.dt)), 2), np.float32),
         np.zeros((t, n, 3), np.float32),
         rng.normal(size=(t, n, o.future_steps, 2)).astype(np.float32),
         np.ones((t, n, o.future_steps), bool),
@@ -152,13 +153,7 @@ def learner_capacity(cfg: Config, steps_per_episode: int = 100) -> dict[str, flo
     for _ in range(100):
         learner.q_update(learner.replay.sample(batch, learner.rng))
     q_ms = (time.perf_counter() - t0) / 100 * 1e3
-    ep = dataclasses.replace(
-        ep,
-        **{
-            f: getattr(ep, f)[:steps_per_episode]
-            for f in ("z", "ids", "ego_plan", "speed", "pose", "futures", "future_valid")
-        },
-    )
+    ep = ep.first_steps(steps_per_episode)
     t0 = time.perf_counter()
     for _ in range(5):
         learner.add_episode(ep)

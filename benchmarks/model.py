@@ -58,9 +58,9 @@ def main() -> None:
             t1 = time.perf_counter()
             b = net.belief(z[0, tracked], belief, plan)
             t2 = time.perf_counter()
-            speed = batch["agents"][0, :, -1, 4]
-            net.decoder(b[None], speed[tracked][None], ctx, tracked[None])
-            net.ego_head(z[0, 0], speed[0])
+            anchor = net.anchors(batch)[0]
+            net.decoder(b[None], anchor[tracked][None], ctx, tracked[None])
+            net.ego_head(z[0, 0], anchor[0])
             net.q.q1(z[0, 0])
             t3 = time.perf_counter()
             if i >= 10:  # warm-up excluded

@@ -81,6 +81,7 @@ class ObservationConfig:
 
 
 PredictorName = Literal["gmm", "mtr", "gameformer"]
+AnchorName = Literal["constant_velocity", "lane", "mixed"]
 ATTENTION_PREDICTORS = ("mtr", "gameformer")
 """model.predictor values whose f_phi is an attention decoder (the MTR- and GameFormer-style baselines)."""
 
@@ -106,6 +107,9 @@ class ModelConfig:
     """f_phi: the paper's MLP GMM decoder, or an MTR-style / GameFormer-style attention decoder."""
     decoder_layers: int = bounded(3, 1, 12)
     """MTR-style refinement layers, or GameFormer-style levels (level 0 to decoder_layers - 1)."""
+    anchor: AnchorName = "constant_velocity"
+    """What decoded modes are residuals on: the agent at its current speed straight ahead, along the
+    observed lane centrelines, or half the modes each way (`learner.models.anchor`)."""
 
 
 @dataclass(frozen=True)

@@ -42,16 +42,16 @@ class EpisodeBuffer:
 
     z (T, N, D) latent observations of the tracked agents; ids (T, N), -1 for empty slots;
     ego_plan (T, N, T_o, 3) the ego's previous planned trajectory in each agent's current frame;
-    speed (T, N) agent speed (the decoder's constant-velocity anchor); pose (T, N, 3) each agent's
-    world x, y, heading (its frame at that step: consecutive predictions are compared in one
-    frame); futures (T, N, T_f, 2) and future_valid (T, N, T_f) the ground truth in each agent's
-    frame, known only after the episode.
+    anchor (T, N, R, K, 2) each agent's anchors' points (what the decoder's modes are residuals on);
+    pose (T, N, 3) each agent's world x, y, heading (its frame at that step: consecutive
+    predictions are compared in one frame); futures (T, N, T_f, 2) and future_valid (T, N, T_f)
+    the ground truth in each agent's frame, known only after the episode.
     """
 
     z: NDArray[np.float32]
     ids: NDArray[np.int64]
     ego_plan: NDArray[np.float32]
-    speed: NDArray[np.float32]
+    anchor: NDArray[np.float32]
     pose: NDArray[np.float32]
     futures: NDArray[np.float32]
     future_valid: NDArray[np.bool_]
@@ -60,3 +60,10 @@ class EpisodeBuffer:
 
     def __len__(self) -> int:
         return len(self.ids)
+
+    def first_steps(self, steps: int) -> EpisodeBuffer:
+        """The episode's first `steps` steps (copies), as if it had ended there."""
+        cut = {
+            f.name: getattr(self, f.name)[:steps].copy() for f in fields(self) if f.name not in ("version", "scenario")
+        }
+        return EpisodeBuffer(**cut, version=self.version, scenario=self.scenario)

@@ -21,7 +21,8 @@ import numpy as np
 
 from common.experience import EpisodeBuffer, Transitions
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
+"""4: episode buffers carry each agent's anchors' points (R x K x 2) instead of its speed."""
 # the only dtypes on the wire (little-endian); anything else is rejected before numpy parses it
 WIRE_DTYPES = {"<f4": np.float32, "<f8": np.float64, "<i8": np.int64, "<i4": np.int32, "|b1": np.bool_, "|u1": np.uint8}
 
@@ -80,7 +81,7 @@ EPISODE_SCHEMA: dict[str, tuple[str, tuple[Any, ...]]] = {
     "z": ("float32", ("N", "D")),
     "ids": ("int64", ("N",)),
     "ego_plan": ("float32", ("N", "To", 3)),
-    "speed": ("float32", ("N",)),
+    "anchor": ("float32", ("N", "R", "K", 2)),
     "pose": ("float32", ("N", 3)),
     "futures": ("float32", ("N", "Tf", 2)),
     "future_valid": ("bool", ("N", "Tf")),

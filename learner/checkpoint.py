@@ -101,6 +101,11 @@ def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Check
         from learner.models.networks import Networks
 
         check_shapes(path, ckpt.model, Networks(expect))
+        if cfg.model.anchor != expect.model.anchor:  # the same shapes, another meaning
+            raise CheckpointError(
+                f"{path}: its modes are residuals on the {cfg.model.anchor!r} anchor, the config's on "
+                f"{expect.model.anchor!r} (model.anchor)"
+            )
     return ckpt
 
 

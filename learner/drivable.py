@@ -15,6 +15,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from common.layout import MAP_FEATURES
+
+MAP_COS_H, MAP_SIN_H = MAP_FEATURES.index("cos_h"), MAP_FEATURES.index("sin_h")
+
 LANE_HALF_WIDTH_M = 2.0
 OFFROAD_M = LANE_HALF_WIDTH_M + 0.5
 
@@ -32,6 +36,16 @@ def lane_waypoints(batch: dict[str, Tensor], first: int, count: int) -> tuple[Te
     points = torch.stack([x, y], -1).flatten(2, 3)
     valid = batch["polylines_mask"][:, None].expand(-1, count, -1, -1).flatten(2, 3)
     return points, valid
+
+
+def lane_headings(batch: dict[str, Tensor], first: int, count: int) -> Tensor:
+    """The lane direction at every observed waypoint (`lane_waypoints`' order), in the frame of
+    agent tokens first..first+count-1: (B, A, N_m * N_w) radians."""
+    na = batch["agents"].shape[1]
+    pose = batch["rel_pose"][:, first : first + count, na:]  # (B, A, N_m, 3)
+    local = batch["polylines"]
+    heading = torch.atan2(local[..., MAP_SIN_H], local[..., MAP_COS_H])  # (B, N_m, N_w)
+    return (pose[..., 2:3] + heading[:, None]).flatten(2, 3)
 
 
 def centreline_distance(points: Tensor, waypoints: Tensor, valid: Tensor) -> Tensor:

@@ -55,10 +55,10 @@ def offline_losses(
     with the other agents' predictions."""
     ctx = net.context(batch)
     z, na = ctx.z, batch["agents"].shape[1]
-    speed = current_speed(batch["agents"])
+    anchor = net.anchors(batch)
     fut, valid = scored_futures(batch)
-    agent_loss, others = net.decoder.loss(z[:, 1:na], speed[:, 1:], fut[:, 1:], valid[:, 1:], ctx, other_tokens(z, na))
-    ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], speed[:, :1]), fut[:, :1], valid[:, :1])
+    agent_loss, others = net.decoder.loss(z[:, 1:na], anchor[:, 1:], fut[:, 1:], valid[:, 1:], ctx, other_tokens(z, na))
+    ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], anchor[:, :1]), fut[:, :1], valid[:, :1])
     offroad, offroad_score = offroad_losses(others, fut[:, 1:], valid[:, 1:], batch, 1)
     with torch.no_grad():
         ade = min_ade(others.mean, fut[:, 1:], valid[:, 1:])

@@ -109,12 +109,17 @@ def episode_state(ep: EpisodeBuffer) -> dict[str, Any]:
     return out
 
 
+EPISODE_FIELDS_ADDED = {"pose": "the agents' poses", "anchor": "the agents' anchor points instead of their speeds"}
+"""Episode buffer fields older releases did not save, and what they hold, for the message that refuses them."""
+
+
 def episode_from_state(state: dict[str, Any]) -> EpisodeBuffer:
     missing = {f.name for f in fields(EpisodeBuffer)} - set(state)
     if missing:
+        why = "; ".join(f"{k}: {EPISODE_FIELDS_ADDED.get(k, 'a field this code needs')}" for k in sorted(missing))
         raise ValueError(
-            f"a replayed episode lacks {sorted(missing)}: the run was saved by an older release (before "
-            "episode buffers carried the agents' poses); start a new run instead of resuming this one"
+            f"a replayed episode lacks {sorted(missing)} ({why}): the run was saved by an older release; "
+            "start a new run instead of resuming this one"
         )
     values: dict[str, Any] = {k: v.numpy() if isinstance(v, Tensor) else v for k, v in state.items()}
     return EpisodeBuffer(**values)
@@ -200,7 +205,7 @@ def hindsight_predictions(
     current f_rho (from the latents themselves without `recurrent`: the offline model). The
     recurrence is sequential in time, the decoder is not: everything is decoded in one batch."""
     latent = episodes_beliefs(net, episodes, use_ego, bptt_steps) if recurrent else filled_rows(episodes, "z")
-    pred = net.decoder(latent, filled_rows(episodes, "speed"))
+    pred = net.decoder(latent, filled_rows(episodes, "anchor"))
     futures, valid, pose = (filled_rows(episodes, k) for k in ("futures", "future_valid", "pose"))
     return Hindsight(pred, futures, valid, pose, consecutive_pairs(episodes))
 

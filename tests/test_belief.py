@@ -165,8 +165,7 @@ def test_pretraining_on_one_episode_is_a_clear_error(smoke_cfg: Config, recorded
 
 def test_episodes_side_by_side_get_the_beliefs_each_gets_alone(smoke_cfg: Config, recorded: EpisodeBuffer) -> None:
     net = scrambled(Networks(smoke_cfg), scale=0.1)
-    arrays = ("z", "ids", "ego_plan", "speed", "futures", "future_valid")
-    short = dataclasses.replace(recorded, **{f: getattr(recorded, f)[: len(recorded) // 2].copy() for f in arrays})
+    short = recorded.first_steps(len(recorded) // 2)
     short.ids[short.ids >= 0] += 1000  # other agents, though agents of two episodes never share rows
     together = episodes_beliefs(net, [recorded, short], use_ego=True, bptt_steps=7)
     alone = [episodes_beliefs(net, [ep], use_ego=True, bptt_steps=7) for ep in (recorded, short)]

@@ -32,7 +32,7 @@ def episode(t: int = 5) -> EpisodeBuffer:
         rng.normal(size=(t, 2, 3)).astype(np.float32),
         np.array([[4, -1]] * t),
         np.zeros((t, 2, 4, 3), np.float32),
-        np.ones((t, 2), np.float32),
+        np.ones((t, 2, 1, 16, 2), np.float32),
         rng.normal(size=(t, 2, 3)).astype(np.float32),
         rng.normal(size=(t, 2, 6, 2)).astype(np.float32),
         np.ones((t, 2, 6), bool),

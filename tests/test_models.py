@@ -12,6 +12,7 @@ from common.config import Config
 from common.loading import load_config
 from learner.checkpoint import FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, load_part, save_checkpoint
 from learner.losses import gmm_loss, positive_mode
+from learner.models.anchor import anchor_times, constant_velocity_anchor
 from learner.models.decoder import RESIDUAL_SCALE, GMMOutput, TrajectoryBasis
 from learner.models.encoder import QueryCentricAttention, naive_attention
 from learner.models.networks import Networks, relative_poses_torch
@@ -186,6 +187,15 @@ def test_a_checkpoint_for_another_model_size_says_which_tensor(cfg: Config, tmp_
         load_checkpoint(path, expect=other)
 
 
+def test_a_checkpoint_on_another_anchor_is_refused(cfg: Config, tmp_path: Path) -> None:
+    # the same shapes, so only the stored config can tell: residuals on the wrong anchor are garbage
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, Checkpoint(cfg, Networks(cfg).state_dict()))
+    other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, anchor="mixed"))
+    with pytest.raises(CheckpointError, match=r"residuals on the 'constant_velocity' anchor, .* 'mixed'"):
+        load_checkpoint(path, expect=other)
+
+
 @pytest.mark.parametrize(
     ("version", "says"),
     [(FORMAT_VERSION + 1, r"\d+$"), (1, "f_rho is the residual .* retrain it")],
@@ -266,8 +276,8 @@ def test_a_decoded_mode_is_smooth_and_starts_at_the_agent() -> None:
     steps, dt = 80, 0.1
     basis = TrajectoryBasis(steps, dt)
     coef = torch.rand(500, basis.outputs) * 2 - 1  # every coefficient anywhere in [-1, 1]
-    speed = torch.full((500,), 10.0)
-    out = basis(coef[:, None], speed, torch.zeros(500, 1))
+    anchor = constant_velocity_anchor(torch.full((500, 1), 10.0), anchor_times(steps, dt))
+    out = basis(coef[:, None], anchor, torch.zeros(500, 1))
     n = basis.degree
     bound = RESIDUAL_SCALE * n * (n - 1) * 4 / steps**2
     d2 = out.mean[..., 2:, :] - 2 * out.mean[..., 1:-1, :] + out.mean[..., :-2, :]

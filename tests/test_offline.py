@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from actors.dataset import log_offline_dataset
-from common.config import Config
+from common.config import AnchorName, Config
 from learner.checkpoint import load_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
+from learner.models.decoder import GMMDecoder
 from learner.models.networks import Networks
-from learner.offline import evaluate_offline
+from learner.offline import evaluate_offline, offline_losses
 from learner.offline import main as offline_main
 
 
@@ -65,6 +68,26 @@ def test_validation_metrics_pool_over_the_split_not_over_batches(dataset: Path, 
     assert len(set(agents.tolist())) > 1  # samples of different crowding, else the check is empty
     for key in ("minADE", "cv_minADE", "ml_second_diff", "gt_second_diff", "ml_offroad"):
         assert one[key] == pytest.approx(whole[key], rel=1e-5), key
+
+
+@pytest.mark.parametrize("kind", ["lane", "mixed"])
+def test_modes_on_lane_anchors_train(dataset: Path, smoke_cfg: Config, kind: AnchorName) -> None:
+    # on real episodes: with no residual every mode is its anchor, so the most likely mode (mode 0,
+    # on the lane with either kind) is the lane anchor itself, and the losses reach the decoder
+    data = OfflineDataset(dataset)
+    batch = data.batch(np.arange(min(len(data), 64)))
+    net = Networks(dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, anchor=kind)))
+    assert isinstance(net.decoder, GMMDecoder) and isinstance(last := net.decoder.traj[-1], torch.nn.Linear)
+    torch.nn.init.zeros_(last.weight)
+    torch.nn.init.zeros_(last.bias)
+    losses, others = offline_losses(net, batch)
+    losses["loss"].backward()
+    assert torch.isfinite(losses["loss"]) and last.weight.grad is not None and last.weight.grad.abs().sum() > 0
+    lane = net.anchors(batch)[:, 1:, 0]
+    path = torch.einsum("tk,bakc->batc", net.decoder.basis.anchor_weights, lane)
+    torch.testing.assert_close(others.mean[:, :, 0], path)
+    straight = Networks(smoke_cfg).anchors(batch)[:, 1:, 0]
+    assert float((lane - straight).abs().max()) > 1.0  # some agent's lane bends or is beside it
 
 
 def test_a_corrupt_shard_is_named(dataset: Path, tmp_path: Path) -> None:

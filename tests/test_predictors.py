@@ -57,7 +57,9 @@ def test_a_scene_with_no_tracked_agent_decodes_to_nothing(cfg: Config, name: Pre
     batch = make_batch(cfg, b=1)
     ctx = net.context(batch)
     d = cfg.model.hidden_dim
-    out = net.decoder(torch.zeros(1, 0, d), torch.zeros(1, 0), ctx, torch.zeros(1, 0, dtype=torch.long))
+    out = net.decoder(
+        torch.zeros(1, 0, d), torch.zeros(1, 0, 1, len(net.anchor_times), 2), ctx, torch.zeros(1, 0, dtype=torch.long)
+    )
     assert out.mean.shape == (1, 0, cfg.model.modes, cfg.observation.future_steps, 2)
 
 
@@ -65,7 +67,7 @@ def test_a_scene_with_no_tracked_agent_decodes_to_nothing(cfg: Config, name: Pre
 def test_they_need_the_scene(cfg: Config, name: PredictorName) -> None:
     net = Networks(with_predictor(cfg, name))
     with pytest.raises(ValueError, match="attends to the scene"):
-        net.decoder(torch.zeros(1, 2, cfg.model.hidden_dim), torch.zeros(1, 2))
+        net.decoder(torch.zeros(1, 2, cfg.model.hidden_dim), torch.zeros(1, 2, 1, len(net.anchor_times), 2))
 
 
 @pytest.mark.parametrize("name", ATTENTION)

@@ -53,7 +53,7 @@ class QueryBlock(nn.Module):
 
 
 class TrajectoryHead(nn.Module):
-    """Per mode query: a smooth trajectory on the constant-velocity anchor, decoded from polynomial
+    """Per mode query: a smooth trajectory on the agent's anchor, decoded from polynomial
     coefficients as in `GMMDecoder`, and a score."""
 
     def __init__(self, d: int, future_steps: int, dt: float) -> None:
@@ -62,9 +62,9 @@ class TrajectoryHead(nn.Module):
         self.traj = mlp([d, 2 * d, self.basis.outputs])
         self.score = mlp([d, d, 1])
 
-    def forward(self, q: Tensor, speed: Tensor) -> GMMOutput:
-        """q (..., M, D), speed (...,) -> GMMOutput (..., M, T_f, 2)."""
-        return self.basis(self.traj(q), speed, self.score(q).squeeze(-1))
+    def forward(self, q: Tensor, anchor: Tensor) -> GMMOutput:
+        """q (..., M, D), anchor (..., R, K, 2) -> GMMOutput (..., M, T_f, 2)."""
+        return self.basis(self.traj(q), anchor, self.score(q).squeeze(-1))
 
 
 class AttentionDecoder(nn.Module):
@@ -76,15 +76,16 @@ class AttentionDecoder(nn.Module):
     heads: nn.ModuleList
     """One TrajectoryHead per stage."""
 
-    def stages(self, latent: Tensor, speed: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
+    def stages(self, latent: Tensor, anchor: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
         raise NotImplementedError
 
     def forward(
-        self, latent: Tensor, speed: Tensor, ctx: SceneContext | None = None, tokens: Tensor | None = None
+        self, latent: Tensor, anchor: Tensor, ctx: SceneContext | None = None, tokens: Tensor | None = None
     ) -> GMMOutput:
-        """latent (B, A, D), speed (B, A), tokens (B, A) the agents' token indices."""
+        """latent (B, A, D), anchor (B, A, R, K, 2) (`learner.models.anchor`), tokens (B, A) the
+        agents' token indices."""
         if ctx is None or tokens is None:
             raise ValueError(f"the {self.label} decoder attends to the scene: pass ctx and tokens")
         if tokens.shape[1] == 0:  # no tracked agent this step: torch's attention refuses an empty batch
-            return self.heads[-1](latent.new_zeros(latent.shape[0], 0, self.modes, latent.shape[-1]), speed)
-        return self.stages(latent, speed, ctx, tokens)[-1]
+            return self.heads[-1](latent.new_zeros(latent.shape[0], 0, self.modes, latent.shape[-1]), anchor)
+        return self.stages(latent, anchor, ctx, tokens)[-1]

@@ -9,6 +9,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from learner.models.anchor import interpolation
 from learner.models.encoder import mlp
 
 MIN_SIGMA = 0.05  # metres; keeps the Gaussian log-likelihood finite
@@ -40,14 +41,14 @@ def bernstein(degree: int, steps: int) -> Tensor:
 
 
 class TrajectoryBasis(nn.Module):
-    """Decodes a mode from polynomial coefficients: the position residual on the constant-velocity
-    anchor, and the log-scale of sigma, are each a degree-`BASIS_DEGREE` Bernstein polynomial of
-    time. The residual has no b_0 term, so every mode starts at the agent's current position, and
-    the path is smooth by construction (independent per-step offsets zig-zag)."""
+    """Decodes a mode from polynomial coefficients: the position residual on the agent's anchor
+    (`learner.models.anchor`), and the log-scale of sigma, are each a degree-`BASIS_DEGREE`
+    Bernstein polynomial of time. The residual has no b_0 term, so every mode starts at the agent's
+    current position, and the path is smooth by construction (independent per-step offsets zig-zag)."""
 
     position: Tensor
     scale: Tensor
-    times: Tensor
+    anchor_weights: Tensor
 
     def __init__(self, future_steps: int, dt: float, degree: int = BASIS_DEGREE) -> None:
         super().__init__()
@@ -55,28 +56,30 @@ class TrajectoryBasis(nn.Module):
         self.degree = degree
         self.register_buffer("position", basis[:, 1:].contiguous(), persistent=False)
         self.register_buffer("scale", basis, persistent=False)
-        self.register_buffer("times", dt * torch.arange(1, future_steps + 1, dtype=torch.float32), persistent=False)
+        self.register_buffer("anchor_weights", interpolation(future_steps, dt), persistent=False)
 
     @property
     def outputs(self) -> int:
         """Coefficients per mode: degree for each position axis, degree + 1 for each sigma axis."""
         return 2 * self.degree + 2 * (self.degree + 1)
 
-    def forward(self, coef: Tensor, speed: Tensor, logits: Tensor) -> GMMOutput:
-        """coef (..., M, outputs), speed (...,) m/s along the agent's heading, logits (..., M)."""
-        n = self.degree
+    def forward(self, coef: Tensor, anchor: Tensor, logits: Tensor) -> GMMOutput:
+        """coef (..., M, outputs), anchor (..., R, K, 2) the points of the agent's R anchors (mode m
+        on anchor m * R // M), logits (..., M)."""
+        n, m, r = self.degree, coef.shape[-2], anchor.shape[-3]
         pos = coef[..., : 2 * n].unflatten(-1, (n, 2))
         sig = coef[..., 2 * n :].unflatten(-1, (n + 1, 2))
-        zero = torch.zeros_like(speed)[..., None].expand(*speed.shape, len(self.times))
-        anchor = torch.stack([speed[..., None] * self.times, zero], -1)[..., None, :, :]
-        mean = anchor + RESIDUAL_SCALE * torch.einsum("tk,...kc->...tc", self.position, pos)
+        path = torch.einsum("tk,...rkc->...rtc", self.anchor_weights, anchor)
+        if r > 1:
+            path = path[..., torch.arange(m, device=coef.device) * r // m, :, :]
+        mean = path + RESIDUAL_SCALE * torch.einsum("tk,...kc->...tc", self.position, pos)
         sigma = SIGMA_SCALE * F.softplus(torch.einsum("tk,...kc->...tc", self.scale, sig)) + MIN_SIGMA
         return GMMOutput(mean, sigma, logits)
 
 
 class GMMDecoder(nn.Module):
-    """Modes are residuals on a constant-velocity anchor: the agent driving straight ahead at its
-    current speed, in its own frame. Without the anchor an 8 s horizon means regressing positions
+    """Modes are residuals on an anchor: the agent keeping its current speed, straight ahead or
+    along its lane (`model.anchor`), in its own frame. Without the anchor an 8 s horizon means regressing positions
     of up to ~200 m from scratch; with it the network learns turns, braking and yielding. A mode
     is 30 polynomial coefficients, so the capacity sits in two hidden layers 4 D wide."""
 
@@ -87,16 +90,16 @@ class GMMDecoder(nn.Module):
         self.traj = mlp([hidden_dim, 4 * hidden_dim, 4 * hidden_dim, modes * self.basis.outputs])
         self.score = mlp([hidden_dim, hidden_dim, modes])
 
-    def forward(self, latent: Tensor, speed: Tensor, ctx: object = None, tokens: Tensor | None = None) -> GMMOutput:
-        """latent (..., D), speed (...,) m/s along the agent's heading; an agent's latent alone is
-        enough (the scene context and token indices the attention decoders take are ignored)."""
+    def forward(self, latent: Tensor, anchor: Tensor, ctx: object = None, tokens: Tensor | None = None) -> GMMOutput:
+        """latent (..., D), anchor (..., R, K, 2); an agent's latent alone is enough (the scene context
+        and token indices the attention decoders take are ignored)."""
         coef = self.traj(latent).view(*latent.shape[:-1], self.m, self.basis.outputs)
-        return self.basis(coef, speed, self.score(latent))
+        return self.basis(coef, anchor, self.score(latent))
 
     def loss(
-        self, latent: Tensor, speed: Tensor, target: Tensor, valid: Tensor, ctx: object, tokens: Tensor
+        self, latent: Tensor, anchor: Tensor, target: Tensor, valid: Tensor, ctx: object, tokens: Tensor
     ) -> tuple[Tensor, GMMOutput]:
         from learner.losses import gmm_loss  # losses imports this module
 
-        out = self(latent, speed)
+        out = self(latent, anchor)
         return gmm_loss(out, target, valid)[0], out

@@ -34,7 +34,7 @@ class GameFormerDecoder(AttentionDecoder):
         self.blocks = nn.ModuleList(QueryBlock(d, m.attention_heads, m.ffn_dim) for _ in range(m.decoder_layers))
         self.heads = nn.ModuleList(TrajectoryHead(d, steps, cfg.scenario.dt) for _ in range(m.decoder_layers))
 
-    def stages(self, latent: Tensor, speed: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
+    def stages(self, latent: Tensor, anchor: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
         b, a, d = latent.shape
         kv, key_mask = ctx.keys_for(tokens, self.pe)  # (B, A, T, D)
         # the agents' poses in each other's frames and which of them exist, for the interaction keys
@@ -54,12 +54,12 @@ class GameFormerDecoder(AttentionDecoder):
                 inter = fut[:, None] + self.pe_agents(pose_features(rel_agents))  # (B, A, A, D)
                 keys, mask = torch.cat([kv, inter], 2), torch.cat([key_mask, others], 2)
             q = block(q, keys.reshape(b * a, -1, d), mask.reshape(b * a, -1))
-            outs.append(head(q.view(b, a, self.modes, d), speed))
+            outs.append(head(q.view(b, a, self.modes, d), anchor))
         return outs
 
     def loss(
-        self, latent: Tensor, speed: Tensor, target: Tensor, valid: Tensor, ctx: SceneContext, tokens: Tensor
+        self, latent: Tensor, anchor: Tensor, target: Tensor, valid: Tensor, ctx: SceneContext, tokens: Tensor
     ) -> tuple[Tensor, GMMOutput]:
         """Mean over levels of the GMM loss (positive mode: the closest to the ground truth)."""
-        outs = self.stages(latent, speed, ctx, tokens)
+        outs = self.stages(latent, anchor, ctx, tokens)
         return torch.stack([gmm_loss(out, target, valid)[0] for out in outs]).mean(), outs[-1]

@@ -70,7 +70,7 @@ class MTRDecoder(AttentionDecoder):
             raise ValueError(f"intention points must be ({self.modes}, 2), got {points.shape}")
         self.intentions.copy_(torch.as_tensor(points, dtype=torch.float32))
 
-    def stages(self, latent: Tensor, speed: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
+    def stages(self, latent: Tensor, anchor: Tensor, ctx: SceneContext, tokens: Tensor) -> list[GMMOutput]:
         b, a, d = latent.shape
         kv, key_mask = ctx.keys_for(tokens, self.pe)
         kv, key_mask = kv.reshape(b * a, -1, d), key_mask.reshape(b * a, -1)
@@ -78,17 +78,17 @@ class MTRDecoder(AttentionDecoder):
         outs = []
         for block, head in zip(self.blocks, self.heads, strict=True):
             q = block(q, kv, key_mask)
-            out = head(q.view(b, a, self.modes, d), speed)
+            out = head(q.view(b, a, self.modes, d), anchor)
             outs.append(out)
             # the refinement sees where this layer ended, not how to move it (MTR detaches too)
             q = q + self.refine(out.mean[..., -1, :].detach().reshape(b * a, self.modes, 2) / POSE_SCALE)
         return outs
 
     def loss(
-        self, latent: Tensor, speed: Tensor, target: Tensor, valid: Tensor, ctx: SceneContext, tokens: Tensor
+        self, latent: Tensor, anchor: Tensor, target: Tensor, valid: Tensor, ctx: SceneContext, tokens: Tensor
     ) -> tuple[Tensor, GMMOutput]:
         """Mean over layers of the GMM loss on the intention nearest the true endpoint."""
-        outs = self.stages(latent, speed, ctx, tokens)
+        outs = self.stages(latent, anchor, ctx, tokens)
         end, _ = last_valid(target, valid)
         best = torch.cdist(end.reshape(-1, 2), self.intentions).argmin(-1).view(end.shape[:-1])
         losses = [gmm_loss(out, target, valid, best)[0] for out in outs]

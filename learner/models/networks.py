@@ -11,6 +11,7 @@ from torch import Tensor, nn
 
 from common.config import Config
 from common.layout import AGENT_FEATURES
+from learner.models.anchor import agent_anchors, anchor_times
 from learner.models.belief import BeliefUpdate
 from learner.models.context import SceneContext
 from learner.models.decoder import GMMDecoder, GMMOutput
@@ -26,6 +27,8 @@ AGENT_VX = AGENT_FEATURES.index("vx")
 class Networks(nn.Module):
     """f_theta (encoder), f_phi (decoder), the IL ego head, f_rho (belief) and the twin Q nets."""
 
+    anchor_times: Tensor
+
     def __init__(self, cfg: Config) -> None:
         super().__init__()
         m, o = cfg.model, cfg.observation
@@ -40,6 +43,8 @@ class Networks(nn.Module):
         self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
         self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps)
         self.q = TwinQ(m.hidden_dim, m.num_actions)
+        self.anchor = m.anchor
+        self.register_buffer("anchor_times", anchor_times(o.future_steps, cfg.scenario.dt), persistent=False)
 
     def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         return self.encoder(*(batch[k] for k in OBS_KEYS))  # type: ignore[no-any-return]
@@ -49,13 +54,17 @@ class Networks(nn.Module):
         z, mask = self.encode(batch)
         return SceneContext(z, mask, batch["rel_pose"])
 
+    def anchors(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, N_a, R, K, 2) every agent token's anchors (`model.anchor`), in its own frame."""
+        return agent_anchors(batch, current_speed(batch["agents"]), self.anchor_times, self.anchor)
+
     def predict_offline(self, batch: dict[str, Tensor]) -> tuple[GMMOutput, GMMOutput, Tensor]:
         """The offline model: decode every agent token (others via f_phi, the ego via the IL head)."""
         ctx = self.context(batch)
         z, na = ctx.z, batch["agents"].shape[1]
-        speed = current_speed(batch["agents"])
-        others = self.decoder(z[:, 1:na], speed[:, 1:], ctx, other_tokens(z, na))
-        return others, self.ego_head(z[:, :1], speed[:, :1]), ctx.mask[:, :na]
+        anchor = self.anchors(batch)
+        others = self.decoder(z[:, 1:na], anchor[:, 1:], ctx, other_tokens(z, na))
+        return others, self.ego_head(z[:, :1], anchor[:, :1]), ctx.mask[:, :na]
 
 
 def other_tokens(z: Tensor, num_agents: int) -> Tensor:

@@ -1,0 +1,111 @@
+"""The anchors decoded modes are residuals on: where an agent goes if it keeps doing what it does.
+
+Constant velocity drives straight ahead at the current speed; the lane anchor drives at the
+current speed along the observed lane centrelines, which the straight line leaves on every curve
+(docs/MEASUREMENTS.md has both off the drivable area on the offline validation samples). An agent
+has R = 1 or 2 anchors (`model.anchor`, `ANCHORS`), each K points, one every `ANCHOR_STRIDE` steps
+(`anchor_times`); the decoder interpolates them to every step, so the prediction buffers carry
+R x K x 2 numbers per agent instead of T_f x 2 and the lane rollout takes K steps instead of T_f.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from learner.drivable import OFFROAD_M, lane_headings, lane_waypoints
+
+ANCHOR_STRIDE = 5
+"""Steps between anchor points: 0.5 s at highway-env's 10 Hz. A linear chord over 0.5 s of a
+roundabout arc is within centimetres of it; at 1 s the lane anchor's off-road points tripled."""
+ALIGNED_COS = math.cos(math.pi / 4)
+"""A waypoint guides an agent only if the lane there points within 45 degrees of the agent's
+heading, so it never follows an oncoming lane or the crossing lane of an intersection."""
+SNAP_M = OFFROAD_M
+"""...and only if it is this near: farther, the agent is off every observed lane (or past the
+map's edge) and the anchor goes straight on."""
+
+
+ANCHORS = {"constant_velocity": ("straight",), "lane": ("lane",), "mixed": ("lane", "straight")}
+"""Each `model.anchor`'s anchors, in order: with R of them, mode m is a residual on anchor m * R // M
+(`mixed`: the first half of the modes on the lane, the rest straight on)."""
+
+
+def anchor_times(future_steps: int, dt: float) -> Tensor:
+    """(K,) the anchor points' times: every `ANCHOR_STRIDE` steps, the last at the horizon."""
+    k = math.ceil(future_steps / ANCHOR_STRIDE)
+    steps = torch.clamp(ANCHOR_STRIDE * torch.arange(1, k + 1), max=future_steps)
+    return dt * steps.to(torch.float32)
+
+
+def interpolation(future_steps: int, dt: float) -> Tensor:
+    """(T_f, K) weights taking an anchor's K points (its start, the origin, implied) to every step."""
+    knots = torch.cat([torch.zeros(1), anchor_times(future_steps, dt)]).double()
+    t = dt * torch.arange(1, future_steps + 1, dtype=torch.float64)
+    hi = torch.searchsorted(knots, t).clamp(1, len(knots) - 1)
+    frac = (t - knots[hi - 1]) / (knots[hi] - knots[hi - 1])
+    w = torch.zeros(future_steps, len(knots), dtype=torch.float64)
+    rows = torch.arange(future_steps)
+    w[rows, hi - 1] = 1 - frac
+    w[rows, hi] += frac
+    return w[:, 1:].float()
+
+
+def constant_velocity_anchor(speed: Tensor, times: Tensor) -> Tensor:
+    """speed (...,) along each agent's heading -> (..., K, 2) points straight ahead, in its frame."""
+    x = speed[..., None] * times
+    return torch.stack([x, torch.zeros_like(x)], -1)
+
+
+@torch.no_grad()
+def lane_anchor(batch: dict[str, Tensor], speed: Tensor, times: Tensor) -> Tensor:
+    """(B, A) agent tokens 0..A-1 at their current speeds -> (B, A, K, 2) points in their frames,
+    rolled out along the nearest aligned centreline: each anchor step moves along the lane
+    direction at the nearest waypoint and back onto that lane's centre (highway-env's own lane
+    keeping, at the anchor's resolution); an agent with no aligned waypoint near goes straight,
+    and an absent agent token gets the straight anchor without a rollout. In numpy: an actor
+    rolls out one observation's few agents, K steps of about 20 small operations, where torch's
+    per-operation overhead cost more than the rest of the decoder."""
+    out = constant_velocity_anchor(speed, times).numpy().copy()  # (B, A, K, 2)
+    present = batch["agents_mask"][..., -1].bool()
+    if not bool(present.any()):
+        return torch.from_numpy(out)
+    wp, valid = (x[present] for x in lane_waypoints(batch, 0, speed.shape[1]))  # (P, W, ...) present agents
+    heading = lane_headings(batch, 0, speed.shape[1])[present]
+    wx, wy = wp[..., 0].numpy(), wp[..., 1].numpy()
+    cos, sin = np.cos(heading.numpy()), np.sin(heading.numpy())
+    wp_sq = np.where(valid.numpy(), wx * wx + wy * wy, np.inf)
+    n = len(wx)
+    rows = np.arange(n)
+    x, y = np.zeros(n, np.float32), np.zeros(n, np.float32)
+    dx, dy = np.ones(n, np.float32), np.zeros(n, np.float32)  # the direction of travel
+    v = speed[present].numpy()
+    points = np.empty((n, len(times), 2), np.float32)
+    for k, dt in enumerate(np.diff(times.numpy(), prepend=np.float32(0.0))):
+        # |p - w|^2 less |p|^2 (the same for every w); waypoints pointing elsewhere do not count
+        dist = wp_sq - 2 * (x[:, None] * wx + y[:, None] * wy)
+        dist[dx[:, None] * cos + dy[:, None] * sin < ALIGNED_COS] = np.inf
+        idx = dist.argmin(-1)
+        found = dist[rows, idx] + x * x + y * y <= SNAP_M**2
+        nx, ny, ux, uy = wx[rows, idx], wy[rows, idx], cos[rows, idx], sin[rows, idx]
+        step = v * dt
+        # project onto the lane's line at the waypoint, then step along it
+        ahead = (x - nx) * ux + (y - ny) * uy + step
+        x = np.where(found, nx + ahead * ux, x + step * dx)
+        y = np.where(found, ny + ahead * uy, y + step * dy)
+        dx, dy = np.where(found, ux, dx), np.where(found, uy, dy)
+        points[:, k, 0], points[:, k, 1] = x, y
+    out[present.numpy()] = points
+    return torch.from_numpy(out)
+
+
+def agent_anchors(batch: dict[str, Tensor], speed: Tensor, times: Tensor, kind: str) -> Tensor:
+    """(B, A) agent tokens at their current speeds -> (B, A, R, K, 2), their R = len(ANCHORS[kind])."""
+    made = {
+        "straight": lambda: constant_velocity_anchor(speed, times),
+        "lane": lambda: lane_anchor(batch, speed, times),
+    }
+    return torch.stack([made[name]() for name in ANCHORS[kind]], -3)
