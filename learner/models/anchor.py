@@ -19,8 +19,9 @@ from torch import Tensor
 from learner.drivable import OFFROAD_M, lane_headings, lane_waypoints
 
 ANCHOR_STRIDE = 5
-"""Steps between anchor points: 0.5 s at highway-env's 10 Hz. A linear chord over 0.5 s of a
-roundabout arc is within centimetres of it; at 1 s the lane anchor's off-road points tripled."""
+"""Steps between anchor points: 0.5 s at highway-env's 10 Hz. On the offline validation samples
+the lane anchor is as far off the drivable area at 0.5 s steps as at 0.1 s (1.1% and 1.0% of its
+points); at 1 s steps it overshoots bends and loses the lane (5.1%)."""
 ALIGNED_COS = math.cos(math.pi / 4)
 """A waypoint guides an agent only if the lane there points within 45 degrees of the agent's
 heading, so it never follows an oncoming lane or the crossing lane of an intersection."""

@@ -79,9 +79,9 @@ class TrajectoryBasis(nn.Module):
 
 class GMMDecoder(nn.Module):
     """Modes are residuals on an anchor: the agent keeping its current speed, straight ahead or
-    along its lane (`model.anchor`), in its own frame. Without the anchor an 8 s horizon means regressing positions
-    of up to ~200 m from scratch; with it the network learns turns, braking and yielding. A mode
-    is 30 polynomial coefficients, so the capacity sits in two hidden layers 4 D wide."""
+    along its lane (`model.anchor`), in its own frame. Without one an 8 s horizon means regressing
+    positions of up to ~200 m from scratch; with it the network learns turns, braking and yielding.
+    A mode is 30 polynomial coefficients, so the capacity sits in two hidden layers 4 D wide."""
 
     def __init__(self, hidden_dim: int, modes: int, future_steps: int, dt: float) -> None:
         super().__init__()
