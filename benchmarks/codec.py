@@ -53,7 +53,7 @@ def main() -> None:
         rng.normal(size=(steps, tracked, d)).astype(np.float32),
         np.tile(np.arange(tracked), (steps, 1)),
         np.zeros((steps, tracked, 20, 3), np.float32),
-        np.ones((steps, tracked), np.float32),
+        np.ones((steps, tracked, 1, 16, 2), np.float32),  # one anchor of 16 points, as the default config's
         np.zeros((steps, tracked, 3), np.float32),
         np.zeros((steps, tracked, 80, 2), np.float32),
         np.ones((steps, tracked, 80), bool),

@@ -114,7 +114,7 @@ def test_with_two_anchors_the_first_half_of_the_modes_rides_the_first() -> None:
     torch.testing.assert_close(out.mean, path[[0, 0, 1, 1]])
 
 
-@pytest.mark.parametrize("kind", ["lane", "mixed"])
+@pytest.mark.parametrize("kind", ["mixed"])  # both anchors, the lane's first
 def test_the_learner_decodes_on_the_anchors_the_actor_predicted_with(smoke_cfg: Config, kind: AnchorName) -> None:
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, anchor=kind))
     actor = OnlineActor(cfg, get_variant("mcts-online"), Networks(cfg), seed=0, suite="test")

@@ -70,7 +70,7 @@ def test_validation_metrics_pool_over_the_split_not_over_batches(dataset: Path, 
         assert one[key] == pytest.approx(whole[key], rel=1e-5), key
 
 
-@pytest.mark.parametrize("kind", ["lane", "mixed"])
+@pytest.mark.parametrize("kind", ["mixed"])  # both anchors, the lane's first
 def test_modes_on_lane_anchors_train(dataset: Path, smoke_cfg: Config, kind: AnchorName) -> None:
     # on real episodes: with no residual every mode is its anchor, so the most likely mode (mode 0,
     # on the lane with either kind) is the lane anchor itself, and the losses reach the decoder
