@@ -196,7 +196,7 @@ def evaluate(
             alone = prediction_metrics(pairs)["minADE"]
             report["minADE_uninfluenced"] = None if np.isnan(alone) else alone
     if compare_offline is not None:
-        report["offline_model"] = str(compare_offline)
+        report["offline_model"] = Path(compare_offline).name  # which model, not where it was on disk
         pairs = [(r.offline_predictions, r.hindsight) for r in results if r.hindsight is not None]
         found = prediction_metrics(pairs) if any(r.offline_predictions for r in results) else {}
         report.update({f"offline_{k}": (None if np.isnan(found.get(k, np.nan)) else found[k]) for k in PREDICTION_KEYS})

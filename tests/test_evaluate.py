@@ -204,6 +204,7 @@ def test_a_belief_model_is_compared_with_the_offline_model_on_the_same_steps(
     args = ("--policy", "mcts-online", "--checkpoint", str(ckpt), "--episodes", "1", "--out", str(out))
     assert run(smoke_args, *args, "--compare-offline", str(offline)) == 0
     report = json.loads((out / "report.json").read_text())
+    assert report["offline_model"] == "offline.pt"  # a committed report names no folder of this machine
     for k in ("minADE", "consistency", "score_accuracy"):
         assert report[f"offline_{k}"] is not None
     same = [report[k] == pytest.approx(report[f"offline_{k}"], abs=1e-6) for k in ("minADE", "consistency")]
