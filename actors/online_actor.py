@@ -22,7 +22,7 @@ from actors.scenarios import Scenario
 from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
-from learner.models.anchor import ANCHORS, anchor_times
+from learner.models.anchor import anchor_shape
 from learner.models.networks import Networks
 
 
@@ -97,7 +97,7 @@ def prediction_buffer(
     z = np.zeros((t, n, m.hidden_dim), np.float32)
     ids = np.full((t, n), -1, np.int64)
     plan = np.zeros((t, n, m.ego_plan_steps, 3), np.float32)
-    anchor = np.zeros((t, n, len(ANCHORS[m.anchor]), len(anchor_times(o.future_steps, cfg.scenario.dt)), 2), np.float32)
+    anchor = np.zeros((t, n, *anchor_shape(cfg), 2), np.float32)
     pose = np.zeros((t, n, 3), np.float32)
     for k, rec in enumerate(steps):
         a = len(rec["ids"])

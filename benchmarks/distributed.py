@@ -46,7 +46,7 @@ from distributed.codec import Source, encode  # noqa: E402
 from distributed.launch import default_init  # noqa: E402
 from distributed.learner_service import LearnerService  # noqa: E402
 from distributed.ray_runner import RayRunner  # noqa: E402
-from learner.models.anchor import anchor_times  # noqa: E402
+from learner.models.anchor import anchor_shape  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -102,7 +102,7 @@ def fake_episode(cfg: Config, steps: int, version: int) -> tuple[list[Transition
         rng.normal(size=(t, n, d)).astype(np.float32),
         np.tile(np.arange(n), (t, 1)),
         np.zeros((t, n, cfg.model.ego_plan_steps, 3), np.float32),
-        np.ones((t, n, 1, len(anchor_times(o.future_steps, cfg.scenario.dt)), 2), np.float32),
+        np.ones((t, n, *anchor_shape(cfg), 2), np.float32),
         np.zeros((t, n, 3), np.float32),
         rng.normal(size=(t, n, o.future_steps, 2)).astype(np.float32),
         np.ones((t, n, o.future_steps), bool),

@@ -24,7 +24,7 @@ from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.layout import NUM_OPTIONS
 from distributed.codec import CodecError, Envelope, Limits, Source, Weights, decode_envelope, encode
-from learner.models.anchor import ANCHORS, anchor_times
+from learner.models.anchor import anchor_shape
 from learner.online import Learner, epsilon_at
 
 log = logging.getLogger(__name__)
@@ -135,8 +135,7 @@ class LearnerService:
             if not (np.isfinite(p.z).all() and np.isfinite(p.z_next).all() and np.isfinite(p.reward).all()):
                 raise CodecError("transitions: non-finite values")
         elif isinstance(p, EpisodeBuffer):
-            points = len(anchor_times(o.future_steps, self.cfg.scenario.dt))
-            want = (o.num_tracked, m.hidden_dim, m.ego_plan_steps, len(ANCHORS[m.anchor]), points, o.future_steps)
+            want = (o.num_tracked, m.hidden_dim, m.ego_plan_steps, *anchor_shape(self.cfg), o.future_steps)
             got = (p.z.shape[1], p.z.shape[2], p.ego_plan.shape[2], *p.anchor.shape[2:4], p.futures.shape[2])
             if got != want:
                 raise CodecError(

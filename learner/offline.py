@@ -30,6 +30,7 @@ from learner.dataset import DatasetError, OfflineDataset
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
 from learner.losses import gmm_loss, offroad_losses
 from learner.metrics import ade_per_mode, min_ade, min_ade_total, most_likely, second_difference_total
+from learner.models.anchor import constant_velocity_anchor
 from learner.models.decoder import GMMOutput
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
 from learner.models.networks import Networks, current_speed, other_tokens
@@ -151,8 +152,7 @@ def constant_velocity_ade(
     for the other agents of a batch, on their futures and scored steps (B, A, T) as `offline_losses`
     scores them, as `min_ade_total`'s (sum, count)."""
     times = dt * torch.arange(1, fut.shape[-2] + 1, dtype=fut.dtype)
-    mean = torch.zeros(*fut.shape[:-2], 1, fut.shape[-2], 2, dtype=fut.dtype)
-    mean[..., 0] = current_speed(batch["agents"])[:, 1:, None, None] * times
+    mean = constant_velocity_anchor(current_speed(batch["agents"])[:, 1:], times)[:, :, None]  # one mode
     return min_ade_total(mean, fut, valid)
 
 

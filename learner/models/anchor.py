@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from common.config import Config
 from learner.drivable import OFFROAD_M, lane_headings, lane_waypoints
 
 ANCHOR_STRIDE = 5
@@ -40,6 +41,12 @@ def anchor_times(future_steps: int, dt: float) -> Tensor:
     k = math.ceil(future_steps / ANCHOR_STRIDE)
     steps = torch.clamp(ANCHOR_STRIDE * torch.arange(1, k + 1), max=future_steps)
     return dt * steps.to(torch.float32)
+
+
+def anchor_shape(cfg: Config) -> tuple[int, int]:
+    """(R, K): a config's anchors per agent and points per anchor, the trailing shape of the
+    episode buffers' anchors before their (x, y)."""
+    return len(ANCHORS[cfg.model.anchor]), len(anchor_times(cfg.observation.future_steps, cfg.scenario.dt))
 
 
 def interpolation(future_steps: int, dt: float) -> Tensor:
