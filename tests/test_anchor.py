@@ -62,9 +62,13 @@ def curved_lane(lane_valid: bool = True) -> dict[str, torch.Tensor]:
                 [c * (x - ox) + s * (y - oy), -s * (x - ox) + c * (y - oy)] + [0.0, 0.0]
             )
             polylines[0, j, w, 2:4] = torch.tensor([math.cos(h - oh), math.sin(h - oh)])
-        for a, heading in ((0, 0.0), (1, 0.0), (2, math.pi)):
+        for a, heading in enumerate((0.0, 0.0, math.pi)):
             c, s = math.cos(heading), math.sin(heading)
             rel_pose[0, a, NA + j] = torch.tensor([c * ox + s * oy, -s * ox + c * oy, oh - heading])
+    headings = (0.0, 0.0, math.pi)
+    for i in range(NA):  # every agent at the origin, so only the headings differ
+        for j in range(NA):
+            rel_pose[0, i, j, 2] = headings[j] - headings[i]
     agents = torch.zeros(1, NA, 2, len(AGENT_FEATURES))
     agents[..., AGENT_FEATURES.index("vx")] = SPEED
     mask = torch.full((1, POLYLINES, WAYPOINTS), lane_valid)

@@ -74,39 +74,49 @@ def lane_anchor(batch: dict[str, Tensor], speed: Tensor, times: Tensor) -> Tenso
     rolled out along the nearest aligned centreline: each anchor step moves along the lane
     direction at the nearest waypoint and back onto that lane's centre (highway-env's own lane
     keeping, at the anchor's resolution); an agent with no aligned waypoint near goes straight,
-    and an absent agent token gets the straight anchor without a rollout. In numpy: an actor
-    rolls out one observation's few agents, K steps of about 20 small operations, where torch's
-    per-operation overhead cost more than the rest of the decoder."""
+    and an absent agent token gets the straight anchor without a rollout.
+
+    Every agent rolls out in token 0's frame, where the waypoints are placed once (not once per
+    agent frame), and its points are moved into its own frame at the end. In numpy: an actor rolls
+    out one observation's few agents, K steps of a few operations on (agents x waypoints) arrays,
+    where torch's per-operation overhead cost more than the rest of the decoder."""
     out = constant_velocity_anchor(speed, times).numpy().copy()  # (B, A, K, 2)
     present = batch["agents_mask"][..., -1].bool()
-    if not bool(present.any()):
+    keep = batch["polylines_mask"].flatten(1).any(0).numpy()  # padding waypoints of every batch element cost nothing
+    if not bool(present.any()) or not keep.any():
         return torch.from_numpy(out)
-    wp, valid = (x[present] for x in lane_waypoints(batch, 0, speed.shape[1]))  # (P, W, ...) present agents
-    heading = lane_headings(batch, 0, speed.shape[1])[present]
-    wx, wy = wp[..., 0].numpy(), wp[..., 1].numpy()
-    cos, sin = np.cos(heading.numpy()), np.sin(heading.numpy())
-    wp_sq = np.where(valid.numpy(), wx * wx + wy * wy, np.inf)
-    n = len(wx)
-    rows = np.arange(n)
-    x, y = np.zeros(n, np.float32), np.zeros(n, np.float32)
-    dx, dy = np.ones(n, np.float32), np.zeros(n, np.float32)  # the direction of travel
-    v = speed[present].numpy()
-    points = np.empty((n, len(times), 2), np.float32)
+    b, a = (i.numpy() for i in present.nonzero(as_tuple=True))
+    wp, valid = (x[:, 0, keep].numpy() for x in lane_waypoints(batch, 0, 1))  # (B, W, ...) in token 0's frame
+    heading = lane_headings(batch, 0, 1)[:, 0, keep].numpy()
+    wp_sq = np.where(valid, (wp * wp).sum(-1), np.inf)  # (B, W)
+    lane_dir = np.stack([np.cos(heading), np.sin(heading)], -1)  # (B, W, 2)
+    rows = np.arange(len(b))
+    g = np.zeros_like(b)  # the agents' rows of the waypoint arrays
+    if len(wp) > 1:  # with one batch element (an actor's observation) every agent shares them
+        wp, wp_sq, lane_dir, g = wp[b], wp_sq[b], lane_dir[b], rows
+    pose = batch["rel_pose"][b, 0, a].numpy()  # (P, 3): each agent's pose in token 0's frame
+    pos = pose[:, :2].copy()
+    start_dir = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
+    direction = start_dir.copy()  # of travel
+    v = speed[b, a].numpy()
+    points = np.empty((len(b), len(times), 2), np.float32)
     for k, dt in enumerate(np.diff(times.numpy(), prepend=np.float32(0.0))):
         # |p - w|^2 less |p|^2 (the same for every w); waypoints pointing elsewhere do not count
-        dist = wp_sq - 2 * (x[:, None] * wx + y[:, None] * wy)
-        dist[dx[:, None] * cos + dy[:, None] * sin < ALIGNED_COS] = np.inf
+        dist = wp_sq - 2 * np.matmul(wp, pos[..., None])[..., 0]
+        dist[np.matmul(lane_dir, direction[..., None])[..., 0] < ALIGNED_COS] = np.inf
         idx = dist.argmin(-1)
-        found = dist[rows, idx] + x * x + y * y <= SNAP_M**2
-        nx, ny, ux, uy = wx[rows, idx], wy[rows, idx], cos[rows, idx], sin[rows, idx]
-        step = v * dt
+        found = (dist[rows, idx] + (pos * pos).sum(-1) <= SNAP_M**2)[:, None]
+        near, along = wp[g, idx], lane_dir[g, idx]
+        step = (v * dt)[:, None]
         # project onto the lane's line at the waypoint, then step along it
-        ahead = (x - nx) * ux + (y - ny) * uy + step
-        x = np.where(found, nx + ahead * ux, x + step * dx)
-        y = np.where(found, ny + ahead * uy, y + step * dy)
-        dx, dy = np.where(found, ux, dx), np.where(found, uy, dy)
-        points[:, k, 0], points[:, k, 1] = x, y
-    out[present.numpy()] = points
+        ahead = ((pos - near) * along).sum(-1, keepdims=True) + step
+        pos = np.where(found, near + ahead * along, pos + step * direction)
+        direction = np.where(found, along, direction)
+        points[:, k] = pos
+    rel = points - pose[:, None, :2]  # into each agent's own frame
+    c, s = start_dir[:, None, 0], start_dir[:, None, 1]
+    out[b, a, :, 0] = c * rel[..., 0] + s * rel[..., 1]
+    out[b, a, :, 1] = c * rel[..., 1] - s * rel[..., 0]
     return torch.from_numpy(out)
 
 
