@@ -190,7 +190,8 @@ def test_a_checkpoint_for_another_model_size_says_which_tensor(cfg: Config, tmp_
 def test_a_checkpoint_on_another_anchor_is_refused(cfg: Config, tmp_path: Path) -> None:
     # the same shapes, so only the stored config can tell: residuals on the wrong anchor are garbage
     path = tmp_path / "c.pt"
-    save_checkpoint(path, Checkpoint(cfg, Networks(cfg).state_dict()))
+    straight = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, anchor="constant_velocity"))
+    save_checkpoint(path, Checkpoint(straight, Networks(straight).state_dict()))
     other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, anchor="mixed"))
     with pytest.raises(CheckpointError, match=r"residuals on the 'constant_velocity' anchor, .* 'mixed'"):
         load_checkpoint(path, expect=other)

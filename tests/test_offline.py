@@ -86,7 +86,10 @@ def test_modes_on_lane_anchors_train(dataset: Path, smoke_cfg: Config, kind: Anc
     lane = net.anchors(batch)[:, 1:, 0]
     path = torch.einsum("tk,bakc->batc", net.decoder.basis.anchor_weights, lane)
     torch.testing.assert_close(others.mean[:, :, 0], path)
-    straight = Networks(smoke_cfg).anchors(batch)[:, 1:, 0]
+    straight_cfg = dataclasses.replace(
+        smoke_cfg, model=dataclasses.replace(smoke_cfg.model, anchor="constant_velocity")
+    )
+    straight = Networks(straight_cfg).anchors(batch)[:, 1:, 0]
     assert float((lane - straight).abs().max()) > 1.0  # some agent's lane bends or is beside it
 
 
