@@ -32,6 +32,11 @@ OLD_FORMATS = {
 }
 """What changed in the networks since each older format, for the message that refuses one."""
 
+MEANT_BEFORE = {("model", "anchor"): "constant_velocity"}
+"""Config keys added within this format version, with what a stored config that predates each one
+meant: such a checkpoint is read with that value, not with whatever the key's default is today
+(checkpoints from before `model.anchor` decode on the straight anchor, whatever the default)."""
+
 
 class CheckpointError(RuntimeError):
     """A checkpoint is unreadable, of another format version, or does not fit the config."""
@@ -93,7 +98,7 @@ def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Check
             + (f" ({why}); retrain it, e.g. python -m learner.offline" if why else "")
         )
     try:
-        cfg = config_from_dict(raw["config"], f"{path} (stored config)")
+        cfg = config_from_dict(stored_config(raw["config"]), f"{path} (stored config)")
     except ConfigError as exc:
         raise CheckpointError(str(exc)) from exc
     ckpt = Checkpoint(cfg, raw["model"], raw.get("optimizer"), raw.get("state") or {}, raw.get("metadata") or {})
@@ -107,6 +112,17 @@ def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Check
                 f"{expect.model.anchor!r} (model.anchor)"
             )
     return ckpt
+
+
+def stored_config(data: Any) -> Any:
+    """A checkpoint's stored config dict with every key of `MEANT_BEFORE` it lacks filled in."""
+    if not isinstance(data, dict):
+        return data  # config_from_dict's error to report
+    out = {sec: dict(v) if isinstance(v, dict) else v for sec, v in data.items()}
+    for (sec, key), value in MEANT_BEFORE.items():
+        if isinstance(out.setdefault(sec, {}), dict):
+            out[sec].setdefault(key, value)
+    return out
 
 
 def load_part(source: Path, prefix: str, into: nn.Module) -> int:

@@ -10,6 +10,7 @@ import torch
 
 from common.config import Config
 from common.loading import load_config
+from learner import checkpoint
 from learner.checkpoint import FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, load_part, save_checkpoint
 from learner.losses import gmm_loss, positive_mode
 from learner.models.anchor import anchor_times, constant_velocity_anchor
@@ -185,6 +186,24 @@ def test_a_checkpoint_for_another_model_size_says_which_tensor(cfg: Config, tmp_
     other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, modes=cfg.model.modes + 1))
     with pytest.raises(CheckpointError, match=r"'decoder\.traj\.\d\.weight' has shape .* in the checkpoint but"):
         load_checkpoint(path, expect=other)
+
+
+def test_a_stored_config_older_than_a_key_reads_what_it_meant_not_todays_default(
+    cfg: Config, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the shipped checkpoints predate `model.anchor`: were its default changed, they must still
+    # decode on the straight anchor they were trained on
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, Checkpoint(cfg, {}))
+    raw = torch.load(path, weights_only=True)
+    del raw["config"]["model"]["anchor"]
+    torch.save(raw, path)
+    assert load_checkpoint(path).config.model.anchor == "constant_velocity"
+    monkeypatch.setattr(checkpoint, "MEANT_BEFORE", {("model", "anchor"): "lane"})
+    assert load_checkpoint(path).config.model.anchor == "lane"
+    mixed = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, anchor="mixed"))
+    save_checkpoint(path, Checkpoint(mixed, {}))
+    assert load_checkpoint(path).config.model.anchor == "mixed"  # a stored key is kept
 
 
 def test_a_checkpoint_on_another_anchor_is_refused(cfg: Config, tmp_path: Path) -> None:
