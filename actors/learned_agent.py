@@ -19,7 +19,7 @@ from actors.env import DrivingEnv, Scene
 from actors.geometry import to_local, wrap_angle
 from actors.planner.agent import MCTSPolicy
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
-from actors.predictors import ModelPredictor, Prediction, decode_prediction, encode_observation
+from actors.predictors import LaneMemory, ModelPredictor, Prediction, decode_prediction, encode_observation
 from common.config import Config
 from common.variants import Variant
 from learner.models.belief import BeliefTable, step_beliefs
@@ -73,6 +73,7 @@ class LearnedAgent:
         self.net = networks.eval().requires_grad_(False)
         self.planner = MCTSPolicy(dataclasses.replace(cfg.planner, prior=variant.prior), cfg.scenario.dt)
         self.tracker = BeliefTracker()
+        self.lanes = LaneMemory(self.net)
         self.rng = np.random.default_rng(seed)
         self.epsilon = 0.0
         self.version = 0
@@ -95,12 +96,15 @@ class LearnedAgent:
 
     def reset(self, env: DrivingEnv) -> None:
         self.tracker.reset()
+        self.lanes.reset()
+        if self.offline is not None:
+            self.offline.reset(env)
         self._prev_plan = None
         self.last = {}
 
     @torch.inference_mode()
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
-        rows, ctx, anchor = encode_observation(self.net, obs)
+        rows, ctx, anchor = encode_observation(self.net, obs, scene, self.lanes)
         z = ctx.z
         poses = scene.agents.pose[rows]
         ids = scene.agents.ids[rows]

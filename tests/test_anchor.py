@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 import torch
 
 from actors.online_actor import OnlineActor
-from actors.predictors import Prediction
+from actors.predictors import LaneMemory, Prediction
 from actors.scenarios import Scenario
 from common.config import AnchorName, Config
 from common.layout import AGENT_FEATURES, MAP_FEATURES
@@ -25,6 +26,7 @@ from learner.online import hindsight_predictions
 
 RADIUS, WAYPOINTS, POLYLINES, SPEED = 30.0, 20, 6, 10.0
 NA = 3  # the ego, an agent on the lane, an agent on the same spot facing the other way
+Path = Callable[[float], tuple[float, float, float]]
 
 
 @pytest.mark.parametrize("steps", [80, 23, 3])
@@ -48,15 +50,23 @@ def arc_pose(s: float) -> tuple[float, float, float]:
     return RADIUS * math.sin(a), RADIUS * (1 - math.cos(a)), a
 
 
-def curved_lane(lane_valid: bool = True) -> dict[str, torch.Tensor]:
-    """One curved lane of POLYLINES x WAYPOINTS waypoints 1 m apart; agents 1 and 2 at its start,
-    agent 1 heading along it, agent 2 against it (the ego token is agent 0, at the same spot)."""
-    polylines = torch.zeros(1, POLYLINES, WAYPOINTS, len(MAP_FEATURES))
-    rel_pose = torch.zeros(1, NA + POLYLINES, NA + POLYLINES, 3)
-    for j in range(POLYLINES):
-        ox, oy, oh = arc_pose(j * WAYPOINTS)
+def line_pose(s: float) -> tuple[float, float, float]:
+    """World pose at arc length s along the straight line from the origin, heading +x."""
+    return s, 0.0, 0.0
+
+
+def curved_lane(lane_valid: bool = True, paths: tuple[Path, ...] = (arc_pose,)) -> dict[str, torch.Tensor]:
+    """One curved lane of POLYLINES x WAYPOINTS waypoints 1 m apart (or lanes along each of
+    `paths` from the origin, POLYLINES polylines each); agents 1 and 2 at its
+    start, agent 1 heading along it, agent 2 against it (the ego token is agent 0, at the same spot)."""
+    count = POLYLINES * len(paths)
+    polylines = torch.zeros(1, count, WAYPOINTS, len(MAP_FEATURES))
+    rel_pose = torch.zeros(1, NA + count, NA + count, 3)
+    for j in range(count):
+        path, first = paths[j // POLYLINES], (j % POLYLINES) * WAYPOINTS
+        ox, oy, oh = path(first)
         for w in range(WAYPOINTS):
-            x, y, h = arc_pose(j * WAYPOINTS + w)
+            x, y, h = path(first + w)
             c, s = math.cos(oh), math.sin(oh)
             polylines[0, j, w, :4] = torch.tensor(
                 [c * (x - ox) + s * (y - oy), -s * (x - ox) + c * (y - oy)] + [0.0, 0.0]
@@ -71,7 +81,7 @@ def curved_lane(lane_valid: bool = True) -> dict[str, torch.Tensor]:
             rel_pose[0, i, j, 2] = headings[j] - headings[i]
     agents = torch.zeros(1, NA, 2, len(AGENT_FEATURES))
     agents[..., AGENT_FEATURES.index("vx")] = SPEED
-    mask = torch.full((1, POLYLINES, WAYPOINTS), lane_valid)
+    mask = torch.full((1, count, WAYPOINTS), lane_valid)
     present = torch.ones(1, NA, 2, dtype=torch.bool)
     return {
         "agents": agents,
@@ -105,6 +115,43 @@ def test_a_lane_pointing_the_other_way_or_no_lane_at_all_leaves_the_agent_straig
     straight = constant_velocity_anchor(speed, times)
     torch.testing.assert_close(lane_anchor(curved_lane(), speed, times)[0, 2], straight[0, 2])
     torch.testing.assert_close(lane_anchor(curved_lane(lane_valid=False), speed, times), straight)
+
+
+def test_at_a_fork_the_lane_anchor_holds_to_the_branch_it_took_the_step_before() -> None:
+    # a straight lane and the curve leave the same spot in the same direction: which one the
+    # rollout takes is a tie, which the previous step's anchor (the prior) decides
+    batch = curved_lane(paths=(line_pose, arc_pose))
+    speed = torch.full((1, NA), SPEED)
+    times = anchor_times(80, 0.1)
+    straight = constant_velocity_anchor(speed, times)
+    for branch, off in ((line_pose, lambda p: p[:, 1].abs()), (arc_pose, off_centre)):
+        prior = torch.full((1, NA, len(times), 2), float("nan"))
+        prior[0, 1] = torch.tensor([branch(float(SPEED * t))[:2] for t in times])
+        held = lane_anchor(batch, speed, times, prior)
+        assert float(off(held[0, 1]).max()) < 0.5, branch.__name__
+        torch.testing.assert_close(held[0, 2], straight[0, 2])  # no prior, an oncoming lane: straight on
+    far = torch.full((1, NA, len(times), 2), 500.0)  # a prior nowhere near takes no lane out of reach
+    assert float(off_centre(lane_anchor(curved_lane(), speed, times, far)[0, 1]).max()) < 0.5
+
+
+def test_the_lane_memory_moves_an_anchor_on_to_the_next_step(smoke_cfg: Config) -> None:
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, anchor="mixed"))
+    net = Networks(cfg)
+    memory = LaneMemory(net)
+    times, dt, heading = net.anchor_times, 0.1, 0.7
+    ids = np.array([0, 7])
+    poses = np.array([[0.0, 0.0, 0.0], [10.0, 5.0, heading]])
+    anchor = torch.stack([constant_velocity_anchor(torch.tensor([0.0, SPEED]), times)] * 2, 1)  # (2, R, K, 2)
+    assert memory.prior(ids, poses, 0.0, 4) is None  # nothing seen yet
+    memory.remember(ids, poses, 0.0, anchor)
+    moved = poses + np.array([[0.0, 0.0, 0.0], [SPEED * dt * math.cos(heading), SPEED * dt * math.sin(heading), 0]])
+    prior = memory.prior(np.array([0, 7, 9]), moved, dt, 4)
+    assert prior is not None and prior.shape == (1, 4, len(times), 2)
+    # the straight line at the same speed, one step on, is the fresh anchor again
+    torch.testing.assert_close(prior[0, 1], anchor[1, 0], atol=1e-4, rtol=0)
+    assert bool(prior[0, 2:].isnan().all())  # an agent never seen, and a padding token
+    memory.reset()
+    assert memory.prior(ids, moved, dt, 4) is None
 
 
 def test_with_two_anchors_the_first_half_of_the_modes_rides_the_first() -> None:

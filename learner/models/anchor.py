@@ -31,6 +31,12 @@ SNAP_M = OFFROAD_M
 map's edge) and the anchor goes straight on."""
 
 
+STEP_M = 2.0
+"""The longest step of the lane rollout: an anchor step at speed covers up to 10 m in 0.5 s, and a
+chord that long on a roundabout's ring lands out of reach of the ring, or on the other lane of a
+fork, turning on centimetres of the agent's position."""
+
+
 ANCHORS = {"constant_velocity": ("straight",), "lane": ("lane",), "mixed": ("lane", "straight")}
 """Each `model.anchor`'s anchors, in order: with R of them, mode m is a residual on anchor m * R // M
 (`mixed`: the first half of the modes on the lane, the rest straight on)."""
@@ -69,12 +75,19 @@ def constant_velocity_anchor(speed: Tensor, times: Tensor) -> Tensor:
 
 
 @torch.no_grad()
-def lane_anchor(batch: dict[str, Tensor], speed: Tensor, times: Tensor) -> Tensor:
+def lane_anchor(batch: dict[str, Tensor], speed: Tensor, times: Tensor, prior: Tensor | None = None) -> Tensor:
     """(B, A) agent tokens 0..A-1 at their current speeds -> (B, A, K, 2) points in their frames,
     rolled out along the nearest aligned centreline: each anchor step moves along the lane
     direction at the nearest waypoint and back onto that lane's centre (highway-env's own lane
     keeping, at the anchor's resolution); an agent with no aligned waypoint near goes straight,
     and an absent agent token gets the straight anchor without a rollout.
+
+    `prior` (B, A, K, 2), in the same frames, NaN where there is none: where each agent's previous
+    lane anchor is at these points' times. Of the aligned waypoints within reach, a step then takes
+    the one nearest to its own position and to the prior's together, so where two lanes part (a
+    ring and an exit, a fork) the rollout stays on the branch it took the step before until the
+    agent is out of that branch's reach; without it, which branch wins turns on centimetres of the
+    agent's position, and whole modes jump from one step to the next.
 
     Every agent rolls out in token 0's frame, where the waypoints are placed once (not once per
     agent frame), and its points are moved into its own frame at the end. In numpy: an actor rolls
@@ -99,13 +112,31 @@ def lane_anchor(batch: dict[str, Tensor], speed: Tensor, times: Tensor) -> Tenso
     start_dir = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
     direction = start_dir.copy()  # of travel
     v = speed[b, a].numpy()
+    c, s = start_dir[:, None, 0], start_dir[:, None, 1]
+    held = None
+    if prior is not None:  # into token 0's frame
+        local = prior[b, a].numpy()
+        held = np.stack([c * local[..., 0] - s * local[..., 1], s * local[..., 0] + c * local[..., 1]], -1)
+        held = held + pose[:, None, :2]
     points = np.empty((len(b), len(times), 2), np.float32)
-    for k, dt in enumerate(np.diff(times.numpy(), prepend=np.float32(0.0))):
-        # |p - w|^2 less |p|^2 (the same for every w); waypoints pointing elsewhere do not count
+    gaps = np.diff(times.numpy(), prepend=np.float32(0.0))
+    # steps of at most STEP_M, so that no step leaves the lane's reach on a bend
+    split = max(1, int(np.ceil(float(v.max(initial=0.0)) * float(gaps.max()) / STEP_M)))
+    for i, dt in enumerate(np.repeat(gaps / split, split)):
+        k = i // split
+        # |p - w|^2 less |p|^2 (the same for every w); waypoints pointing elsewhere, or out of
+        # reach, do not count
         dist = wp_sq - 2 * np.matmul(wp, pos[..., None])[..., 0]
         dist[np.matmul(lane_dir, direction[..., None])[..., 0] < ALIGNED_COS] = np.inf
-        idx = dist.argmin(-1)
-        found = (dist[rows, idx] + (pos * pos).sum(-1) <= SNAP_M**2)[:, None]
+        dist[dist + (pos * pos).sum(-1, keepdims=True) > SNAP_M**2] = np.inf
+        cost = dist
+        if held is not None:
+            q = held[:, k]
+            has = np.isfinite(q).all(-1, keepdims=True)
+            q = np.where(has, q, 0.0)
+            cost = dist + np.where(has, wp_sq - 2 * np.matmul(wp, q[..., None])[..., 0], 0.0)
+        idx = cost.argmin(-1)
+        found = np.isfinite(dist[rows, idx])[:, None]
         near, along = wp[g, idx], lane_dir[g, idx]
         step = (v * dt)[:, None]
         # project onto the lane's line at the waypoint, then step along it
@@ -114,16 +145,18 @@ def lane_anchor(batch: dict[str, Tensor], speed: Tensor, times: Tensor) -> Tenso
         direction = np.where(found, along, direction)
         points[:, k] = pos
     rel = points - pose[:, None, :2]  # into each agent's own frame
-    c, s = start_dir[:, None, 0], start_dir[:, None, 1]
     out[b, a, :, 0] = c * rel[..., 0] + s * rel[..., 1]
     out[b, a, :, 1] = c * rel[..., 1] - s * rel[..., 0]
     return torch.from_numpy(out)
 
 
-def agent_anchors(batch: dict[str, Tensor], speed: Tensor, times: Tensor, kind: str) -> Tensor:
-    """(B, A) agent tokens at their current speeds -> (B, A, R, K, 2), their R = len(ANCHORS[kind])."""
+def agent_anchors(
+    batch: dict[str, Tensor], speed: Tensor, times: Tensor, kind: str, prior: Tensor | None = None
+) -> Tensor:
+    """(B, A) agent tokens at their current speeds -> (B, A, R, K, 2), their R = len(ANCHORS[kind]);
+    `prior`: the lane anchor's (`lane_anchor`)."""
     made = {
         "straight": lambda: constant_velocity_anchor(speed, times),
-        "lane": lambda: lane_anchor(batch, speed, times),
+        "lane": lambda: lane_anchor(batch, speed, times, prior),
     }
     return torch.stack([made[name]() for name in ANCHORS[kind]], -3)

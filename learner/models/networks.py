@@ -54,9 +54,10 @@ class Networks(nn.Module):
         z, mask = self.encode(batch)
         return SceneContext(z, mask, batch["rel_pose"])
 
-    def anchors(self, batch: dict[str, Tensor]) -> Tensor:
-        """(B, N_a, R, K, 2) every agent token's anchors (`model.anchor`), in its own frame."""
-        return agent_anchors(batch, current_speed(batch["agents"]), self.anchor_times, self.anchor)
+    def anchors(self, batch: dict[str, Tensor], prior: Tensor | None = None) -> Tensor:
+        """(B, N_a, R, K, 2) every agent token's anchors (`model.anchor`), in its own frame;
+        `prior` (B, N_a, K, 2): where each agent's previous lane anchor is now (`lane_anchor`)."""
+        return agent_anchors(batch, current_speed(batch["agents"]), self.anchor_times, self.anchor, prior)
 
     def predict_offline(self, batch: dict[str, Tensor]) -> tuple[GMMOutput, GMMOutput, Tensor]:
         """The offline model: decode every agent token (others via f_phi, the ego via the IL head)."""
