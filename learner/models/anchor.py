@@ -5,7 +5,7 @@ current speed along the observed lane centrelines, which the straight line leave
 (docs/MEASUREMENTS.md has both off the drivable area on the offline validation samples). An agent
 has R = 1 or 2 anchors (`model.anchor`, `ANCHORS`), each K points, one every `ANCHOR_STRIDE` steps
 (`anchor_times`); the decoder interpolates them to every step, so the prediction buffers carry
-R x K x 2 numbers per agent instead of T_f x 2 and the lane rollout takes K steps instead of T_f.
+R x K x 2 numbers per agent instead of T_f x 2 (the lane rollout itself steps at most `STEP_M`).
 """
 
 from __future__ import annotations
