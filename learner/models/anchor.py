@@ -113,11 +113,13 @@ def lane_anchor(batch: dict[str, Tensor], speed: Tensor, times: Tensor, prior: T
     direction = start_dir.copy()  # of travel
     v = speed[b, a].numpy()
     c, s = start_dir[:, None, 0], start_dir[:, None, 1]
-    held = None
-    if prior is not None:  # into token 0's frame
+    held = has = None
+    if prior is not None:  # into token 0's frame; points without a prior weigh nothing
         local = prior[b, a].numpy()
         held = np.stack([c * local[..., 0] - s * local[..., 1], s * local[..., 0] + c * local[..., 1]], -1)
         held = held + pose[:, None, :2]
+        has = np.isfinite(held).all(-1, keepdims=True)  # (P, K, 1)
+        held = np.where(has, held, 0.0)
     points = np.empty((len(b), len(times), 2), np.float32)
     gaps = np.diff(times.numpy(), prepend=np.float32(0.0))
     # steps of at most STEP_M, so that no step leaves the lane's reach on a bend
@@ -130,11 +132,9 @@ def lane_anchor(batch: dict[str, Tensor], speed: Tensor, times: Tensor, prior: T
         dist[np.matmul(lane_dir, direction[..., None])[..., 0] < ALIGNED_COS] = np.inf
         dist[dist + (pos * pos).sum(-1, keepdims=True) > SNAP_M**2] = np.inf
         cost = dist
-        if held is not None:
-            q = held[:, k]
-            has = np.isfinite(q).all(-1, keepdims=True)
-            q = np.where(has, q, 0.0)
-            cost = dist + np.where(has, wp_sq - 2 * np.matmul(wp, q[..., None])[..., 0], 0.0)
+        if held is not None and has is not None:
+            near_prior = wp_sq - 2 * np.matmul(wp, held[:, k, :, None])[..., 0]
+            cost = dist + np.where(has[:, k], near_prior, 0.0)
         idx = cost.argmin(-1)
         found = np.isfinite(dist[rows, idx])[:, None]
         near, along = wp[g, idx], lane_dir[g, idx]
