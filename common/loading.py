@@ -183,6 +183,8 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
 
 SIZED = ("model", "observation")
 """The sections a trained model fixes: its architecture and the observation it reads."""
+UNTRAINED = ("model.offroad_prior",)
+"""Keys of those sections that nothing learns, so a stored model runs under any value of them."""
 
 
 def load_config_for(
@@ -194,7 +196,8 @@ def load_config_for(
 ) -> Config:
     """A config to run a stored model under: like `load_config`, but every `model.*` and
     `observation.*` key that the file and overrides leave unset is the stored model's, and one they
-    set to another value is an error naming the key and both values (keys in `free` excepted)."""
+    set to another value is an error naming the key and both values (keys in `free` and
+    `UNTRAINED` excepted)."""
     data, src = _read_with_overrides(path, overrides)
     given = [(sec, key) for sec in SIZED if isinstance(data.get(sec), dict) for key in data[sec]]
     stored_data = stored.to_dict()
@@ -204,7 +207,7 @@ def load_config_for(
             data[sec] = {**stored_data[sec], **mine}
     cfg = config_from_dict(data, src)
     for sec, key in given:
-        if f"{sec}.{key}" in free:
+        if f"{sec}.{key}" in free or f"{sec}.{key}" in UNTRAINED:
             continue
         want, have = getattr(getattr(stored, sec), key), getattr(getattr(cfg, sec), key)
         if want != have:

@@ -21,6 +21,9 @@ MAP_COS_H, MAP_SIN_H = MAP_FEATURES.index("cos_h"), MAP_FEATURES.index("sin_h")
 
 LANE_HALF_WIDTH_M = 2.0
 OFFROAD_M = LANE_HALF_WIDTH_M + 0.5
+OFFROAD_EVERY = 10
+"""Steps between the points the off-road terms and the map prior score (a smooth path cannot
+leave the road between them)."""
 
 
 def lane_waypoints(batch: dict[str, Tensor], first: int, count: int) -> tuple[Tensor, Tensor]:
@@ -66,3 +69,23 @@ def on_map(target: Tensor, valid: Tensor, waypoints: Tensor, wp_valid: Tensor) -
     is known)."""
     with torch.no_grad():
         return valid.bool() & (centreline_distance(target, waypoints, wp_valid) <= OFFROAD_M)
+
+
+def offroad_share(mean: Tensor, waypoints: Tensor, valid: Tensor) -> Tensor:
+    """(B, A, M) the share of each mode's every `OFFROAD_EVERY`-th position (mean (B, A, M, T, 2))
+    farther than `OFFROAD_M` from every observed waypoint (`lane_waypoints` of the same agents).
+    Nothing here knows the future, so a point past the map's edge counts as off: an agent that
+    sees no waypoint has every mode at 1, which ranks its modes as before."""
+    pts = mean[..., OFFROAD_EVERY - 1 :: OFFROAD_EVERY, :]
+    b, a, m, k, _ = pts.shape
+    with torch.no_grad():
+        off = centreline_distance(pts.reshape(b, a, m * k, 2), waypoints, valid) > OFFROAD_M
+    return off.view(b, a, m, k).to(mean.dtype).mean(-1)
+
+
+def map_prior(logits: Tensor, mean: Tensor, waypoints: Tensor, valid: Tensor, weight: float) -> Tensor:
+    """Mode scores (B, A, M) times a map likelihood exp(-weight * `offroad_share`): p(mode | scene,
+    map) from the decoder's p(mode | scene) and the prior that vehicles stay on the lanes. Applied
+    where predictions are used, never in training: trained with it, the score would learn to undo
+    it wherever the closest mode is off the map."""
+    return logits - weight * offroad_share(mean, waypoints, valid)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from learner.drivable import LANE_HALF_WIDTH_M, centreline_distance, lane_waypoints, on_map
+from learner.drivable import LANE_HALF_WIDTH_M, OFFROAD_EVERY, centreline_distance, lane_waypoints, on_map
 from learner.metrics import consistency
 from learner.models.decoder import GMMOutput
 
@@ -64,10 +64,6 @@ def consistency_loss(mean: Tensor, pose: Tensor, pairs: Tensor) -> Tensor:
     moves between frames, are free under it. This term is what asks a belief to hold."""
     cur, prev = pairs[:, 0], pairs[:, 1]
     return consistency(mean[cur], change_frame(mean[prev], pose[prev], pose[cur]))
-
-
-OFFROAD_EVERY = 10
-"""Steps between the points the off-road terms score (a smooth path cannot leave the road between them)."""
 
 
 def mode_excess(

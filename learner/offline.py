@@ -212,9 +212,10 @@ def evaluate_offline(
     net: Networks, data: OfflineDataset, index: np.ndarray, batch_size: int, dt: float, breakdown: bool = False
 ) -> dict[str, float]:
     """Validation losses (per-batch means, weighted by samples) and, pooled over the whole split
-    so that batching changes nothing: minADE and constant velocity's on the same agents, and the
-    most likely mode's smoothness and off-road fraction (`trajectory_quality`); with `breakdown`,
-    where its off-road points are (by 2 s of horizon)."""
+    so that batching changes nothing: minADE and constant velocity's on the same agents, score
+    accuracy, and the most likely mode's smoothness and off-road fraction (`trajectory_quality`),
+    the scores with `model.offroad_prior`'s map likelihood as the actors see them; with
+    `breakdown`, where its off-road points are (by 2 s of horizon)."""
     net.eval()
     sums: dict[str, list[float]] = {}
 
@@ -232,6 +233,11 @@ def evaluate_offline(
         fut, valid = scored_futures(batch)
         fut, valid = fut[:, 1:], valid[:, 1:]  # the other agents
         add("minADE", *min_ade_total(others.mean, fut, valid))
+        # what the actors use: the scores with the map prior, if any (training never applies it)
+        others = net.on_map(others, batch, torch.arange(1, batch["agents"].shape[1]))
+        has = valid.any(-1)
+        hit = ade_per_mode(others.mean, fut, valid).argmin(-1) == others.logits.argmax(-1)
+        add("score_accuracy", (hit & has).sum(), has.sum())
         add("cv_minADE", *constant_velocity_ade(batch, fut, valid, dt))
         span = round(2.0 / dt) if breakdown else None
         for k, (total, count) in trajectory_quality(others.mean, others.logits, fut, valid, batch, span).items():

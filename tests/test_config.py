@@ -106,3 +106,15 @@ def test_digest_tracks_content() -> None:
     a, b = load_config(), load_config(None, ["model.hidden_dim=64"])
     assert a.digest("model") != b.digest("model")
     assert a.digest("planner") == b.digest("planner")
+
+
+@pytest.mark.parametrize(("override", "error"), [("model.offroad_prior=2.0", None), ("model.modes=4", "model.modes")])
+def test_a_stored_model_runs_under_any_untrained_key_and_no_other(override: str, error: str | None) -> None:
+    from common.loading import load_config_for
+
+    stored = load_config(None)
+    if error is None:
+        assert load_config_for(stored, "ckpt", None, [override]).model.offroad_prior == 2.0
+    else:
+        with pytest.raises(ConfigError, match=rf"'{error}' is 4, but ckpt was trained with 6"):
+            load_config_for(stored, "ckpt", None, [override])

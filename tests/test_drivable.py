@@ -9,8 +9,16 @@ import math
 import pytest
 import torch
 
-from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
-from learner.losses import OFFROAD_EVERY, offroad_losses
+from learner.drivable import (
+    OFFROAD_EVERY,
+    OFFROAD_M,
+    centreline_distance,
+    lane_waypoints,
+    map_prior,
+    offroad_share,
+    on_map,
+)
+from learner.losses import offroad_losses
 from learner.models.decoder import GMMOutput
 from learner.offline import trajectory_quality
 
@@ -157,3 +165,17 @@ def test_the_breakdown_says_when_and_whether_a_score_could_avoid_the_off_road_po
     # the most likely mode's whole-horizon fraction from the per-mode search equals the plain one
     plain = trajectory_quality(mean, logits, target, valid, scene())
     assert float(pooled["ml_offroad"][0]) == float(plain["ml_offroad"][0])
+
+
+def test_the_map_prior_takes_its_weight_per_share_of_a_modes_points_off_the_lanes() -> None:
+    late = torch.cat([torch.zeros(HALF), torch.full((T - HALF,), OFF)])  # off for its second half
+    modes = (torch.zeros(T), late, torch.full((T,), OFF))
+    mean = torch.stack([torch.stack([side_path(a, m) for m in modes]) for a in (1, 2)])[None]  # (1, 2, 3, T, 2)
+    waypoints, valid = lane_waypoints(scene(), 1, NA - 1)
+    torch.testing.assert_close(offroad_share(mean, waypoints, valid), torch.tensor([[[0.0, 0.5, 1.0]] * 2]))
+    logits = torch.tensor([[[0.0, 1.0, 3.0]] * 2])
+    assert map_prior(logits, mean, waypoints, valid, 0.0).equal(logits)
+    torch.testing.assert_close(map_prior(logits, mean, waypoints, valid, 4.0), torch.tensor([[[0.0, -1.0, -1.0]] * 2]))
+    # an agent that sees no lane has every mode at 1: its ranking is what the decoder gave
+    waypoints, valid = lane_waypoints(scene(polyline_valid=False), 1, NA - 1)
+    assert map_prior(logits, mean, waypoints, valid, 4.0).argmax(-1).equal(logits.argmax(-1))

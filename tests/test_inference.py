@@ -16,13 +16,14 @@ import torch
 from numpy.typing import NDArray
 
 from actors.env import DrivingEnv
-from actors.episode import play
+from actors.episode import StepRecord, play
 from actors.learned_agent import LearnedAgent
 from actors.policies import make_policy
 from actors.predictors import encode_observation
 from actors.scenarios import Scenario
 from common.config import Config
 from common.variants import get_variant
+from learner.models.decoder import GMMDecoder
 from learner.models.encoder import QueryCentricAttention, SceneEncoder, naive_attention, pose_features
 from learner.models.networks import OBS_KEYS, Networks, obs_to_batch
 
@@ -49,11 +50,16 @@ def reference_encoding(enc: SceneEncoder, batch: dict[str, torch.Tensor]) -> tor
 
 
 @pytest.fixture(scope="module")
-def observations(smoke_cfg: Config) -> list[dict[str, NDArray[Any]]]:
-    """Every other observation of an IDM-driven test scenario: agents come and go, polylines pad."""
+def recorded(smoke_cfg: Config) -> list[StepRecord]:
+    """Every other step of an IDM-driven test scenario: agents come and go, polylines pad."""
     env = DrivingEnv(smoke_cfg, "test")
     steps = play(env, make_policy("idm", smoke_cfg), Scenario("intersection", 900000))
-    return [r.obs for i, r in enumerate(steps) if i % 2 == 0]
+    return [r for i, r in enumerate(steps) if i % 2 == 0]
+
+
+@pytest.fixture(scope="module")
+def observations(recorded: list[StepRecord]) -> list[dict[str, NDArray[Any]]]:
+    return [r.obs for r in recorded]
 
 
 def test_recorded_observations_have_padding(observations: list[dict[str, NDArray[Any]]]) -> None:
@@ -99,3 +105,38 @@ def test_a_batch_encodes_each_observation_as_alone(
         together = net.encode(obs_to_batch(observations))[0]
         alone = torch.cat([net.encode(obs_to_batch([o]))[0] for o in observations])
     np.testing.assert_allclose(together.numpy(), alone.numpy(), atol=1e-5)
+
+
+def test_the_actors_map_prior_is_the_one_validation_applies(smoke_cfg: Config, recorded: list[StepRecord]) -> None:
+    """Only the scores move, by `model.offroad_prior` nats per share of a mode off the lanes, the
+    share found as `learner.offline` validation finds it."""
+    import dataclasses
+
+    from actors.predictors import ModelPredictor, tracked_rows
+    from learner.drivable import lane_waypoints, offroad_share
+
+    weight, moved = 3.0, 0
+    plain = Networks(smoke_cfg)
+    with torch.no_grad():  # modes 5 m apart sideways, so some leave the lanes and some do not
+        decoder = plain.decoder
+        assert isinstance(decoder, GMMDecoder)
+        last = decoder.traj[-1]
+        assert isinstance(last, torch.nn.Linear)
+        n, m = decoder.basis.degree, smoke_cfg.model.modes
+        bias = last.bias.view(m, -1)
+        bias[:, : 2 * n].view(m, n, 2)[..., 1] = (torch.arange(m) - (m - 1) / 2)[:, None]
+    priored = Networks(dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, offroad_prior=weight)))
+    priored.load_state_dict(plain.state_dict())
+    with torch.inference_mode():
+        for r in recorded[::4]:
+            a = ModelPredictor(plain).predict(r.obs, r.info["scene"])
+            b = ModelPredictor(priored).predict(r.obs, r.info["scene"])
+            np.testing.assert_array_equal(a.traj, b.traj)
+            batch = obs_to_batch([r.obs])
+            others, _, _ = plain.predict_offline(batch)
+            waypoints, valid = lane_waypoints(batch, 1, batch["agents"].shape[1] - 1)
+            share = offroad_share(others.mean, waypoints, valid)[0, tracked_rows(r.obs) - 1].double().numpy()
+            want = a.probs * np.exp(-weight * share)
+            np.testing.assert_allclose(b.probs, want / want.sum(-1, keepdims=True), atol=1e-5)
+            moved += int((share.std(-1) > 0).sum())
+    assert moved > 0  # some agent had modes on and off the lanes

@@ -19,6 +19,8 @@ class SceneContext:
     """(B, T) valid tokens."""
     rel_pose: Tensor
     """(B, T, T, 3) pose (dx, dy, dheading) of token j in the frame of token i."""
+    inputs: dict[str, Tensor] | None = None
+    """The model inputs it was encoded from (the map prior reads their lanes)."""
 
     def keys_for(self, tokens: Tensor, pe: nn.Module) -> tuple[Tensor, Tensor]:
         """Keys/values z_j + PE(pose of j in agent a's frame) for agents `tokens` (B, A):

@@ -11,6 +11,7 @@ from torch import Tensor, nn
 
 from common.config import Config
 from common.layout import AGENT_FEATURES
+from learner.drivable import lane_waypoints, map_prior
 from learner.models.anchor import agent_anchors, anchor_times
 from learner.models.belief import BeliefUpdate
 from learner.models.context import SceneContext
@@ -44,6 +45,7 @@ class Networks(nn.Module):
         self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps)
         self.q = TwinQ(m.hidden_dim, m.num_actions)
         self.anchor = m.anchor
+        self.offroad_prior = m.offroad_prior
         self.register_buffer("anchor_times", anchor_times(o.future_steps, cfg.scenario.dt), persistent=False)
 
     def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
@@ -52,12 +54,21 @@ class Networks(nn.Module):
     def context(self, batch: dict[str, Tensor]) -> SceneContext:
         """The batch encoded, with what the attention decoders also read: masks and relative poses."""
         z, mask = self.encode(batch)
-        return SceneContext(z, mask, batch["rel_pose"])
+        return SceneContext(z, mask, batch["rel_pose"], batch)
 
     def anchors(self, batch: dict[str, Tensor], prior: Tensor | None = None) -> Tensor:
         """(B, N_a, R, K, 2) every agent token's anchors (`model.anchor`), in its own frame;
         `prior` (B, N_a, K, 2): where each agent's previous lane anchor is now (`lane_anchor`)."""
         return agent_anchors(batch, current_speed(batch["agents"]), self.anchor_times, self.anchor, prior)
+
+    def on_map(self, pred: GMMOutput, batch: dict[str, Tensor], tokens: Tensor) -> GMMOutput:
+        """`pred` (B, A, ...) of agent tokens `tokens` (A,) with `model.offroad_prior`'s map
+        likelihood on its scores (`learner.drivable.map_prior`); unchanged at 0."""
+        if not self.offroad_prior or tokens.numel() == 0:
+            return pred
+        waypoints, valid = lane_waypoints(batch, 0, batch["agents"].shape[1])
+        logits = map_prior(pred.logits, pred.mean, waypoints[:, tokens], valid[:, tokens], self.offroad_prior)
+        return GMMOutput(pred.mean, pred.sigma, logits)
 
     def predict_offline(self, batch: dict[str, Tensor]) -> tuple[GMMOutput, GMMOutput, Tensor]:
         """The offline model: decode every agent token (others via f_phi, the ego via the IL head)."""
