@@ -236,7 +236,7 @@ def decode_prediction(
     tokens = torch.as_tensor(rows, dtype=torch.long)[None]
     agents = net.decoder(latent[None], anchor[rows][None], ctx, tokens)
     if ctx.inputs is not None:
-        agents = net.on_map(agents, ctx.inputs, tokens[0])
+        agents = net.with_map_prior(agents, ctx.inputs, tokens[0])
     agents = GMMOutput(agents.mean[0], agents.sigma[0], agents.logits[0])
     q = net.q.q1(z[0])
     pose = scene.agents.pose[rows]

@@ -113,7 +113,7 @@ class ModelConfig:
     offroad_prior: float = bounded(0.0, 0.0, None)
     """Nats a mode's score loses per unit of the share of its points off the observed lanes: a map
     likelihood on the mode probabilities wherever predictions are used (actors, validation), not in
-    training, so any checkpoint takes any value (`learner.drivable.offroad_share`); 0: none."""
+    training, so any checkpoint takes any value (`learner.drivable.map_prior`); 0: none."""
 
 
 @dataclass(frozen=True)

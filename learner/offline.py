@@ -234,7 +234,7 @@ def evaluate_offline(
         fut, valid = fut[:, 1:], valid[:, 1:]  # the other agents
         add("minADE", *min_ade_total(others.mean, fut, valid))
         # what the actors use: the scores with the map prior, if any (training never applies it)
-        others = net.on_map(others, batch, torch.arange(1, batch["agents"].shape[1]))
+        others = net.with_map_prior(others, batch, torch.arange(1, batch["agents"].shape[1]))
         has = valid.any(-1)
         hit = ade_per_mode(others.mean, fut, valid).argmin(-1) == others.logits.argmax(-1)
         add("score_accuracy", (hit & has).sum(), has.sum())

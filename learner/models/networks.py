@@ -61,7 +61,7 @@ class Networks(nn.Module):
         `prior` (B, N_a, K, 2): where each agent's previous lane anchor is now (`lane_anchor`)."""
         return agent_anchors(batch, current_speed(batch["agents"]), self.anchor_times, self.anchor, prior)
 
-    def on_map(self, pred: GMMOutput, batch: dict[str, Tensor], tokens: Tensor) -> GMMOutput:
+    def with_map_prior(self, pred: GMMOutput, batch: dict[str, Tensor], tokens: Tensor) -> GMMOutput:
         """`pred` (B, A, ...) of agent tokens `tokens` (A,) with `model.offroad_prior`'s map
         likelihood on its scores (`learner.drivable.map_prior`); unchanged at 0."""
         if not self.offroad_prior or tokens.numel() == 0:
