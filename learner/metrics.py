@@ -75,9 +75,15 @@ def min_ade_total(mean: Any, target: Any, valid: Any) -> tuple[torch.Tensor, tor
 
 def score_accuracy(mean: Any, logits: Any, target: Any, valid: Any) -> torch.Tensor:
     """Fraction of agents whose most probable mode is the mode closest to the ground truth."""
+    hits, count = score_accuracy_total(mean, logits, target, valid)
+    return hits / count.clamp(min=1)
+
+
+def score_accuracy_total(mean: Any, logits: Any, target: Any, valid: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """`score_accuracy` as (hits, number of agents), pooled like `min_ade_total`."""
     has = _t(valid).any(-1)
     hit = ade_per_mode(mean, target, valid).argmin(-1) == _t(logits).argmax(-1)
-    return (hit & has).sum() / has.sum().clamp(min=1)
+    return (hit & has).sum(), has.sum()
 
 
 def consistency(curr: Any, prev: Any) -> torch.Tensor:

@@ -29,7 +29,14 @@ from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, loa
 from learner.dataset import DatasetError, OfflineDataset
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
 from learner.losses import gmm_loss, offroad_losses
-from learner.metrics import ade_per_mode, min_ade, min_ade_total, most_likely, second_difference_total
+from learner.metrics import (
+    ade_per_mode,
+    min_ade,
+    min_ade_total,
+    most_likely,
+    score_accuracy_total,
+    second_difference_total,
+)
 from learner.models.anchor import constant_velocity_anchor
 from learner.models.decoder import GMMOutput
 from learner.models.mtr import MTRDecoder, kmeans, last_valid
@@ -235,9 +242,7 @@ def evaluate_offline(
         add("minADE", *min_ade_total(others.mean, fut, valid))
         # what the actors use: the scores with the map prior, if any (training never applies it)
         others = net.with_map_prior(others, batch, torch.arange(1, batch["agents"].shape[1]))
-        has = valid.any(-1)
-        hit = ade_per_mode(others.mean, fut, valid).argmin(-1) == others.logits.argmax(-1)
-        add("score_accuracy", (hit & has).sum(), has.sum())
+        add("score_accuracy", *score_accuracy_total(others.mean, others.logits, fut, valid))
         add("cv_minADE", *constant_velocity_ade(batch, fut, valid, dt))
         span = round(2.0 / dt) if breakdown else None
         for k, (total, count) in trajectory_quality(others.mean, others.logits, fut, valid, batch, span).items():
