@@ -52,6 +52,20 @@ class BeliefTracker:
         return self.table.beliefs[self.rows[agent_id]]
 
 
+def unpredicted(scene: Scene, rows: NDArray[np.intp], future_steps: int) -> Prediction:
+    """The tracked agents with no modes: what an exploring decision, which reads no prediction, is
+    given."""
+    pose = scene.agents.pose[rows]
+    return Prediction(
+        scene.agents.ids[rows],
+        np.zeros((len(rows), 0, future_steps, 2)),
+        np.zeros((len(rows), 0)),
+        scene.agents.size[rows],
+        pose[:, 2],
+        pose,
+    )
+
+
 def plan_in_agent_frames(plan_world: NDArray[np.float64], poses: NDArray[np.float64]) -> NDArray[np.float32]:
     """The ego's planned (T_o, 3) world trajectory seen from each agent's current pose: (N, T_o, 3)."""
     xy = to_local(plan_world[None, :, :2], poses[:, None, :])
@@ -78,6 +92,7 @@ class LearnedAgent:
         self.epsilon = 0.0
         self.version = 0
         self._prev_plan: NDArray[np.float64] | None = None
+        self._explore = False
         self.last: dict[str, Any] = {}
 
     # ---- Acme-style interface ----------------------------------------------------------------
@@ -119,12 +134,19 @@ class LearnedAgent:
         else:
             ego_input = torch.from_numpy(plan) if self.variant.belief == "online_ego" else None
             latent = self.tracker.update(self.net, ids, z_tr, ego_input)
-        pred = decode_prediction(self.net, z[0], latent, anchor, rows, scene, ctx, ego_head=self.variant.prior == "il")
+        # the exploration coin of the coming decision, drawn before decoding: an exploring decision
+        # reads no prediction, so its decoder pass is skipped (most of the early online steps)
+        self._explore = bool(self.epsilon > 0.0 and self.rng.random() < self.epsilon)
+        if self._explore:
+            pred = unpredicted(scene, rows, self.cfg.observation.future_steps)
+        else:
+            pred = decode_prediction(
+                self.net, z[0], latent, anchor, rows, scene, ctx, ego_head=self.variant.prior == "il"
+            )
         if self.offline is not None:
             t0 = time.perf_counter()
             pred.offline = self.offline.predict(obs, scene)
             pred.offline_ms = (time.perf_counter() - t0) * 1e3
-        assert pred.q_values is not None
         self.last = {
             "z_ego": z[0, 0].numpy().copy(),
             "z": z_tr.numpy().copy(),
@@ -137,13 +159,15 @@ class LearnedAgent:
         return pred
 
     def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:
-        """Epsilon-greedy: a random option with probability epsilon, else MCTS (or argmax Q)."""
+        """Epsilon-greedy: a random option with probability epsilon (the coin `predict` drew for
+        this observation), else MCTS (or argmax Q)."""
         scene: Scene = info["scene"]
         pred: Prediction = info["prediction"]
         self.planner.prior_entropy = None
-        if self.rng.random() < self.epsilon:
+        if self._explore:
             option = int(self.rng.integers(NUM_OPTIONS))
         elif not self.variant.search:
+            assert self.last["q"] is not None
             option = int(np.argmax(self.last["q"]))
         else:
             option = self.planner.plan(scene, pred).option

@@ -7,6 +7,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import torch
+from torch.nn import functional as F
 
 TASK_KEYS = ("success_rate", "task_time", "log_divergence", "episode_reward")
 PREDICTION_KEYS = ("minADE", "consistency", "score_accuracy")
@@ -94,7 +95,9 @@ def consistency(curr: Any, prev: Any) -> torch.Tensor:
     mean over agents and modes of (1/(T_f-1)) sum_tau ||b_t(m, tau) - b_{t-1}(m, tau + 1)||^2.
     """
     c, p = _t(curr), _t(prev)
-    return ((c[..., :-1, :] - p[..., 1:, :]) ** 2).sum(-1).mean()
+    # the mean over (x, y) of the squared differences, doubled: their sum, in one fused pass (the
+    # hindsight loss backpropagates through it over every mode of every step of its episodes)
+    return 2.0 * F.mse_loss(c[..., :-1, :], p[..., 1:, :])
 
 
 class StepPrediction(Protocol):

@@ -156,12 +156,16 @@ def episodes_beliefs(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool
     row, step = torch.cat(rows), torch.cat(step_of)
     # step-major order: step t of every episode is one contiguous slice
     order = torch.sort(step, stable=True).indices
+    # permuted once and split into views: indexing x per step would make its backward fill a
+    # zero gradient of every row once per step
+    counts = torch.bincount(step).tolist()
+    per_step = zip(*(torch.split(v[order], counts) for v in (row, z, x)), strict=True)
     table = BeliefTable.empty(offset, z.shape[-1])
     out: list[Tensor] = []
-    for t, i in enumerate(torch.split(order, torch.bincount(step).tolist())):
+    for t, (row_t, z_t, x_t) in enumerate(per_step):
         if bptt_steps and t % bptt_steps == 0:
             table = table.detached()
-        b, table = step_beliefs(net.belief, table, row[i], z[i], x[i])
+        b, table = step_beliefs(net.belief, table, row_t, z_t, x_t)
         out.append(b)
     beliefs = torch.cat(out) if out else z[:0]
     return beliefs[torch.argsort(order)]  # back to (episode, step, slot) order

@@ -332,3 +332,18 @@ def test_reward_scale_scales_what_q_learns_from_not_the_episode(smoke_cfg: Confi
     assert np.abs(rewards[1.0]).max() > 0
     np.testing.assert_allclose(rewards[0.25], 0.25 * rewards[1.0], rtol=1e-6)
     assert totals[0.25] == totals[1.0]  # the episode's own reward is reported unscaled
+
+
+@pytest.mark.parametrize("epsilon", [0.0, 1.0])
+def test_an_exploring_decision_skips_the_decoder_and_records_its_latents(smoke_cfg: Config, epsilon: float) -> None:
+    actor = OnlineActor(smoke_cfg, get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg), seed=0, suite="test")
+    decoded: list[int] = []
+    actor.agent.net.decoder.register_forward_hook(lambda module, args, out: decoded.append(out.mean.shape[1]))
+    seen: list[Transitions] = []
+    stats, buf = actor.run_episode(Scenario("intersection", 900000), epsilon, seen.append)
+    # one prediction per decision plus the final observation's (its latent is the last next state)
+    assert len(decoded) == (stats.steps + 1 if epsilon == 0.0 else 0)
+    assert len(seen) == stats.steps == len(buf) and (buf.ids >= 0).any()
+    assert np.abs(buf.z[buf.ids >= 0]).sum(-1).min() > 0  # every tracked agent's latent recorded
+    if epsilon == 1.0:
+        assert actor.agent.planner.prior_entropy is None  # no decision searched
