@@ -178,7 +178,8 @@ def test_the_learner_decodes_on_the_anchors_the_actor_predicted_with(smoke_cfg: 
         return pred
 
     actor.agent.predict = recording  # type: ignore[method-assign]
-    _, ep = actor.run_episode(Scenario("intersection", 900001), 1.0, lambda t: None)
+    # greedy: an exploring decision decodes nothing, so there would be no prediction to compare
+    _, ep = actor.run_episode(Scenario("intersection", 900001), 0.0, lambda t: None)
     points = len(anchor_times(cfg.observation.future_steps, cfg.scenario.dt))
     assert ep.anchor.shape[2:] == (len(ANCHORS[kind]), points, 2)
     learner = hindsight_predictions(actor.agent.net, [ep], use_ego=False).pred.mean.numpy()
