@@ -55,15 +55,7 @@ class BeliefTracker:
 def unpredicted(scene: Scene, rows: NDArray[np.intp], future_steps: int) -> Prediction:
     """The tracked agents with no modes: what an exploring decision, which reads no prediction, is
     given."""
-    pose = scene.agents.pose[rows]
-    return Prediction(
-        scene.agents.ids[rows],
-        np.zeros((len(rows), 0, future_steps, 2)),
-        np.zeros((len(rows), 0)),
-        scene.agents.size[rows],
-        pose[:, 2],
-        pose,
-    )
+    return Prediction.of_tracked(scene, rows, np.zeros((len(rows), 0, future_steps, 2)), np.zeros((len(rows), 0)))
 
 
 def plan_in_agent_frames(plan_world: NDArray[np.float64], poses: NDArray[np.float64]) -> NDArray[np.float32]:

@@ -45,6 +45,13 @@ class Prediction:
     offline_ms: float = 0.0
     """What computing `offline` took: measurement only, so not part of the decision's time."""
 
+    @classmethod
+    def of_tracked(cls, scene: Scene, rows: NDArray[np.intp], traj: F, probs: F, **extra: Any) -> Prediction:
+        """The prediction `traj` (A, M, T_f, 2), `probs` (A, M) of the agents at `rows` of `scene`
+        (ids, sizes and current poses read from it); `extra`: the optional fields."""
+        pose = scene.agents.pose[rows]
+        return cls(scene.agents.ids[rows], traj, probs, scene.agents.size[rows], pose[:, 2], pose, **extra)
+
     def local(self) -> F:
         """Predictions in each agent's frame at the current step (for metrics)."""
         return to_local(self.traj, self.pose[:, None, None, :])
@@ -88,9 +95,7 @@ class ConstantVelocityPredictor:
         rows = tracked_rows(obs)
         pose, speed = scene.agents.pose[rows], scene.agents.speed[rows]
         traj = constant_velocity(pose, speed, self.times)[:, None]
-        return Prediction(
-            scene.agents.ids[rows], traj, np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose
-        )
+        return Prediction.of_tracked(scene, rows, traj, np.ones((len(rows), 1)))
 
 
 class RoutePredictor:
@@ -112,8 +117,7 @@ class RoutePredictor:
         ids = scene.agents.ids[rows]
         by_id = {v.agent_id: v for v in self.env.sim.others}
         fut = privileged_futures([by_id[int(i)] for i in ids], self.times)[:, None, 1:]
-        pose = scene.agents.pose[rows]
-        return Prediction(ids, fut, np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose)
+        return Prediction.of_tracked(scene, rows, fut, np.ones((len(rows), 1)))
 
 
 class LogPredictor:
@@ -144,7 +148,7 @@ class LogPredictor:
         fut, ok, start = self.log.futures(ids, scene.step, self.steps, pose[:, :2])
         for a in np.flatnonzero(~ok.all(axis=1)):
             fut[a] = self._extrapolate(fut[a], ok[a], pose[a], speed[a], int(start[a]), int(ids[a]))
-        return Prediction(ids, fut[:, None], np.ones((len(rows), 1)), scene.agents.size[rows], pose[:, 2], pose)
+        return Prediction.of_tracked(scene, rows, fut[:, None], np.ones((len(rows), 1)))
 
     def _extrapolate(self, fut: F, ok: NDArray[np.bool_], pose: F, speed: float, start: int, agent: int) -> F:
         """Constant velocity past the last logged step (from the observed state if none is logged)."""
@@ -240,13 +244,11 @@ def decode_prediction(
     agents = GMMOutput(agents.mean[0], agents.sigma[0], agents.logits[0])
     q = net.q.q1(z[0])
     pose = scene.agents.pose[rows]
-    pred = Prediction(
-        scene.agents.ids[rows],
+    pred = Prediction.of_tracked(
+        scene,
+        rows,
         to_global(agents.mean.double().numpy(), pose[:, None, None, :]),
         agents.probs.double().numpy(),
-        scene.agents.size[rows],
-        pose[:, 2],
-        pose,
         q_values=q.double().numpy(),
     )
     if ego_head:
