@@ -27,8 +27,8 @@ from learner.models.networks import Networks
 
 
 class BeliefTracker:
-    """Latent beliefs by agent id for one episode, stepped by `step_beliefs` (the learner's
-    recurrence): b_0 = z_0, then f_rho; an agent out of view keeps its last belief."""
+    """Beliefs (latents and frames) by agent id for one episode, stepped by `step_beliefs` (the
+    learner's recurrence): b_0 = z_0, then f_rho; an agent out of view keeps its last belief."""
 
     def __init__(self) -> None:
         self.rows: dict[int, int] = {}
@@ -38,12 +38,22 @@ class BeliefTracker:
         self.rows.clear()
         self.table = None
 
-    def update(self, net: Networks, ids: NDArray[np.int64], z: torch.Tensor, plan: torch.Tensor | None) -> torch.Tensor:
+    def update(
+        self,
+        net: Networks,
+        ids: NDArray[np.int64],
+        z: torch.Tensor,
+        plan: torch.Tensor | None,
+        heading: NDArray[np.float64],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The agents' beliefs b (n, D) and frames phi (n,) after observing them as z with headings."""
         rows = torch.tensor([self.rows.setdefault(int(i), len(self.rows)) for i in ids], dtype=torch.long)
         table = self.table if self.table is not None else BeliefTable.empty(0, z.shape[-1])
         x = net.belief.ego_input(z, plan)
-        b, self.table = step_beliefs(net.belief, table.grown(len(self.rows)), rows, z, x)
-        return b
+        # float32, as the episode buffer records poses for the learner's replay of this recurrence
+        psi = torch.from_numpy(heading.astype(np.float32))
+        b, phi, self.table = step_beliefs(net.belief, table.grown(len(self.rows)), rows, z, x, psi)
+        return b, phi
 
     def belief(self, agent_id: int) -> torch.Tensor | None:
         """The current belief of an agent seen this episode (None for one never seen)."""
@@ -121,11 +131,12 @@ class LearnedAgent:
         else:
             plan = plan_in_agent_frames(self._prev_plan, poses)
         z_tr = z[0, rows]
+        frame: torch.Tensor | None = None
         if self.variant.belief == "offline":
             latent = z_tr
         else:
             ego_input = torch.from_numpy(plan) if self.variant.belief == "online_ego" else None
-            latent = self.tracker.update(self.net, ids, z_tr, ego_input)
+            latent, frame = self.tracker.update(self.net, ids, z_tr, ego_input, poses[:, 2])
         # the exploration coin of the coming decision, drawn before decoding: an exploring decision
         # reads no prediction, so its decoder pass is skipped (most of the early online steps)
         self._explore = bool(self.epsilon > 0.0 and self.rng.random() < self.epsilon)
@@ -133,7 +144,7 @@ class LearnedAgent:
             pred = unpredicted(scene, rows, self.cfg.observation.future_steps)
         else:
             pred = decode_prediction(
-                self.net, z[0], latent, anchor, rows, scene, ctx, ego_head=self.variant.prior == "il"
+                self.net, z[0], latent, anchor, rows, scene, ctx, ego_head=self.variant.prior == "il", frame=frame
             )
         if self.offline is not None:
             t0 = time.perf_counter()

@@ -21,6 +21,7 @@ from actors.expert import privileged_futures
 from actors.geometry import to_global, to_local
 from actors.scenario_log import LogCache, ScenarioLog
 from learner.models.anchor import ANCHORS
+from learner.models.belief import held_prediction
 from learner.models.context import SceneContext
 from learner.models.decoder import GMMOutput
 from learner.models.networks import Networks, obs_to_batch
@@ -230,15 +231,19 @@ def decode_prediction(
     scene: Scene,
     ctx: SceneContext,
     ego_head: bool = True,
+    frame: torch.Tensor | None = None,
 ) -> Prediction:
     """Decode tracked agents' latents (z or beliefs) and the ego token into a world-frame Prediction.
 
     z (T, D) token encodings of one observation; latent (N, D) for the tracked rows; anchor (T_a, R, K, 2);
     ctx the observation's tokens and relative poses (batch of one), for the attention decoders.
     `ego_head`: decode the IL head's ego trajectory too (only the `il` prior reads it).
+    `frame`: the beliefs' frames phi (N,), whose modes are decoded in them (`held_prediction`).
     """
     tokens = torch.as_tensor(rows, dtype=torch.long)[None]
     agents = net.decoder(latent[None], anchor[rows][None], ctx, tokens)
+    if frame is not None:
+        agents = held_prediction(agents, frame[None])
     if ctx.inputs is not None:
         agents = net.with_map_prior(agents, ctx.inputs, tokens[0])
     agents = GMMOutput(agents.mean[0], agents.sigma[0], agents.logits[0])

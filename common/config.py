@@ -110,6 +110,10 @@ class ModelConfig:
     anchor: AnchorName = "constant_velocity"
     """What decoded modes are residuals on: the agent at its current speed straight ahead, along the
     observed lane centrelines, or half the modes each way (`learner.models.anchor`)."""
+    frame_gate: bool = True
+    """f_rho also holds each agent's frame: a learned gate keeps part of the heading its
+    predictions were made in, so they stop turning with every change of the agent's heading
+    (`learner.models.belief`); off: predictions in the agent's current frame."""
     offroad_prior: float = bounded(0.0, 0.0, None)
     """Nats a mode's score loses per unit of the share of its points off the observed lanes: a map
     likelihood on the mode probabilities wherever predictions are used (actors, validation), not in

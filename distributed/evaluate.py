@@ -44,6 +44,13 @@ def load_networks(cfg: Config, checkpoint: Path | bytes) -> Networks:
     return net
 
 
+def load_offline_model(cfg: Config, checkpoint: Path | bytes) -> Networks:
+    """The offline model (f_theta + f_phi) a belief variant is compared with, under `cfg`: its
+    f_rho is never run, so it may be built with or without the frame gate, as it was saved."""
+    gate = load_checkpoint(checkpoint).config.model.frame_gate
+    return load_networks(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, frame_gate=gate)), checkpoint)
+
+
 def make_predictor(name: str | None, cfg: Config, checkpoint: Path | bytes | None) -> Predictor | None:
     if name is None:
         return None
@@ -137,7 +144,7 @@ def build_policy(
         if predictor_name is not None:
             raise ConfigError(f"--policy {policy_name} predicts with its own networks; drop --predictor")
         variant = get_variant(policy_name)
-        offline = load_networks(cfg, compare_offline) if compare_offline is not None else None
+        offline = load_offline_model(cfg, compare_offline) if compare_offline is not None else None
         agent = LearnedAgent(cfg, variant, load_networks(cfg, checkpoint), offline=offline)
         return agent, agent, build_policy_label(policy_name, predictor_name)
     policy = make_policy(policy_name, cfg)

@@ -31,9 +31,9 @@ from learner.online import (
 @torch.no_grad()
 def belief_validation(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str, float]:
     """GMM loss, minADE, score accuracy and consistency of the beliefs' predictions, and of the
-    offline model's (the latents decoded directly), on the same steps; and the keep gate's mean
-    opening."""
-    out: dict[str, float] = {"keep": keep_gate_mean(net, episodes)}
+    offline model's (the latents decoded directly), on the same steps; and the gates' mean
+    openings."""
+    out = gate_means(net, episodes)
     for name, recurrent in (("belief", True), ("offline", False)):
         h = hindsight_predictions(net, episodes, use_ego=True, recurrent=recurrent)
         pred, target, valid = h.supervised()
@@ -45,17 +45,21 @@ def belief_validation(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str,
 
 
 @torch.no_grad()
-def keep_gate_mean(net: Networks, episodes: list[EpisodeBuffer]) -> float:
-    """Mean of f_rho's keep gate k over every tracked agent's steps after its first (seen at the
-    step before): how much of the previous belief the recurrence holds (0: none, the offline
-    model; 1: all)."""
+def gate_means(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str, float]:
+    """Means of f_rho's keep gate k and frame gate h (nan without one) over every tracked agent's
+    steps after its first (seen at the step before): how much of the previous belief and of the
+    previous frame the recurrence holds (0: none, the offline model; 1: all)."""
     pairs = consecutive_pairs(episodes)
     if not len(pairs):
-        return float("nan")
+        return {"keep": float("nan"), "frame": float("nan")}
     now, before = pairs[:, 0], pairs[:, 1]
-    beliefs = episodes_beliefs(net, episodes, use_ego=True)
+    beliefs, _ = episodes_beliefs(net, episodes, use_ego=True)
     x = net.belief.ego_input(filled_rows(episodes, "z")[now], filled_rows(episodes, "ego_plan")[now])
-    return float(net.belief.keep_gate(x, beliefs[before]).mean())
+    hold = net.belief.frame_hold(x, beliefs[before])
+    return {
+        "keep": float(net.belief.keep_gate(x, beliefs[before]).mean()),
+        "frame": float("nan") if hold is None else float(hold.mean()),
+    }
 
 
 def pretrain_belief(

@@ -32,7 +32,11 @@ OLD_FORMATS = {
 }
 """What changed in the networks since each older format, for the message that refuses one."""
 
-MEANT_BEFORE = {("model", "anchor"): "constant_velocity", ("model", "offroad_prior"): 0.0}
+MEANT_BEFORE = {
+    ("model", "anchor"): "constant_velocity",
+    ("model", "offroad_prior"): 0.0,
+    ("model", "frame_gate"): False,
+}
 """Config keys added within this format version, with what a stored config that predates each one
 meant: such a checkpoint is read with that value, not with whatever the key's default is today
 (checkpoints from before `model.anchor` decode on the straight anchor, whatever the default)."""

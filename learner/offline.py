@@ -259,20 +259,29 @@ def validate(cfg: Config, out: Path) -> dict[str, float]:
     return evaluate_offline(net, data, val_idx, cfg.training.offline_batch_size, cfg.scenario.dt, breakdown=True)
 
 
-def pretrain_stage(cfg: Config, out: Path, progress: bool = True) -> Path:
-    """f_rho's offline pre-training (`learner.belief_pretrain`) on top of OUT/checkpoints/last.pt:
-    writes OUT/checkpoints/pretrained.pt, the offline model with a recurrence that already holds."""
+def pretrain_stage(cfg: Config, out: Path, progress: bool = True, offline_model: Path | None = None) -> Path:
+    """f_rho's offline pre-training (`learner.belief_pretrain`) on top of OUT/checkpoints/last.pt,
+    or on every network but f_rho of `offline_model` (f_rho then starts untrained): writes
+    OUT/checkpoints/pretrained.pt, the offline model with a recurrence that already holds."""
     from actors.dataset import log_belief_episodes  # the simulator drives the expert episodes
 
-    ck = load_checkpoint(out / "checkpoints" / "last.pt", expect=cfg)
     net = Networks(cfg)
-    net.load_state_dict(ck.model)
+    if offline_model is None:
+        ck = load_checkpoint(out / "checkpoints" / "last.pt", expect=cfg)
+        net.load_state_dict(ck.model)
+        state, steps = ck.state, int(ck.state.get("step", 0))
+    else:
+        for name, part in net.named_children():
+            if name != "belief":
+                load_part(offline_model, name, part)
+        given = load_checkpoint(offline_model).state  # its offline training's epoch, step and validation
+        state = {k: given[k] for k in ("epoch", "step", "val") if k in given}
+        steps = int(state.get("step", 0))
     episodes = log_belief_episodes(cfg, net, progress)
     history = pretrain_belief(cfg, net, episodes, progress)
-    state = {**ck.state, "belief_pretrain": history}
     path = out / "checkpoints" / "pretrained.pt"
     meta = {"stage": "offline+belief"}
-    save_checkpoint(path, Checkpoint(cfg, net.state_dict(), None, state, meta), steps=int(ck.state.get("step", 0)))
+    save_checkpoint(path, Checkpoint(cfg, net.state_dict(), None, {**state, "belief_pretrain": history}, meta), steps)
     return path
 
 
@@ -299,17 +308,27 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="only re-run f_rho's offline pre-training on OUT/checkpoints/last.pt (writes pretrained.pt)",
     )
+    p.add_argument(
+        "--offline-model",
+        type=Path,
+        default=None,
+        help="with --belief-only: pre-train a new f_rho on this checkpoint's other networks instead of last.pt's "
+        "(e.g. the shipped checkpoints/offline_default.pt)",
+    )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
         cfg = load_config(args.config, args.set)
         from actors.dataset import log_offline_dataset  # the one place learner drives the simulator
 
+        if args.offline_model is not None and not args.belief_only:
+            raise ValueError("--offline-model is an option of --belief-only")
         if args.validate:
             print(json.dumps(validate(cfg, args.out)))
             return 0
         if args.belief_only:
-            print(f"checkpoint with f_rho pre-trained: {pretrain_stage(cfg, args.out, not args.no_progress)}")
+            path = pretrain_stage(cfg, args.out, not args.no_progress, args.offline_model)
+            print(f"checkpoint with f_rho pre-trained: {path}")
             return 0
         log_offline_dataset(cfg, args.out / "dataset", progress=not args.no_progress)
         if not args.no_train:

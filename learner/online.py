@@ -23,7 +23,7 @@ from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
 from learner.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from learner.losses import consistency_loss, gmm_loss
-from learner.models.belief import BeliefTable, step_beliefs
+from learner.models.belief import BeliefTable, held_prediction, step_beliefs
 from learner.models.decoder import GMMOutput
 from learner.models.networks import Networks
 
@@ -125,11 +125,14 @@ def episode_from_state(state: dict[str, Any]) -> EpisodeBuffer:
     return EpisodeBuffer(**values)
 
 
-def episode_beliefs(net: Networks, ep: EpisodeBuffer, use_ego: bool, bptt_steps: int = 0) -> list[Tensor]:
-    """The beliefs of a recorded episode under the current f_rho, per step for its filled slots
-    (slots are filled from the first): `episodes_beliefs` of one episode, split by step."""
+def episode_beliefs(
+    net: Networks, ep: EpisodeBuffer, use_ego: bool, bptt_steps: int = 0
+) -> tuple[list[Tensor], list[Tensor]]:
+    """The beliefs and frames of a recorded episode under the current f_rho, per step for its
+    filled slots (slots are filled from the first): `episodes_beliefs` of one episode, split by step."""
     counts = (ep.ids >= 0).sum(-1).tolist()
-    return list(torch.split(episodes_beliefs(net, [ep], use_ego, bptt_steps), counts))
+    beliefs, frames = episodes_beliefs(net, [ep], use_ego, bptt_steps)
+    return list(torch.split(beliefs, counts)), list(torch.split(frames, counts))
 
 
 def filled_rows(episodes: list[EpisodeBuffer], name: str) -> Tensor:
@@ -138,13 +141,16 @@ def filled_rows(episodes: list[EpisodeBuffer], name: str) -> Tensor:
     return torch.cat([torch.from_numpy(getattr(ep, name))[torch.from_numpy(ep.ids >= 0)] for ep in episodes])
 
 
-def episodes_beliefs(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int = 0) -> Tensor:
-    """The beliefs of recorded episodes under the current f_rho, one row per filled (episode, step,
-    slot) in that order: the actor's recurrence (`step_beliefs`) replayed, by agent id, for all
-    episodes side by side (their step t at once). Gradients flow back at most `bptt_steps` steps
-    (0: through the whole episode)."""
+def episodes_beliefs(
+    net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int = 0
+) -> tuple[Tensor, Tensor]:
+    """The beliefs (latents and frames) of recorded episodes under the current f_rho, one row per
+    filled (episode, step, slot) in that order: the actor's recurrence (`step_beliefs`) replayed,
+    by agent id, for all episodes side by side (their step t at once). Gradients flow back at most
+    `bptt_steps` steps (0: through the whole episode)."""
     filled = [torch.from_numpy(ep.ids >= 0) for ep in episodes]
     z = filled_rows(episodes, "z")
+    heading = filled_rows(episodes, "pose")[:, 2]
     x = net.belief.ego_input(z, filled_rows(episodes, "ego_plan") if use_ego else None)  # all steps in one batch
     # each episode's agents get table rows of their own, by id
     rows, step_of, offset = [], [], 0
@@ -159,16 +165,20 @@ def episodes_beliefs(net: Networks, episodes: list[EpisodeBuffer], use_ego: bool
     # permuted once and split into views: indexing x per step would make its backward fill a
     # zero gradient of every row once per step
     counts = torch.bincount(step).tolist()
-    per_step = zip(*(torch.split(v[order], counts) for v in (row, z, x)), strict=True)
+    per_step = zip(*(torch.split(v[order], counts) for v in (row, z, x, heading)), strict=True)
     table = BeliefTable.empty(offset, z.shape[-1])
     out: list[Tensor] = []
-    for t, (row_t, z_t, x_t) in enumerate(per_step):
+    out_frame: list[Tensor] = []
+    for t, (row_t, z_t, x_t, heading_t) in enumerate(per_step):
         if bptt_steps and t % bptt_steps == 0:
             table = table.detached()
-        b, table = step_beliefs(net.belief, table, row_t, z_t, x_t)
+        b, phi, table = step_beliefs(net.belief, table, row_t, z_t, x_t, heading_t)
         out.append(b)
-    beliefs = torch.cat(out) if out else z[:0]
-    return beliefs[torch.argsort(order)]  # back to (episode, step, slot) order
+        out_frame.append(phi)
+    back = torch.argsort(order)  # to (episode, step, slot) order
+    if not out:
+        return z[:0], z.new_zeros(0)
+    return torch.cat(out)[back], torch.cat(out_frame)[back]
 
 
 def consecutive_pairs(episodes: list[EpisodeBuffer]) -> Tensor:
@@ -208,8 +218,12 @@ def hindsight_predictions(
     """f_phi's predictions from the beliefs of every (step, agent) of the episodes, re-run with the
     current f_rho (from the latents themselves without `recurrent`: the offline model). The
     recurrence is sequential in time, the decoder is not: everything is decoded in one batch."""
-    latent = episodes_beliefs(net, episodes, use_ego, bptt_steps) if recurrent else filled_rows(episodes, "z")
-    pred = net.decoder(latent, filled_rows(episodes, "anchor"))
+    anchor = filled_rows(episodes, "anchor")
+    if recurrent:
+        latent, frame = episodes_beliefs(net, episodes, use_ego, bptt_steps)
+        pred = held_prediction(net.decoder(latent, anchor), frame)
+    else:
+        pred = net.decoder(filled_rows(episodes, "z"), anchor)
     futures, valid, pose = (filled_rows(episodes, k) for k in ("futures", "future_valid", "pose"))
     return Hindsight(pred, futures, valid, pose, consecutive_pairs(episodes))
 

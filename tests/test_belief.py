@@ -9,13 +9,15 @@ import pytest
 import torch
 from numpy.typing import NDArray
 
+from actors.geometry import to_global
 from actors.learned_agent import BeliefTracker
 from actors.online_actor import OnlineActor
 from actors.scenarios import Scenario
 from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.variants import get_variant
-from learner.models.belief import KEEP_BIAS_INIT, BeliefUpdate
+from learner.models.belief import KEEP_BIAS_INIT, BeliefUpdate, held_prediction
+from learner.models.decoder import GMMOutput
 from learner.models.networks import Networks
 from learner.online import Learner, episode_beliefs, episodes_beliefs
 
@@ -62,17 +64,65 @@ def test_the_ego_plan_is_an_input_of_a_trained_f_rho(smoke_cfg: Config) -> None:
     assert not torch.allclose(with_ego, f_rho(z, prev, None))
 
 
+@pytest.mark.parametrize(("bias", "held"), [(30.0, True), (-30.0, False)])
+def test_a_frame_gate_near_one_holds_the_predictions_heading_in_the_world(
+    smoke_cfg: Config, bias: float, held: bool
+) -> None:
+    net = Networks(smoke_cfg)
+    assert net.belief.frame is not None
+    with torch.no_grad():
+        net.belief.frame.bias.fill_(bias)  # hand-set: sigmoid(+-30) = 1 or 0 within 1e-13
+    tracker, d = BeliefTracker(), smoke_cfg.model.hidden_dim
+    # agent 7 turns left, is out of view for a step, then turns right; agent 9 appears later
+    steps = [([7], [0.3]), ([7], [0.5]), ([9], [1.0]), ([7, 9], [0.2, 1.4])]
+    with torch.no_grad():
+        frames = [tracker.update(net, np.array(i), torch.randn(len(i), d), None, np.array(h))[1] for i, h in steps]
+    phi_7 = [frames[0][0], frames[1][0], frames[3][0]]
+    if held:  # the predictions keep the heading agent 7 was first seen with, through its absence
+        torch.testing.assert_close(torch.stack(phi_7), torch.tensor([0.0, -0.2, 0.1]))
+        torch.testing.assert_close(frames[3][1], torch.tensor(-0.4))
+    else:  # shut: every prediction in the agent's current frame
+        assert all(float(f.abs().max()) < 1e-12 for f in frames)
+
+
+def test_without_a_frame_gate_predictions_are_in_the_current_frame(smoke_cfg: Config) -> None:
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame_gate=False))
+    net = Networks(cfg)
+    assert net.belief.frame is None and not any(k.startswith("belief.frame") for k in net.state_dict())
+    _, phi = BeliefTracker().update(net, np.array([1, 2]), torch.randn(2, cfg.model.hidden_dim), None, np.ones(2))
+    assert torch.equal(phi, torch.zeros(2))
+
+
+def test_modes_in_a_held_frame_are_the_modes_decoded_at_the_held_heading() -> None:
+    gen = torch.Generator().manual_seed(0)
+    out = GMMOutput(torch.randn(3, 2, 5, 2, generator=gen), torch.rand(3, 2, 5, 2), torch.randn(3, 2))
+    phi = torch.tensor([0.1, -0.3, 0.0])
+    pose = np.array([[1.0, 2.0, 0.5], [-4.0, 0.0, 3.0], [0.0, 0.0, -1.0]])
+    world = to_global(held_prediction(out, phi).mean.double().numpy(), pose[:, None, None, :])
+    at_held = pose + np.stack([np.zeros(3), np.zeros(3), phi.double().numpy()], -1)
+    np.testing.assert_allclose(world, to_global(out.mean.double().numpy(), at_held[:, None, None, :]), atol=1e-6)
+
+
 class RecordingTracker(BeliefTracker):
-    """The actor's tracker, keeping every step's beliefs."""
+    """The actor's tracker, keeping every step's beliefs and frames."""
 
     def __init__(self) -> None:
         super().__init__()
         self.acted: list[torch.Tensor] = []
+        self.frames: list[torch.Tensor] = []
 
-    def update(self, net: Networks, ids: NDArray[np.int64], z: torch.Tensor, plan: torch.Tensor | None) -> torch.Tensor:
-        b = super().update(net, ids, z, plan)
+    def update(
+        self,
+        net: Networks,
+        ids: NDArray[np.int64],
+        z: torch.Tensor,
+        plan: torch.Tensor | None,
+        heading: NDArray[np.float64],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        b, phi = super().update(net, ids, z, plan, heading)
         self.acted.append(b.clone())
-        return b
+        self.frames.append(phi.clone())
+        return b, phi
 
 
 def test_the_learner_recomputes_the_beliefs_the_actor_acted_on(smoke_cfg: Config) -> None:
@@ -82,16 +132,19 @@ def test_the_learner_recomputes_the_beliefs_the_actor_acted_on(smoke_cfg: Config
     actor = OnlineActor(smoke_cfg, variant, scrambled(Networks(smoke_cfg), scale=0.1), seed=0, suite="test")
     tracker = RecordingTracker()
     actor.agent.tracker = tracker
-    _, ep = actor.run_episode(Scenario("intersection", 900000), 1.0, lambda t: None)
+    _, ep = actor.run_episode(Scenario("roundabout", 900000), 1.0, lambda t: None)
     assert len(ep) > 5 and (ep.ids[:, 0] >= 0).all()
-    recomputed = episode_beliefs(actor.agent.net, ep, use_ego=True)
+    recomputed, frames = episode_beliefs(actor.agent.net, ep, use_ego=True)
     acted = tracker.acted
     assert len(acted) == len(ep) + 1  # the actor also encodes the final observation
-    moved = 0.0
+    moved = turned = 0.0
     for t in range(len(ep)):
         torch.testing.assert_close(recomputed[t], acted[t], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(frames[t], tracker.frames[t], atol=1e-6, rtol=1e-5)
         moved = max(moved, float((acted[t] - torch.from_numpy(ep.z[t, : len(acted[t])])).abs().max()))
+        turned = max(turned, float(tracker.frames[t].abs().max()))
     assert moved > 0.1, "beliefs differ from the encodings, so the comparison tests the recurrence"
+    assert turned > 1e-3, "some agent turned under a held frame, so the frames are compared too"
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +197,7 @@ def test_truncated_backpropagation_changes_gradients_never_beliefs(smoke_cfg: Co
 
     def last_step(bptt: int) -> tuple[list[torch.Tensor], torch.Tensor]:
         net.zero_grad()
-        beliefs = episode_beliefs(net, ep, use_ego=False, bptt_steps=bptt)
+        beliefs, _ = episode_beliefs(net, ep, use_ego=False, bptt_steps=bptt)
         beliefs[-1].sum().backward()
         assert net.belief.keep.weight.grad is not None
         return [b.detach() for b in beliefs], net.belief.keep.weight.grad.clone()
@@ -169,5 +222,7 @@ def test_episodes_side_by_side_get_the_beliefs_each_gets_alone(smoke_cfg: Config
     short.ids[short.ids >= 0] += 1000  # other agents, though agents of two episodes never share rows
     together = episodes_beliefs(net, [recorded, short], use_ego=True, bptt_steps=7)
     alone = [episodes_beliefs(net, [ep], use_ego=True, bptt_steps=7) for ep in (recorded, short)]
-    assert len(together) == sum(len(a) for a in alone) == int((recorded.ids >= 0).sum() + (short.ids >= 0).sum())
-    torch.testing.assert_close(together, torch.cat(alone), atol=1e-5, rtol=1e-5)
+    rows = int((recorded.ids >= 0).sum() + (short.ids >= 0).sum())
+    assert len(together[0]) == len(together[1]) == rows
+    for k in range(2):  # latents, then frames
+        torch.testing.assert_close(together[k], torch.cat([a[k] for a in alone]), atol=1e-5, rtol=1e-5)

@@ -134,3 +134,18 @@ def test_offline_cli_trains_and_checkpoints(
     assert offline_main([*args, "--out", str(tmp_path), "--validate"]) == 0
     val = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert val["minADE"] == pytest.approx(last.state["val"]["minADE"]) and val["cv_minADE"] > 0
+
+
+def test_f_rho_is_pre_trained_on_another_checkpoints_offline_model(smoke_args: list[str], tmp_path: Path) -> None:
+    base = tmp_path / "base"
+    assert offline_main([*smoke_args, "--set", "training.offline_epochs=1", "--out", str(base), "--no-progress"]) == 0
+    given = load_checkpoint(base / "checkpoints" / "last.pt")
+    out = tmp_path / "new"
+    model = ["--offline-model", str(base / "checkpoints" / "last.pt")]
+    assert offline_main([*smoke_args, "--out", str(out), *model, "--no-progress"]) == 2  # only with --belief-only
+    assert offline_main([*smoke_args, "--out", str(out), "--belief-only", *model, "--no-progress"]) == 0
+    made = load_checkpoint(out / "checkpoints" / "pretrained.pt", expect=given.config)
+    assert len(made.state["belief_pretrain"]) == 2  # validated before training and after its one epoch
+    for k, v in made.model.items():
+        if not k.startswith("belief."):  # every other network is the given offline model's
+            torch.testing.assert_close(v, given.model[k])

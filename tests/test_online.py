@@ -118,14 +118,14 @@ def test_a_vanished_agent_keeps_its_belief(smoke_cfg: Config) -> None:
     d = smoke_cfg.model.hidden_dim
     z0 = torch.randn(2, d)
     net_no_ego = Networks(smoke_cfg)
-    first = tracker.update(net_no_ego, np.array([3, 5]), z0, None)
+    first, _ = tracker.update(net_no_ego, np.array([3, 5]), z0, None, np.zeros(2))
     torch.testing.assert_close(first, z0)  # b_0 = z_0
     for _ in range(3):  # agent 5 is unseen for three steps
-        tracker.update(net_no_ego, np.array([3]), torch.randn(1, d), None)
+        tracker.update(net_no_ego, np.array([3]), torch.randn(1, d), None, np.zeros(1))
     held = tracker.belief(5)
     assert held is not None and torch.equal(held, first[1])
     z_back = torch.randn(1, d)
-    back = tracker.update(net_no_ego, np.array([5]), z_back, None)
+    back, _ = tracker.update(net_no_ego, np.array([5]), z_back, None, np.zeros(1))
     torch.testing.assert_close(back[0], net_no_ego.belief(z_back, first[1:2], None)[0])
 
 

@@ -42,7 +42,7 @@ class Networks(nn.Module):
         else:
             self.decoder = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
         self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
-        self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps)
+        self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps, m.frame_gate)
         self.q = TwinQ(m.hidden_dim, m.num_actions)
         self.anchor = m.anchor
         self.offroad_prior = m.offroad_prior
