@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
 import torch
-from numpy.typing import NDArray
 
 from actors.geometry import to_global
 from actors.learned_agent import BeliefTracker
@@ -111,15 +111,8 @@ class RecordingTracker(BeliefTracker):
         self.acted: list[torch.Tensor] = []
         self.frames: list[torch.Tensor] = []
 
-    def update(
-        self,
-        net: Networks,
-        ids: NDArray[np.int64],
-        z: torch.Tensor,
-        plan: torch.Tensor | None,
-        heading: NDArray[np.float64],
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        b, phi = super().update(net, ids, z, plan, heading)
+    def update(self, *args: Any, **kwargs: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        b, phi = super().update(*args, **kwargs)
         self.acted.append(b.clone())
         self.frames.append(phi.clone())
         return b, phi
