@@ -53,11 +53,11 @@ def gate_means(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str, float]
     if not len(pairs):
         return {"keep": float("nan"), "frame": float("nan")}
     now, before = pairs[:, 0], pairs[:, 1]
-    beliefs, _ = episodes_beliefs(net, episodes, use_ego=True)
+    prev = episodes_beliefs(net, episodes, use_ego=True)[0][before]
     x = net.belief.ego_input(filled_rows(episodes, "z")[now], filled_rows(episodes, "ego_plan")[now])
-    hold = net.belief.frame_hold(x, beliefs[before])
+    hold = net.belief.frame_hold(x, prev)
     return {
-        "keep": float(net.belief.keep_gate(x, beliefs[before]).mean()),
+        "keep": float(net.belief.keep_gate(x, prev).mean()),
         "frame": float("nan") if hold is None else float(hold.mean()),
     }
 
