@@ -82,6 +82,7 @@ class ObservationConfig:
 
 PredictorName = Literal["gmm", "mtr", "gameformer"]
 AnchorName = Literal["constant_velocity", "lane", "mixed"]
+InferenceRuntime = Literal["onnx", "torch"]
 ATTENTION_PREDICTORS = ("mtr", "gameformer")
 """model.predictor values whose f_phi is an attention decoder (the MTR- and GameFormer-style baselines)."""
 
@@ -118,6 +119,10 @@ class ModelConfig:
     """Nats a mode's score loses per unit of the share of its points off the observed lanes: a map
     likelihood on the mode probabilities wherever predictions are used (actors, validation), not in
     training, so any checkpoint takes any value (`learner.drivable.map_prior`); 0: none."""
+    inference: InferenceRuntime = "onnx"
+    """What runs f_theta at batch one without gradients (actors, evaluation): ONNX Runtime, the
+    weights refilled per version (`learner.models.onnx_encoder`), or eager torch; any checkpoint
+    runs under either."""
 
 
 @dataclass(frozen=True)

@@ -1,13 +1,17 @@
 """The actors' inference path against a direct implementation of the paper's encoder, on recorded observations.
 
 The encoder an actor runs skips padding tokens, projects all GRU steps' inputs at once and folds
-the pair-encoding weights once per weight version (`learner/models/encoder.py`). The reference
-here is the textbook form: every token, `nn.GRUCell` step by step, the full T x T x D pair
-encodings of `naive_attention`.
+the pair-encoding weights once per weight version (`learner/models/encoder.py`), in eager torch or
+through ONNX Runtime (`model.inference`, `learner/models/onnx_encoder.py`). The reference here is
+the textbook form: every token, `nn.GRUCell` step by step, the full T x T x D pair encodings of
+`naive_attention`.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,11 +25,18 @@ from actors.learned_agent import LearnedAgent
 from actors.policies import make_policy
 from actors.predictors import encode_observation
 from actors.scenarios import Scenario
-from common.config import Config
+from common.config import Config, InferenceRuntime
 from common.variants import get_variant
 from learner.models.decoder import GMMDecoder
 from learner.models.encoder import QueryCentricAttention, SceneEncoder, naive_attention, pose_features
 from learner.models.networks import OBS_KEYS, Networks, obs_to_batch
+from learner.models.onnx_encoder import OnnxEncoder, encoder_graph, graph_digest
+
+RUNTIMES: tuple[InferenceRuntime, ...] = ("onnx", "torch")
+
+
+def with_runtime(cfg: Config, runtime: InferenceRuntime) -> Config:
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, inference=runtime))
 
 
 def reference_encoding(enc: SceneEncoder, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -67,8 +78,12 @@ def test_recorded_observations_have_padding(observations: list[dict[str, NDArray
     assert len(observations) > 5 and min(present) < len(observations[0]["agents_mask"])
 
 
-def test_the_actor_encoder_equals_the_reference(smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]]) -> None:
-    agent = LearnedAgent(smoke_cfg, get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg))
+@pytest.mark.parametrize("runtime", RUNTIMES)
+def test_the_actor_encoder_equals_the_reference(
+    smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]], runtime: InferenceRuntime
+) -> None:
+    cfg = with_runtime(smoke_cfg, runtime)
+    agent = LearnedAgent(cfg, get_variant("mcts-dqn-online-ego"), Networks(cfg))
     with torch.inference_mode():
         for obs in observations:
             _, ctx, _ = encode_observation(agent.net, obs)
@@ -77,10 +92,12 @@ def test_the_actor_encoder_equals_the_reference(smoke_cfg: Config, observations:
             )
 
 
+@pytest.mark.parametrize("runtime", RUNTIMES)
 def test_a_new_weight_version_is_used_without_a_restart(
-    smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]]
+    smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]], runtime: InferenceRuntime
 ) -> None:
-    agent = LearnedAgent(smoke_cfg, get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg))
+    cfg = with_runtime(smoke_cfg, runtime)
+    agent = LearnedAgent(cfg, get_variant("mcts-dqn-online-ego"), Networks(cfg))
     obs = observations[len(observations) // 2]
     with torch.inference_mode():
         before = encode_observation(agent.net, obs)[1].z  # folds the pair weights of version 0
@@ -94,6 +111,47 @@ def test_a_new_weight_version_is_used_without_a_restart(
         want = reference_encoding(newer.encoder, obs_to_batch([obs]))
     torch.testing.assert_close(after, want, atol=1e-4, rtol=0)
     assert float((after - before).abs().max()) > 1e-2
+    assert (agent.net._onnx is not None) == (runtime == "onnx")  # the runtime under test ran
+
+
+def test_the_onnx_graph_is_exported_once_per_model_size(
+    smoke_cfg: Config, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Read back from the cache on later uses; an unreadable entry is exported again, not fatal."""
+    from learner.models import onnx_encoder
+
+    net = Networks(smoke_cfg)
+    cache = Path(smoke_cfg.scenario.cache_dir)
+    encoder_graph(net.encoder, cache)  # exported here, or by an earlier test of this session
+    path = cache / f"onnx-encoder-{graph_digest(net.encoder)}.onnx"
+    assert path.exists()
+
+    def exported_again(enc: SceneEncoder) -> None:
+        raise AssertionError("exported again")
+
+    monkeypatch.setattr(onnx_encoder, "export", exported_again)
+    OnnxEncoder(Networks(smoke_cfg).encoder, cache)
+    wider = dataclasses.replace(smoke_cfg.model, hidden_dim=2 * smoke_cfg.model.hidden_dim)
+    assert graph_digest(Networks(dataclasses.replace(smoke_cfg, model=wider)).encoder) != graph_digest(net.encoder)
+    broken = Path(str(cache) + "-broken")
+    broken.mkdir(exist_ok=True)
+    (broken / path.name).write_bytes(b"not a graph")
+    monkeypatch.setattr(onnx_encoder, "export", lambda enc: onnx_encoder.onnx.load(str(path)))
+    with caplog.at_level(logging.WARNING):
+        OnnxEncoder(net.encoder, broken)
+    assert "re-exporting" in caplog.text
+    assert (broken / path.name).read_bytes() == path.read_bytes()  # the bad entry replaced
+
+
+def test_the_onnx_encoder_runs_one_observation(smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]]) -> None:
+    """Batches stay in torch (`Networks.encode`); the runtime itself refuses them."""
+    net = Networks(smoke_cfg).eval()
+    batch = obs_to_batch(observations[:2])
+    with torch.inference_mode():
+        net.encode(batch)
+        assert net._onnx is None
+        with pytest.raises(ValueError, match="one observation at a time"):
+            OnnxEncoder(net.encoder, Path(smoke_cfg.scenario.cache_dir))(*(batch[k] for k in OBS_KEYS))
 
 
 def test_a_batch_encodes_each_observation_as_alone(

@@ -85,7 +85,8 @@ class QueryCentricAttention(nn.Module):
         steps advance."""
         tensors = [self.q.weight, self.q.bias, self.k.weight, self.k.bias, self.v.weight, self.v.bias]
         tensors += [pe_out.weight, pe_out.bias]
-        frozen = not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+        # traced for export, the folds must stay operations on the weights, not cached constants
+        frozen = not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors)) and not torch.jit.is_tracing()
         key = tuple((t.data_ptr(), t._version) for t in tensors)
         if frozen and self._folded is not None and self._folded[0] == key:
             return self._folded[1]
@@ -145,25 +146,39 @@ class SceneEncoder(nn.Module):
         call (the GRUCell's own weights) instead of a Python loop over steps; the state after the
         last valid step is the encoding, zero for an agent never seen."""
         b, n, t, _ = agents.shape
-        cell = self.agent_gru
         m = mask.reshape(b * n, t)
         lengths = m.sum(1)
-        steps = int(lengths.max()) if m.numel() else 0
-        if steps == 0:
-            return agents.new_zeros(b, n, cell.hidden_size)
-        order = torch.sort((~m).to(torch.uint8), dim=1, stable=True).indices[:, :steps]  # valid steps first
-        x = self.agent_in(agents.reshape(b * n, t, -1).gather(1, order[..., None].expand(-1, -1, agents.shape[-1])))
-        weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
-        out, _ = torch.gru(x, x.new_zeros(1, b * n, cell.hidden_size), weights, True, 1, 0.0, False, False, True)
-        last = out[torch.arange(b * n), (lengths - 1).clamp(min=0)]
+        if not m.numel() or int(lengths.max()) == 0:
+            return agents.new_zeros(b, n, self.agent_gru.hidden_size)
+        history = valid_steps_first(agents.reshape(b * n, t, -1), m, int(lengths.max()))
+        last = self.agent_states(history, (lengths - 1).clamp(min=0))
         return torch.where(lengths[:, None] > 0, last, torch.zeros_like(last)).view(b, n, -1)
 
+    def agent_states(self, history: Tensor, last: Tensor) -> Tensor:
+        """(A, S, 8) histories with their valid steps first, (A,) index of each one's last valid
+        step -> (A, D) the GRU state there."""
+        cell = self.agent_gru
+        x = self.agent_in(history)
+        weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
+        out, _ = torch.gru(x, x.new_zeros(1, x.shape[0], cell.hidden_size), weights, True, 1, 0.0, False, False, True)
+        return out.gather(1, last[:, None, None].expand(-1, 1, out.shape[2]))[:, 0]
+
     def encode_polylines(self, polylines: Tensor, mask: Tensor) -> Tensor:
-        f = self.map_mlp(polylines)
-        if bool(mask.all()):  # nothing to mask (a fully mapped observation)
-            return f.amax(dim=2)
-        pooled = f.masked_fill_(~mask[..., None], float("-inf")).amax(dim=2)
+        """Max-pooled point features of the valid points; zero for a polyline with none."""
+        pooled = self.map_mlp(polylines).masked_fill_(~mask[..., None], float("-inf")).amax(dim=-2)
         return torch.where(mask.any(-1, keepdim=True), pooled, torch.zeros_like(pooled))
+
+    def attend(self, h: Tensor, rel_pose: Tensor, kept_mask: Tensor, dense: bool) -> Tensor:
+        """The attention layers and the last norm over kept tokens h (B, T, D) with relative poses
+        (B, T, T, 3); `dense`: every one of them is valid (no masking)."""
+        # PE = Linear -> ReLU -> Linear; only its hidden features g are built (see module doc)
+        g = torch.relu_(self.pe[0](pose_features(rel_pose)))
+        pe_out = self.pe[2]
+        assert isinstance(pe_out, nn.Linear)
+        for layer in self.layers:
+            h = layer(h, g, pe_out, kept_mask, dense)
+        h = self.norm(h)
+        return h if dense else h * kept_mask[..., None]
 
     def forward(
         self,
@@ -175,10 +190,7 @@ class SceneEncoder(nn.Module):
     ) -> tuple[Tensor, Tensor]:
         """Returns (z, token_mask); z of invalid tokens is zero."""
         amask, pmask = agents_mask.bool(), polylines_mask.bool()
-        present, mapped = amask[..., -1], pmask.any(-1)  # agents: present now
-        token_mask = torch.cat([present, mapped], dim=1)
-        rows_a, rows_p = present.any(0).nonzero()[:, 0], mapped.any(0).nonzero()[:, 0]
-        keep = torch.cat([rows_a, rows_p + amask.shape[1]])  # tokens valid in some sample
+        token_mask, rows_a, rows_p, keep = kept_tokens(amask, pmask)
         h = torch.cat(
             [
                 self.encode_agents(agents[:, rows_a], amask[:, rows_a]),
@@ -190,14 +202,40 @@ class SceneEncoder(nn.Module):
         dense = bool(kept_mask.all())  # an actor's single observation: every kept token is valid
         if not dense:
             h = h * kept_mask[..., None]
-        # PE = Linear -> ReLU -> Linear; only its hidden features g are built (see module doc)
-        g = torch.relu_(self.pe[0](pose_features(rel_pose[:, keep][:, :, keep])))
-        pe_out = self.pe[2]
-        assert isinstance(pe_out, nn.Linear)
-        for layer in self.layers:
-            h = layer(h, g, pe_out, kept_mask, dense)
-        h = self.norm(h)
-        if not dense:
-            h = h * kept_mask[..., None]
+        h = self.attend(h, rel_pose[:, keep][:, :, keep], kept_mask, dense)
         z = h.new_zeros(h.shape[0], token_mask.shape[1], h.shape[2]).index_copy(1, keep, h)
         return z, token_mask
+
+
+def kept_tokens(agents_mask: Tensor, polylines_mask: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """(B, T) token mask (agents present now, polylines with a valid point), and the agent rows,
+    polyline rows and token indices valid in some sample of the batch."""
+    present, mapped = agents_mask[..., -1], polylines_mask.any(-1)
+    token_mask = torch.cat([present, mapped], dim=1)
+    rows_a, rows_p = present.any(0).nonzero()[:, 0], mapped.any(0).nonzero()[:, 0]
+    return token_mask, rows_a, rows_p, torch.cat([rows_a, rows_p + agents_mask.shape[1]])
+
+
+def valid_steps_first(history: Tensor, mask: Tensor, steps: int) -> Tensor:
+    """(A, T, F) histories with their valid steps (mask (A, T)) moved to the front in time order,
+    cut to the first `steps`."""
+    order = torch.sort((~mask).to(torch.uint8), dim=1, stable=True).indices[:, :steps]
+    return history.gather(1, order[..., None].expand(-1, -1, history.shape[-1]))
+
+
+class DenseEncoder(nn.Module):
+    """`SceneEncoder` on one observation's valid tokens, with no data-dependent control flow: the
+    graph an inference runtime compiles (`learner.models.onnx_encoder`). Inputs: the present
+    agents' histories, valid steps first, and each one's last valid step; the polylines with a
+    valid point and their point masks; the kept tokens' relative poses (1, T, T, 3)."""
+
+    def __init__(self, encoder: SceneEncoder) -> None:
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(
+        self, history: Tensor, last: Tensor, polylines: Tensor, polylines_mask: Tensor, rel_pose: Tensor
+    ) -> Tensor:
+        e = self.encoder
+        h = torch.cat([e.agent_states(history, last), e.encode_polylines(polylines, polylines_mask)])[None]
+        return e.attend(h, rel_pose, polylines_mask.new_ones(()), True)

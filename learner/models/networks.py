@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -20,6 +22,9 @@ from learner.models.encoder import SceneEncoder
 from learner.models.gameformer import GameFormerDecoder
 from learner.models.mtr import MTRDecoder
 from learner.models.qnet import TwinQ
+
+if TYPE_CHECKING:
+    from learner.models.onnx_encoder import OnnxEncoder
 
 OBS_KEYS = ("agents", "agents_mask", "polylines", "polylines_mask", "rel_pose")
 AGENT_VX = AGENT_FEATURES.index("vx")
@@ -46,10 +51,21 @@ class Networks(nn.Module):
         self.q = TwinQ(m.hidden_dim, m.num_actions)
         self.anchor = m.anchor
         self.offroad_prior = m.offroad_prior
+        self.inference, self.cache_dir = m.inference, Path(cfg.scenario.cache_dir)
+        self._onnx: OnnxEncoder | None = None
         self.register_buffer("anchor_times", anchor_times(o.future_steps, cfg.scenario.dt), persistent=False)
 
     def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        return self.encoder(*(batch[k] for k in OBS_KEYS))  # type: ignore[no-any-return]
+        """(z, token_mask) of a batch; one observation without gradients runs on `model.inference`."""
+        inputs = [batch[k] for k in OBS_KEYS]
+        if self.inference == "onnx" and inputs[0].shape[0] == 1 and not torch.is_grad_enabled():
+            if self._onnx is None:
+                # imported here: processes that only train never load ONNX Runtime
+                from learner.models.onnx_encoder import OnnxEncoder
+
+                self._onnx = OnnxEncoder(self.encoder, self.cache_dir)
+            return self._onnx(*inputs)
+        return self.encoder(*inputs)  # type: ignore[no-any-return]
 
     def context(self, batch: dict[str, Tensor]) -> SceneContext:
         """The batch encoded, with what the attention decoders also read: masks and relative poses."""
