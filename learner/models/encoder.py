@@ -65,7 +65,10 @@ class QueryCentricAttention(nn.Module):
         q, k, v = F.linear(x, w_qkv, b_qkv).view(b, t, 3, self.h, self.dh).permute(2, 0, 3, 1, 4)
         # (W_k^T q_i) . e_ij = q_i . (W_k W_2) g_ij + q_i . (W_k b_2); the last term is the same for
         # every key j of query i, so softmax cancels it; k's bias is already inside k_j
-        logits = (q @ k.transpose(-1, -2)).add_(torch.einsum("bhip,bijp->bhij", q @ k_pe, g))
+        # the pair terms are batched products over queries i, (H, P) x (P, T) and (H, T) x (T, P),
+        # which is what torch's einsum runs; written out, ONNX Runtime runs them as GEMMs too
+        pair = (q @ k_pe).transpose(1, 2) @ g.transpose(-1, -2)  # (B, T_i, H, T_j)
+        logits = (q @ k.transpose(-1, -2)).add_(pair.transpose(1, 2))
         if not dense:
             logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
         a = torch.softmax(logits, dim=-1)
@@ -73,7 +76,7 @@ class QueryCentricAttention(nn.Module):
             a = torch.nan_to_num(a)  # a query with no valid key (padding) attends to nothing
         # W_v sum_j a_ij e_ij = (W_v W_2) sum_j a_ij g_ij + (W_v b_2) sum_j a_ij, and sum_j a_ij = 1
         # wherever the output is kept (a query with no valid key is a padded token, zeroed after)
-        out = (a @ v).add_(torch.einsum("bhij,bijp->bhip", a, g) @ v_pe).add_(v_bias[:, None, :])
+        out = (a @ v).add_((a.transpose(1, 2) @ g).transpose(1, 2) @ v_pe).add_(v_bias[:, None, :])
         return self.o(out.transpose(1, 2).reshape(b, t, d))
 
     def pair_weights(self, pe_out: nn.Linear) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
