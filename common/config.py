@@ -207,11 +207,16 @@ class TrainingConfig:
     """Episodes per belief update: the new one and up to this many minus one from the replay."""
     belief_bptt_steps: int = bounded(20, 0, 100_000)
     """Truncated back-propagation through time: steps the belief loss's gradient flows back (0: all)."""
-    belief_consistency_weight: float = bounded(1.0, 0.0, None)
+    belief_consistency_weight: float = bounded(0.3, 0.0, None)
     """Weight of the paper's consistency metric (squared metres between consecutive steps' predictions
-    of an agent, every mode) added to the belief's hindsight GMM loss, online and in f_rho's
-    pre-training (0: the GMM loss alone). On held-out expert episodes 0.3 / 1 / 3 gave 0.69 / 0.55 /
-    0.50x the offline model's consistency at 0.97 / 1.03 / 1.10x its minADE (docs/MEASUREMENTS.md)."""
+    of an agent, every mode) added to the belief's hindsight GMM loss online (0: the GMM loss
+    alone). After 30,000 steps from the shipped offline model, three seeds, the belief against the
+    offline model on the same 50 `test` scenarios: 0.3 gave 0.29x its consistency at 0.98x its
+    minADE, 1 gave 0.23x at 1.07x (docs/MEASUREMENTS.md, "The online consistency weight")."""
+    belief_pretrain_consistency_weight: float = bounded(1.0, 0.0, None)
+    """The same weight in f_rho's offline pre-training: 1 gave 0.25x the offline model's consistency
+    at 0.96x its minADE on held-out expert episodes, 0.5 gave 0.30x at 0.93x (docs/MEASUREMENTS.md,
+    "The belief's frame")."""
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
     """Offline pre-training of f_rho: expert episodes of the `offline` suite whose consecutive frames
     it learns from before any online step (0: off, f_rho starts untrained)."""

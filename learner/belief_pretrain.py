@@ -89,7 +89,7 @@ def pretrain_belief(
             [train[i] for i in idx] for idx in np.array_split(rng.permutation(len(train)), -(-len(train) // size))
         ]
         for batch in tqdm(batches, desc=f"f_rho epoch {epoch + 1}", disable=not progress):
-            loss, _ = hindsight_belief_loss(net, batch, True, t.belief_bptt_steps, t.belief_consistency_weight)
+            loss, _ = hindsight_belief_loss(net, batch, True, t.belief_bptt_steps, t.belief_pretrain_consistency_weight)
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.belief.parameters(), 5.0)
