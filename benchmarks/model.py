@@ -6,6 +6,8 @@
 Uses the paper's sizes by default (D = 256, 3 layers, 16 agents x 20 steps, 50 polylines x 20
 points, M = 6, T_f = 80, N = 8 tracked agents) in `torch.inference_mode`. Each decision encodes one
 observation, updates the 8 tracked beliefs with the ego plan, and decodes them plus the ego token.
+The encoder runs on `model.inference` as the actors do (ONNX Runtime by default; `--set
+model.inference=torch` for eager torch).
 `--inputs full` (default): random observations with every token valid, the worst case.
 `--inputs recorded`: observations recorded from the first 6 `test` scenarios driven by IDM (every
 10th step), as an actor sees them: a few agents present, some polylines padding.

@@ -35,8 +35,10 @@ from learner.models.onnx_encoder import OnnxEncoder, encoder_graph, graph_digest
 RUNTIMES: tuple[InferenceRuntime, ...] = ("onnx", "torch")
 
 
-def with_runtime(cfg: Config, runtime: InferenceRuntime) -> Config:
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, inference=runtime))
+def agent_on(cfg: Config, runtime: InferenceRuntime) -> LearnedAgent:
+    """The full method's agent, untrained, its encoder on `runtime`."""
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, inference=runtime))
+    return LearnedAgent(cfg, get_variant("mcts-dqn-online-ego"), Networks(cfg))
 
 
 def reference_encoding(enc: SceneEncoder, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -82,8 +84,7 @@ def test_recorded_observations_have_padding(observations: list[dict[str, NDArray
 def test_the_actor_encoder_equals_the_reference(
     smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]], runtime: InferenceRuntime
 ) -> None:
-    cfg = with_runtime(smoke_cfg, runtime)
-    agent = LearnedAgent(cfg, get_variant("mcts-dqn-online-ego"), Networks(cfg))
+    agent = agent_on(smoke_cfg, runtime)
     with torch.inference_mode():
         for obs in observations:
             _, ctx, _ = encode_observation(agent.net, obs)
@@ -96,8 +97,7 @@ def test_the_actor_encoder_equals_the_reference(
 def test_a_new_weight_version_is_used_without_a_restart(
     smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]], runtime: InferenceRuntime
 ) -> None:
-    cfg = with_runtime(smoke_cfg, runtime)
-    agent = LearnedAgent(cfg, get_variant("mcts-dqn-online-ego"), Networks(cfg))
+    agent = agent_on(smoke_cfg, runtime)
     obs = observations[len(observations) // 2]
     with torch.inference_mode():
         before = encode_observation(agent.net, obs)[1].z  # folds the pair weights of version 0
