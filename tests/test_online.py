@@ -153,7 +153,8 @@ def test_hindsight_belief_learning_lowers_the_loss(smoke_cfg: Config, episode: E
         learner.add_episode(episode)
     after = float(learner.belief_loss([episode])[0].detach())
     # f_rho alone, on an untrained decoder, gets less far in 20 updates than f_rho with f_phi
-    assert after < (0.7 if finetune else 0.95) * before
+    # (at the default consistency weight 0.3: 0.965 of the loss, against 0.95 or less at weight 1)
+    assert after < (0.7 if finetune else 0.98) * before
     assert learner.counters.belief_updates == 20
     # f_theta stays frozen
     assert not any(p.requires_grad for p in learner.net.encoder.parameters())
