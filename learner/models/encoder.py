@@ -151,9 +151,10 @@ class SceneEncoder(nn.Module):
         b, n, t, _ = agents.shape
         m = mask.reshape(b * n, t)
         lengths = m.sum(1)
-        if not m.numel() or int(lengths.max()) == 0:
+        steps = int(lengths.max()) if m.numel() else 0
+        if steps == 0:
             return agents.new_zeros(b, n, self.agent_gru.hidden_size)
-        history = valid_steps_first(agents.reshape(b * n, t, -1), m, int(lengths.max()))
+        history = valid_steps_first(agents.reshape(b * n, t, -1), m, steps)
         last = self.agent_states(history, (lengths - 1).clamp(min=0))
         return torch.where(lengths[:, None] > 0, last, torch.zeros_like(last)).view(b, n, -1)
 
