@@ -17,6 +17,7 @@ decision) that skips the padding, about a third of the tokens of a typical obser
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 import torch
 from torch import Tensor, nn
@@ -90,7 +91,7 @@ class QueryCentricAttention(nn.Module):
         tensors += [pe_out.weight, pe_out.bias]
         # traced for export, the folds must stay operations on the weights, not cached constants
         frozen = not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors)) and not torch.jit.is_tracing()
-        key = tuple((t.data_ptr(), t._version) for t in tensors)
+        key = weights_version(tensors)
         if frozen and self._folded is not None and self._folded[0] == key:
             return self._folded[1]
         d, scale = self.k.weight.shape[1], 1.0 / math.sqrt(self.dh)
@@ -209,6 +210,12 @@ class SceneEncoder(nn.Module):
         h = self.attend(h, rel_pose[:, keep][:, :, keep], kept_mask, dense)
         z = h.new_zeros(h.shape[0], token_mask.shape[1], h.shape[2]).index_copy(1, keep, h)
         return z, token_mask
+
+
+def weights_version(tensors: Iterable[Tensor]) -> tuple[tuple[int, int], ...]:
+    """Each tensor's storage and in-place version counter: what `load_state_dict` and optimiser
+    steps advance, so anything derived from frozen weights is rebuilt when this changes."""
+    return tuple((t.data_ptr(), t._version) for t in tensors)
 
 
 def kept_tokens(agents_mask: Tensor, polylines_mask: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:

@@ -31,7 +31,15 @@ from torch import Tensor
 
 from common.files import write_atomically
 from learner.models import encoder as encoder_module
-from learner.models.encoder import AGENT_DIM, MAP_DIM, DenseEncoder, SceneEncoder, kept_tokens, valid_steps_first
+from learner.models.encoder import (
+    AGENT_DIM,
+    MAP_DIM,
+    DenseEncoder,
+    SceneEncoder,
+    kept_tokens,
+    valid_steps_first,
+    weights_version,
+)
 
 log = logging.getLogger(__name__)
 OPSET = 18
@@ -76,11 +84,11 @@ class OnnxEncoder:
         return {**self.__dict__, "_session": None, "_key": ()}
 
     def session(self) -> ort.InferenceSession:
-        """The session of the encoder's current weights, rebuilt when any of them changed (the
-        key is each tensor's storage and in-place version counter, as `pair_weights` folds)."""
-        params = dict(self.encoder.named_parameters())
-        key = tuple((p.data_ptr(), p._version) for p in params.values())
+        """The session of the encoder's current weights, rebuilt when any of them changed (keyed
+        by `weights_version`, as `pair_weights` folds)."""
+        key = weights_version(self.encoder.parameters())
         if self._session is None or key != self._key:
+            params = dict(self.encoder.named_parameters())
             for init in self.graph.graph.initializer:
                 w = params[init.name.removeprefix(PREFIX)].detach().float().numpy()
                 init.CopyFrom(numpy_helper.from_array(np.ascontiguousarray(w), init.name))
