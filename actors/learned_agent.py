@@ -49,10 +49,10 @@ class BeliefTracker:
         """The agents' beliefs b (n, D) and frames phi (n,) after observing them as z with headings."""
         rows = torch.tensor([self.rows.setdefault(int(i), len(self.rows)) for i in ids], dtype=torch.long)
         table = self.table if self.table is not None else BeliefTable.empty(0, z.shape[-1])
-        x = net.belief.ego_input(z, plan)
+        x = net.belief_input(z, plan)
         # float32, as the episode buffer records poses for the learner's replay of this recurrence
         psi = torch.from_numpy(heading.astype(np.float32))
-        b, phi, self.table = step_beliefs(net.belief, table.grown(len(self.rows)), rows, z, x, psi)
+        b, phi, self.table = step_beliefs(net.belief_cell, table.grown(len(self.rows)), rows, z, x, psi)
         return b, phi
 
     def belief(self, agent_id: int) -> torch.Tensor | None:

@@ -241,7 +241,7 @@ def decode_prediction(
     `frame`: the beliefs' frames phi (N,), whose modes are decoded in them (`held_prediction`).
     """
     tokens = torch.as_tensor(rows, dtype=torch.long)[None]
-    agents = net.decoder(latent[None], anchor[rows][None], ctx, tokens)
+    agents = net.decode(latent[None], anchor[rows][None], ctx, tokens)
     if frame is not None:
         agents = held_prediction(agents, frame[None])
     if ctx.inputs is not None:
@@ -257,7 +257,7 @@ def decode_prediction(
         q_values=q.double().numpy(),
     )
     if ego_head:
-        ego = net.ego_head(z[0], anchor[0])
+        ego = net.decode_ego(z[0], anchor[0])
         pred.ego_traj = to_global(ego.mean.double().numpy(), scene.agents.pose[0])
         pred.ego_probs = ego.probs.double().numpy()
     return pred

@@ -6,7 +6,7 @@
 Uses the paper's sizes by default (D = 256, 3 layers, 16 agents x 20 steps, 50 polylines x 20
 points, M = 6, T_f = 80, N = 8 tracked agents) in `torch.inference_mode`. Each decision encodes one
 observation, updates the 8 tracked beliefs with the ego plan, and decodes them plus the ego token.
-The encoder runs on `model.inference` as the actors do (ONNX Runtime by default; `--set
+Every part runs on `model.inference` as the actors' do (ONNX Runtime by default; `--set
 model.inference=torch` for eager torch).
 `--inputs full` (default): random observations with every token valid, the worst case.
 `--inputs recorded`: observations recorded from the first 6 `test` scenarios driven by IDM (every
@@ -58,11 +58,11 @@ def main() -> None:
             ctx = net.context(batch)  # the encoder, plus what the attention decoders read
             z = ctx.z
             t1 = time.perf_counter()
-            b = net.belief(z[0, tracked], belief, plan)
+            b, _ = net.belief_cell(net.belief_input(z[0, tracked], plan), belief)
             t2 = time.perf_counter()
             anchor = net.anchors(batch)[0]
-            net.decoder(b[None], anchor[tracked][None], ctx, tracked[None])
-            net.ego_head(z[0, 0], anchor[0])
+            net.decode(b[None], anchor[tracked][None], ctx, tracked[None])
+            net.decode_ego(z[0, 0], anchor[0])
             net.q.q1(z[0, 0])
             t3 = time.perf_counter()
             if i >= 10:  # warm-up excluded

@@ -120,9 +120,9 @@ class ModelConfig:
     likelihood on the mode probabilities wherever predictions are used (actors, validation), not in
     training, so any checkpoint takes any value (`learner.drivable.map_prior`); 0: none."""
     inference: InferenceRuntime = "onnx"
-    """What runs f_theta at batch one without gradients (actors, evaluation): ONNX Runtime, the
-    weights refilled per version (`learner.models.onnx_encoder`), or eager torch; any checkpoint
-    runs under either."""
+    """What runs the frozen networks on one observation without gradients (actors, evaluation):
+    ONNX Runtime, the weights refilled per version (`learner.models.frozen_graph`: f_theta, f_rho's
+    step, the GMM decoders), or eager torch; any checkpoint runs under either."""
 
 
 @dataclass(frozen=True)

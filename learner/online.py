@@ -172,7 +172,7 @@ def episodes_beliefs(
     for t, (row_t, z_t, x_t, heading_t) in enumerate(per_step):
         if bptt_steps and t % bptt_steps == 0:
             table = table.detached()
-        b, phi, table = step_beliefs(net.belief, table, row_t, z_t, x_t, heading_t)
+        b, phi, table = step_beliefs(net.belief.cell, table, row_t, z_t, x_t, heading_t)
         out.append(b)
         out_frame.append(phi)
     back = torch.argsort(order)  # to (episode, step, slot) order

@@ -29,8 +29,9 @@ from common.config import Config, InferenceRuntime
 from common.variants import get_variant
 from learner.models.decoder import GMMDecoder
 from learner.models.encoder import QueryCentricAttention, SceneEncoder, naive_attention, pose_features
+from learner.models.frozen_graph import GraphSpec
 from learner.models.networks import OBS_KEYS, Networks, obs_to_batch
-from learner.models.onnx_encoder import OnnxEncoder, encoder_graph, graph_digest
+from learner.models.onnx_encoder import OnnxEncoder, encoder_graph, encoder_spec
 
 RUNTIMES: tuple[InferenceRuntime, ...] = ("onnx", "torch")
 
@@ -114,29 +115,73 @@ def test_a_new_weight_version_is_used_without_a_restart(
     assert (agent.net._onnx is not None) == (runtime == "onnx")  # the runtime under test ran
 
 
+def scrambled_networks(cfg: Config, seed: int) -> Networks:
+    """Every weight random, so f_rho's gates, the ego gate and the decoders all do something."""
+    net = Networks(cfg)
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.1 * torch.randn(p.shape, generator=gen))
+    return net
+
+
+def test_the_actors_decision_is_the_same_on_both_runtimes(smoke_cfg: Config, recorded: list[StepRecord]) -> None:
+    """Beliefs, predictions, Q and the IL head through ONNX Runtime within 1e-4 of torch over a
+    recorded episode, before and after a new weight version (taken without a restart)."""
+    onnx_agent, torch_agent = agent_on(smoke_cfg, "onnx"), agent_on(smoke_cfg, "torch")
+    for version, seed in ((1, 0), (2, 1)):
+        weights = scrambled_networks(smoke_cfg, seed).state_dict()
+        assert onnx_agent.update(weights, version) and torch_agent.update(weights, version)
+        for agent in (onnx_agent, torch_agent):
+            agent.tracker.reset()
+            agent.lanes.reset()
+            agent._prev_plan = None
+        with torch.inference_mode():
+            for r in recorded:
+                scene = r.info["scene"]
+                a, b = onnx_agent.predict(r.obs, scene), torch_agent.predict(r.obs, scene)
+                np.testing.assert_allclose(a.local(), b.local(), atol=1e-4, rtol=0)
+                np.testing.assert_allclose(a.probs, b.probs, atol=1e-4, rtol=0)
+                assert a.q_values is not None and b.q_values is not None
+                np.testing.assert_allclose(a.q_values, b.q_values, atol=1e-4, rtol=0)
+                for agent in (onnx_agent, torch_agent):  # the plan the next decision's beliefs see
+                    agent.select_action(r.obs, {**r.info, "prediction": a})
+            assert onnx_agent.tracker.table is not None and torch_agent.tracker.table is not None
+            torch.testing.assert_close(
+                onnx_agent.tracker.table.beliefs, torch_agent.tracker.table.beliefs, atol=1e-4, rtol=0
+            )
+            z, anchor = onnx_agent.last["z"], torch.from_numpy(onnx_agent.last["anchor"])
+            ego = [agent.net.decode_ego(torch.from_numpy(z[0]), anchor[0]) for agent in (onnx_agent, torch_agent)]
+            torch.testing.assert_close(ego[0].mean, ego[1].mean, atol=1e-4, rtol=0)
+            torch.testing.assert_close(ego[0].logits, ego[1].logits, atol=1e-4, rtol=0)
+    assert set(onnx_agent.net._graphs) == {"belief_input", "belief_cell", "decoder", "ego_head"}
+    assert not torch_agent.net._graphs
+
+
 def test_the_onnx_graph_is_exported_once_per_model_size(
     smoke_cfg: Config, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     """Read back from the cache on later uses; an unreadable entry is exported again, not fatal."""
-    from learner.models import onnx_encoder
+    from learner.models import frozen_graph
 
     net = Networks(smoke_cfg)
     cache = Path(smoke_cfg.scenario.cache_dir)
     encoder_graph(net.encoder, cache)  # exported here, or by an earlier test of this session
-    path = cache / f"onnx-encoder-{graph_digest(net.encoder)}.onnx"
+    path = cache / f"onnx-encoder-{encoder_spec(net.encoder).digest()}.onnx"
     assert path.exists()
 
-    def exported_again(enc: SceneEncoder) -> None:
+    def exported_again(spec: GraphSpec) -> None:
         raise AssertionError("exported again")
 
-    monkeypatch.setattr(onnx_encoder, "export", exported_again)
+    monkeypatch.setattr(frozen_graph, "export", exported_again)
     OnnxEncoder(Networks(smoke_cfg).encoder, cache)
     wider = dataclasses.replace(smoke_cfg.model, hidden_dim=2 * smoke_cfg.model.hidden_dim)
-    assert graph_digest(Networks(dataclasses.replace(smoke_cfg, model=wider)).encoder) != graph_digest(net.encoder)
+    wide = Networks(dataclasses.replace(smoke_cfg, model=wider)).encoder
+    assert encoder_spec(wide).digest() != encoder_spec(net.encoder).digest()
     broken = Path(str(cache) + "-broken")
     broken.mkdir(exist_ok=True)
     (broken / path.name).write_bytes(b"not a graph")
-    monkeypatch.setattr(onnx_encoder, "export", lambda enc: onnx_encoder.onnx.load(str(path)))
+    monkeypatch.setattr(frozen_graph, "export", lambda spec: frozen_graph.onnx.load(str(path)))
     with caplog.at_level(logging.WARNING):
         OnnxEncoder(net.encoder, broken)
     assert "re-exporting" in caplog.text

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from common.variants import VARIANTS, get_variant
 from distributed.launch import main as launch_main
 from distributed.local import LocalRunner
 from distributed.probe import Probe
+from learner.models.decoder import GMMOutput
 from learner.models.networks import Networks
 from learner.online import (
     Learner,
@@ -336,10 +338,19 @@ def test_reward_scale_scales_what_q_learns_from_not_the_episode(smoke_cfg: Confi
 
 
 @pytest.mark.parametrize("epsilon", [0.0, 1.0])
-def test_an_exploring_decision_skips_the_decoder_and_records_its_latents(smoke_cfg: Config, epsilon: float) -> None:
+def test_an_exploring_decision_skips_the_decoder_and_records_its_latents(
+    smoke_cfg: Config, epsilon: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
     actor = OnlineActor(smoke_cfg, get_variant("mcts-dqn-online-ego"), Networks(smoke_cfg), seed=0, suite="test")
     decoded: list[int] = []
-    actor.agent.net.decoder.register_forward_hook(lambda module, args, out: decoded.append(out.mean.shape[1]))
+    decode = actor.agent.net.decode  # f_phi, whichever runtime runs it
+
+    def counted(*args: Any) -> GMMOutput:
+        out = decode(*args)
+        decoded.append(out.mean.shape[1])
+        return out
+
+    monkeypatch.setattr(actor.agent.net, "decode", counted)
     seen: list[Transitions] = []
     stats, buf = actor.run_episode(Scenario("intersection", 900000), epsilon, seen.append)
     # one prediction per decision plus the final observation's (its latent is the last next state)

@@ -28,6 +28,7 @@ the agent (`in_held_frame`). Shut at initialisation, like the keep gate.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -82,6 +83,10 @@ class BeliefUpdate(nn.Module):
             return None
         return torch.sigmoid(self.frame(torch.cat([x, belief], -1)))[..., 0]
 
+    def cell(self, x: Tensor, belief: Tensor) -> tuple[Tensor, Tensor | None]:
+        """The recurrent step from x_t and b_{t-1}: (b_t for an agent seen before, h_t or None)."""
+        return self.recur(x, belief), self.frame_hold(x, belief)
+
     def forward(self, z: Tensor, belief: Tensor, ego_plan: Tensor | None = None) -> Tensor:
         """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame, or None."""
         return self.recur(self.ego_input(z, ego_plan), belief)
@@ -124,18 +129,22 @@ class BeliefTable:
         return BeliefTable(self.beliefs.detach(), self.frame.detach(), self.heading, self.seen)
 
 
+Cell = Callable[[Tensor, Tensor], tuple[Tensor, Tensor | None]]
+"""`BeliefUpdate.cell`, in whichever runtime runs it (`Networks.belief_cell` at inference)."""
+
+
 def step_beliefs(
-    f_rho: BeliefUpdate, table: BeliefTable, rows: Tensor, z: Tensor, x: Tensor, heading: Tensor
+    cell: Cell, table: BeliefTable, rows: Tensor, z: Tensor, x: Tensor, heading: Tensor
 ) -> tuple[Tensor, Tensor, BeliefTable]:
     """One step of the recurrence for the agents at table `rows` (n,) observed as z (n, D) with
     headings (n,), x = `f_rho.ego_input(z, plan)` (n, D): b_0 = z_0 and phi_0 = 0 for an agent seen
-    for the first time, f_rho for the others; agents not observed now keep their beliefs and
-    frames. Returns (b, phi, table). The actor calls it once per decision and the learner once per
-    step of recorded episodes, so both compute the same beliefs; x does not depend on the belief,
-    so the learner computes it for all steps at once."""
+    for the first time, f_rho's `cell` for the others; agents not observed now keep their beliefs
+    and frames. Returns (b, phi, table). The actor calls it once per decision and the learner once
+    per step of recorded episodes, so both compute the same beliefs; x does not depend on the
+    belief, so the learner computes it for all steps at once."""
     prev, seen = table.beliefs[rows], table.seen[rows]
-    b = torch.where(seen[:, None], f_rho.recur(x, prev), z)
-    hold = f_rho.frame_hold(x, prev)
+    rec, hold = cell(x, prev)
+    b = torch.where(seen[:, None], rec, z)
     if hold is None:
         phi = z.new_zeros(len(rows))
     else:

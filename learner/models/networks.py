@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -24,6 +25,7 @@ from learner.models.mtr import MTRDecoder
 from learner.models.qnet import TwinQ
 
 if TYPE_CHECKING:
+    from learner.models.frozen_graph import FrozenGraph, GraphSpec
     from learner.models.onnx_encoder import OnnxEncoder
 
 OBS_KEYS = ("agents", "agents_mask", "polylines", "polylines_mask", "rel_pose")
@@ -53,12 +55,17 @@ class Networks(nn.Module):
         self.offroad_prior = m.offroad_prior
         self.inference, self.cache_dir = m.inference, Path(cfg.scenario.cache_dir)
         self._onnx: OnnxEncoder | None = None
+        self._graphs: dict[str, FrozenGraph] = {}  # the other networks' graphs, by name
         self.register_buffer("anchor_times", anchor_times(o.future_steps, cfg.scenario.dt), persistent=False)
+
+    def on_onnx(self) -> bool:
+        """Whether calls without gradients run through ONNX Runtime (`model.inference`)."""
+        return self.inference == "onnx" and not torch.is_grad_enabled()
 
     def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """(z, token_mask) of a batch; one observation without gradients runs on `model.inference`."""
         inputs = [batch[k] for k in OBS_KEYS]
-        if self.inference == "onnx" and inputs[0].shape[0] == 1 and not torch.is_grad_enabled():
+        if inputs[0].shape[0] == 1 and self.on_onnx():
             if self._onnx is None:
                 # imported here: processes that only train never load ONNX Runtime
                 from learner.models.onnx_encoder import OnnxEncoder
@@ -66,6 +73,55 @@ class Networks(nn.Module):
                 self._onnx = OnnxEncoder(self.encoder, self.cache_dir)
             return self._onnx(*inputs)
         return self.encoder(*inputs)  # type: ignore[no-any-return]
+
+    def frozen(self, name: str, spec: Callable[[], GraphSpec]) -> FrozenGraph:
+        """The graph `name`, built from `spec()` on first use."""
+        if name not in self._graphs:
+            from learner.models.frozen_graph import FrozenGraph  # as in `encode`
+
+            self._graphs[name] = FrozenGraph(spec(), self.cache_dir)
+        return self._graphs[name]
+
+    def belief_input(self, z: Tensor, plan: Tensor | None) -> Tensor:
+        """f_rho's input x_t (`BeliefUpdate.ego_input`) of agents (n, D) with plans (n, T_o, 3);
+        without gradients on `model.inference`."""
+        if plan is None or not len(z) or not self.on_onnx():
+            return self.belief.ego_input(z, plan)
+        from learner.models.onnx_heads import belief_input_spec
+
+        return self.frozen("belief_input", lambda: belief_input_spec(self.belief, z, plan))(z, plan)[0]
+
+    def belief_cell(self, x: Tensor, prev: Tensor) -> tuple[Tensor, Tensor | None]:
+        """`BeliefUpdate.cell` of agents (n, D); without gradients on `model.inference`: the cell
+        the actor steps `step_beliefs` with."""
+        if not len(x) or not self.on_onnx():
+            return self.belief.cell(x, prev)
+        from learner.models.onnx_heads import belief_cell_spec
+
+        out = self.frozen("belief_cell", lambda: belief_cell_spec(self.belief, x, prev))(x, prev)
+        return out[0], out[1] if len(out) > 1 else None
+
+    def decode(self, latent: Tensor, anchor: Tensor, ctx: SceneContext, tokens: Tensor) -> GMMOutput:
+        """f_phi on latents (B, A, D) with anchors (B, A, R, K, 2) of tokens (B, A); one
+        observation's GMM decoding without gradients runs on `model.inference`."""
+        if isinstance(self.decoder, GMMDecoder) and latent.shape[0] == 1:
+            return self.decode_gmm("decoder", self.decoder, latent, anchor)
+        return self.decoder(latent, anchor, ctx, tokens)
+
+    def decode_ego(self, z: Tensor, anchor: Tensor) -> GMMOutput:
+        """The IL head on the ego latent (D,) with its anchors (R, K, 2)."""
+        return self.decode_gmm("ego_head", self.ego_head, z, anchor)
+
+    def decode_gmm(self, name: str, decoder: GMMDecoder, latent: Tensor, anchor: Tensor) -> GMMOutput:
+        """`decoder` on latents (..., D), anchors (..., R, K, 2); without gradients through graph `name`."""
+        lead = latent.shape[:-1]
+        if not lead.numel() or not self.on_onnx():
+            return decoder(latent, anchor)
+        from learner.models.onnx_heads import gmm_spec
+
+        flat, anchors = latent.reshape(-1, latent.shape[-1]), anchor.reshape(-1, *anchor.shape[-3:])
+        out = self.frozen(name, lambda: gmm_spec(decoder, flat, anchors))(flat, anchors)
+        return GMMOutput(*(o.view(*lead, *o.shape[1:]) for o in out))
 
     def context(self, batch: dict[str, Tensor]) -> SceneContext:
         """The batch encoded, with what the attention decoders also read: masks and relative poses."""
