@@ -102,7 +102,7 @@ class LearnedAgent:
         """Load newer weights; returns whether anything changed."""
         if version <= self.version:
             return False
-        self.net.load_state_dict(weights)
+        self.net.load_weights(weights)
         self.version = version
         return True
 

@@ -126,5 +126,5 @@ class ProbeWorker:
     def run(self, weights_blob: bytes) -> dict[str, Any]:
         w = decode(weights_blob)
         assert isinstance(w, Weights)
-        self.networks.load_state_dict({k: torch.from_numpy(v) for k, v in w.arrays.items()})
+        self.networks.load_weights({k: torch.from_numpy(v) for k, v in w.arrays.items()})
         return {"version": w.version, **self.probe.run()}

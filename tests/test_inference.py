@@ -158,6 +158,37 @@ def test_the_actors_decision_is_the_same_on_both_runtimes(smoke_cfg: Config, rec
     assert not torch_agent.net._graphs
 
 
+def test_a_weight_version_rebuilds_only_what_its_changed_weights_feed(
+    smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]]
+) -> None:
+    """Online, f_theta is frozen: a version that changes only Q keeps the encoder's session."""
+    agent = agent_on(smoke_cfg, "onnx")
+    obs = observations[len(observations) // 2]
+    with torch.inference_mode():
+        encode_observation(agent.net, obs)
+    assert agent.net._onnx is not None
+    session = agent.net._onnx.frozen._session
+    weights = {k: v.clone() for k, v in agent.net.state_dict().items()}
+    q_key = next(k for k in weights if k.startswith("q.q1."))
+    weights[q_key] += 1.0
+    assert agent.update(weights, version=1)
+    assert torch.equal(agent.net.state_dict()[q_key], weights[q_key])
+    with torch.inference_mode():
+        encode_observation(agent.net, obs)
+    assert agent.net._onnx.frozen._session is session
+    enc_key = next(k for k in weights if k.startswith("encoder."))
+    weights[enc_key] += 0.1
+    assert agent.update(weights, version=2)
+    with torch.inference_mode():
+        z = encode_observation(agent.net, obs)[1].z
+    assert agent.net._onnx.frozen._session is not session
+    torch.testing.assert_close(z, reference_encoding(agent.net.encoder, obs_to_batch([obs])), atol=1e-4, rtol=0)
+    with pytest.raises(RuntimeError, match="Missing key"):
+        agent.update({k: v for k, v in weights.items() if k != q_key}, version=3)
+    with pytest.raises(RuntimeError, match="size mismatch"):
+        agent.update({**weights, q_key: weights[q_key][:1]}, version=3)
+
+
 def test_the_onnx_graph_is_exported_once_per_model_size(
     smoke_cfg: Config, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:

@@ -58,6 +58,21 @@ class Networks(nn.Module):
         self._graphs: dict[str, FrozenGraph] = {}  # the other networks' graphs, by name
         self.register_buffer("anchor_times", anchor_times(o.future_steps, cfg.scenario.dt), persistent=False)
 
+    def load_weights(self, weights: dict[str, Tensor]) -> int:
+        """`load_state_dict` that copies only the tensors whose values changed, so what is built
+        from the unchanged ones (the frozen encoder's ONNX session and pair-weight folds, online)
+        stays built; returns how many changed. Missing, unexpected or mis-shaped entries fail as
+        `load_state_dict` fails."""
+        own = self.state_dict()
+        if set(weights) != set(own) or any(weights[k].shape != t.shape for k, t in own.items()):
+            self.load_state_dict(weights)  # raises, naming every bad entry
+            return len(own)
+        changed = [k for k, t in own.items() if not torch.equal(weights[k].to(t.dtype), t)]
+        with torch.no_grad():
+            for k in changed:
+                own[k].copy_(weights[k])  # shares the parameter's version counter, as its rebuilds need
+        return len(changed)
+
     def on_onnx(self) -> bool:
         """Whether calls without gradients run through ONNX Runtime (`model.inference`)."""
         return self.inference == "onnx" and not torch.is_grad_enabled()
