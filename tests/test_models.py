@@ -66,20 +66,24 @@ def test_fast_attention_equals_the_direct_formula(cfg: Config) -> None:
     torch.testing.assert_close(fast, naive_attention(layer, x, e, mask), atol=1e-5, rtol=1e-5)
 
 
-def test_the_agent_gru_equals_masked_cell_steps(cfg: Config) -> None:
-    """Histories with gaps, late appearances and an agent never seen: invalid steps hold the state."""
+@pytest.mark.parametrize("histories", ["gaps", "complete"])
+def test_the_agent_gru_equals_masked_cell_steps(cfg: Config, histories: str) -> None:
+    """Histories with gaps, late appearances and an agent never seen: invalid steps hold the state;
+    and every agent seen at every step, where no step needs moving."""
     enc = Networks(cfg).encoder
     g = torch.Generator().manual_seed(3)
     agents = torch.randn(2, 5, 7, 8, generator=g)
     mask = torch.rand(2, 5, 7, generator=g) > 0.4
     mask[0, 0] = False  # never seen
     mask[1, 1] = torch.tensor([0, 0, 1, 0, 0, 1, 1], dtype=torch.bool)  # a gap after it appears
+    if histories == "complete":
+        mask[:] = True
     h = torch.zeros(10, cfg.model.hidden_dim)
     x, m = enc.agent_in(agents.reshape(10, 7, 8)), mask.reshape(10, 7, 1)
     for step in range(7):
         h = torch.where(m[:, step], enc.agent_gru(x[:, step], h), h)
     torch.testing.assert_close(enc.encode_agents(agents, mask), h.view(2, 5, -1), atol=1e-5, rtol=1e-5)
-    assert not enc.encode_agents(agents, mask)[0, 0].any()
+    assert enc.encode_agents(agents, mask)[0, 0].any() == (histories == "complete")
 
 
 def test_a_masked_token_changes_nothing(cfg: Config) -> None:

@@ -39,6 +39,14 @@ def mlp(sizes: list[int], last_act: bool = False) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def rows(layers: nn.Module, x: Tensor) -> Tensor:
+    """`layers` on x (..., F) as one (N, F) matrix: the same products (a linear layer folds the
+    leading dimensions itself), but exported as ONNX `Gemm`, whose bias ONNX Runtime adds inside
+    the product instead of in a pass of its own over the (T, T, P) pair or (P, W, D) point features."""
+    out = layers(x.reshape(-1, x.shape[-1]))
+    return out.view(*x.shape[:-1], out.shape[-1])
+
+
 def pose_features(rel_pose: Tensor) -> Tensor:
     """(..., 3) dx, dy, dheading -> (..., 4) scaled offsets and heading as cos/sin."""
     return torch.cat([rel_pose[..., :2] / POSE_SCALE, torch.cos(rel_pose[..., 2:]), torch.sin(rel_pose[..., 2:])], -1)
@@ -170,14 +178,14 @@ class SceneEncoder(nn.Module):
 
     def encode_polylines(self, polylines: Tensor, mask: Tensor) -> Tensor:
         """Max-pooled point features of the valid points; zero for a polyline with none."""
-        pooled = self.map_mlp(polylines).masked_fill_(~mask[..., None], float("-inf")).amax(dim=-2)
+        pooled = rows(self.map_mlp, polylines).masked_fill_(~mask[..., None], float("-inf")).amax(dim=-2)
         return torch.where(mask.any(-1, keepdim=True), pooled, torch.zeros_like(pooled))
 
     def attend(self, h: Tensor, rel_pose: Tensor, kept_mask: Tensor, dense: bool) -> Tensor:
         """The attention layers and the last norm over kept tokens h (B, T, D) with relative poses
         (B, T, T, 3); `dense`: every one of them is valid (no masking)."""
         # PE = Linear -> ReLU -> Linear; only its hidden features g are built (see module doc)
-        g = torch.relu_(self.pe[0](pose_features(rel_pose)))
+        g = torch.relu_(rows(self.pe[0], pose_features(rel_pose)))
         pe_out = self.pe[2]
         assert isinstance(pe_out, nn.Linear)
         for layer in self.layers:
@@ -207,7 +215,7 @@ class SceneEncoder(nn.Module):
         dense = bool(kept_mask.all())  # an actor's single observation: every kept token is valid
         if not dense:
             h = h * kept_mask[..., None]
-        h = self.attend(h, rel_pose[:, keep][:, :, keep], kept_mask, dense)
+        h = self.attend(h, pair_rows(rel_pose, keep), kept_mask, dense)
         z = h.new_zeros(h.shape[0], token_mask.shape[1], h.shape[2]).index_copy(1, keep, h)
         return z, token_mask
 
@@ -227,9 +235,16 @@ def kept_tokens(agents_mask: Tensor, polylines_mask: Tensor) -> tuple[Tensor, Te
     return token_mask, rows_a, rows_p, torch.cat([rows_a, rows_p + agents_mask.shape[1]])
 
 
+def pair_rows(rel_pose: Tensor, keep: Tensor) -> Tensor:
+    """(B, T, T, 3) relative poses of the tokens `keep` among themselves."""
+    return rel_pose.index_select(1, keep).index_select(2, keep)  # a third of fancy indexing's time
+
+
 def valid_steps_first(history: Tensor, mask: Tensor, steps: int) -> Tensor:
     """(A, T, F) histories with their valid steps (mask (A, T)) moved to the front in time order,
     cut to the first `steps`."""
+    if bool(mask.all()):  # every agent seen throughout, as most are: nothing to move
+        return history[:, :steps]
     order = torch.sort((~mask).to(torch.uint8), dim=1, stable=True).indices[:, :steps]
     return history.gather(1, order[..., None].expand(-1, -1, history.shape[-1]))
 

@@ -76,6 +76,7 @@ class FrozenGraph:
         self.graph = cached_graph(spec, cache_dir)
         self._session: ort.InferenceSession | None = None
         self._key: tuple[tuple[int, int], ...] = ()
+        self._params: tuple[Tensor, ...] | None = None
 
     def __call__(self, *args: Tensor) -> list[Tensor]:
         feed = {k: np.ascontiguousarray(v.numpy()) for k, v in zip(self.spec.inputs, args, strict=True)}
@@ -83,12 +84,16 @@ class FrozenGraph:
 
     def __getstate__(self) -> dict[str, object]:
         """Copies (`copy.deepcopy` of a model) build their own session."""
-        return {**self.__dict__, "_session": None, "_key": ()}
+        return {**self.__dict__, "_session": None, "_key": (), "_params": None}
 
     def session(self) -> ort.InferenceSession:
         """The session of the module's current weights, rebuilt when any parameter changed (keyed
         by `weights_version`, as the encoder's pair-weight folds)."""
-        key = weights_version(self.spec.module.parameters())
+        if self._params is None:
+            # collected once: walking the module tree cost more than the check itself, and weights
+            # change in place (`load_state_dict` copies, optimiser steps, `.to` replaces `.data`)
+            self._params = tuple(self.spec.module.parameters())
+        key = weights_version(self._params)
         if self._session is None or key != self._key:
             weights = named_weights(self.spec.module)
             for init in self.graph.graph.initializer:

@@ -16,7 +16,15 @@ import torch
 from torch import Tensor
 
 from learner.models import encoder as encoder_module
-from learner.models.encoder import AGENT_DIM, MAP_DIM, DenseEncoder, SceneEncoder, kept_tokens, valid_steps_first
+from learner.models.encoder import (
+    AGENT_DIM,
+    MAP_DIM,
+    DenseEncoder,
+    SceneEncoder,
+    kept_tokens,
+    pair_rows,
+    valid_steps_first,
+)
 from learner.models.frozen_graph import FrozenGraph, GraphSpec, cached_graph
 
 INPUTS = ("history", "last", "polylines", "polylines_mask", "rel_pose")
@@ -46,7 +54,7 @@ class OnnxEncoder:
             lengths - 1,
             polylines[0, rows_p],
             pmask[0, rows_p],
-            rel_pose[:, keep][:, :, keep],
+            pair_rows(rel_pose, keep),
         )
         z = agents.new_zeros(1, token_mask.shape[1], h.shape[-1])
         return z.index_copy_(1, keep, h), token_mask
