@@ -3,8 +3,8 @@
 `reset` builds the scene with highway-env's own `reset(seed)` (its spawn logic, its RNG), then swaps
 its ego for a `KinematicEgo` on the same pose and route. `step` advances the road the way
 `AbstractEnv.step` does at simulation_frequency == policy_frequency, without computing
-highway-env's observation and reward, which we do not use. Every road's neighbour search runs in
-plain floats (`actors.neighbours`: the same answers, bit for bit). With `scenario.traffic = replay`
+highway-env's observation and reward, which we do not use. Every road's lane and neighbour queries
+run in plain floats (`actors.road_queries`: the same answers, bit for bit). With `scenario.traffic = replay`
 the road gets the ego-blind perception of `actors.traffic`; `detach_ego` takes the ego off the road
 altogether, which is how a scenario's ego-free log is recorded (`actors.scenario_log`).
 
@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.geometry import ReferencePath, values_equal
-from actors.neighbours import use_float_neighbours
+from actors.road_queries import use_float_queries
 from actors.scenarios import TEMPLATES, Scenario
 from actors.traffic import ego_hidden, make_ego_blind
 from actors.vehicles import IntentionVehicle, KinematicEgo
@@ -104,7 +104,7 @@ class Simulator:
         road_vehicles = env.road.vehicles
         road_vehicles[road_vehicles.index(stock_ego)] = ego
         env.controlled_vehicles = [ego]
-        use_float_neighbours(env.road)
+        use_float_queries(env.road)
         if self.cfg.traffic == "replay":
             make_ego_blind(env.road, ego)
         self.ego = ego
