@@ -189,6 +189,28 @@ def test_a_weight_version_rebuilds_only_what_its_changed_weights_feed(
         agent.update({**weights, q_key: weights[q_key][:1]}, version=3)
 
 
+@pytest.mark.parametrize("change", ["optimiser step", "new storage"])
+def test_a_weight_changed_outside_load_weights_is_seen_on_the_next_call(
+    smoke_cfg: Config, observations: list[dict[str, NDArray[Any]]], change: str
+) -> None:
+    """The graphs check their parameters by storage and version counter: an in-place update (an
+    optimiser step) and a tensor swapped under the same parameter (`.to`, `.data =`) are both seen."""
+    net = Networks(smoke_cfg)
+    batch = obs_to_batch([observations[len(observations) // 2]])
+    with torch.inference_mode():
+        before = net.encode(batch)[0]
+    p = net.encoder.agent_in[0].weight
+    with torch.no_grad():
+        if change == "optimiser step":
+            p.add_(0.5)
+        else:
+            p.data = p.data + 0.5
+    with torch.inference_mode():
+        after = net.encode(batch)[0]
+    assert float((after - before).abs().max()) > 1e-3
+    torch.testing.assert_close(after, reference_encoding(net.encoder, batch), atol=1e-4, rtol=0)
+
+
 def test_the_onnx_graph_is_exported_once_per_model_size(
     smoke_cfg: Config, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
