@@ -199,7 +199,9 @@ def test_a_weight_changed_outside_load_weights_is_seen_on_the_next_call(
     batch = obs_to_batch([observations[len(observations) // 2]])
     with torch.inference_mode():
         before = net.encode(batch)[0]
-    p = net.encoder.agent_in[0].weight
+    layer = net.encoder.agent_in[0]
+    assert isinstance(layer, torch.nn.Linear)
+    p = layer.weight
     with torch.no_grad():
         if change == "optimiser step":
             p.add_(0.5)
