@@ -25,6 +25,8 @@ from highway_env.road.lane import AbstractLane, CircularLane, SineLane, Straight
 from highway_env.road.road import RoadNetwork
 from highway_env.vehicle.objects import Landmark
 
+from actors.mixins import mix_into
+
 ON_LANE_MARGIN = 1  # highway-env's margin for a neighbour on a lane
 
 
@@ -190,16 +192,9 @@ def search_lanes(road: Any, lane_index: Any) -> list[tuple[AbstractLane, float]]
     return lanes
 
 
-_FLOAT: dict[type, type] = {}
-
-
 def use_float_queries(road: Any) -> None:
     """Give this one road instance, and its network where it is a plain `RoadNetwork`, the float
     queries (their classes stay untouched)."""
     if type(road.network) is RoadNetwork:
         road.network.__class__ = FloatLaneIndex
-    if not isinstance(road, FloatNeighbours):
-        cls = type(road)
-        if cls not in _FLOAT:
-            _FLOAT[cls] = type(cls.__name__, (FloatNeighbours, cls), {})
-        road.__class__ = _FLOAT[cls]
+    mix_into(road, FloatNeighbours)

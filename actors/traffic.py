@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from actors.mixins import mix_into
+
 LEADER_MAX_HEADING_RAD = np.pi / 4  # an ego crossing a lane at a junction is not that lane's leader
 
 
@@ -89,16 +91,9 @@ class EgoBlindPerception:
         return conflict
 
 
-_BLIND: dict[type, type] = {}
-
-
 def make_ego_blind(road: Any, ego: Any) -> None:
     """Give this one road instance the `replay` perception of `ego` (its class stays untouched)."""
-    if not isinstance(road, EgoBlindPerception):
-        cls = type(road)
-        if cls not in _BLIND:
-            _BLIND[cls] = type(f"EgoBlind{cls.__name__}", (EgoBlindPerception, cls), {})
-        road.__class__ = _BLIND[cls]
+    mix_into(road, EgoBlindPerception, "EgoBlind")
     road.ego = ego
 
 
