@@ -245,7 +245,7 @@ def decode_prediction(
     if frame is not None:
         agents = held_prediction(agents, frame[None])
     if ctx.inputs is not None:
-        agents = net.with_map_prior(agents, ctx.inputs, tokens[0])
+        agents = net.with_map(agents, latent[None], ctx.inputs, tokens[0])
     agents = GMMOutput(agents.mean[0], agents.sigma[0], agents.logits[0])
     q = net.q.q1(z[0])
     pose = scene.agents.pose[rows]

@@ -61,7 +61,8 @@ def main() -> None:
             b, _ = net.belief_cell(net.belief_input(z[0, tracked], plan), belief)
             t2 = time.perf_counter()
             anchor = net.anchors(batch)[0]
-            net.decode(b[None], anchor[tracked][None], ctx, tracked[None])
+            pred = net.decode(b[None], anchor[tracked][None], ctx, tracked[None])
+            net.with_map(pred, b[None], batch, tracked)  # the lane refinement and map prior, if on
             net.decode_ego(z[0, 0], anchor[0])
             net.q.q1(z[0, 0])
             t3 = time.perf_counter()

@@ -36,6 +36,7 @@ MEANT_BEFORE = {
     ("model", "anchor"): "constant_velocity",
     ("model", "offroad_prior"): 0.0,
     ("model", "frame_gate"): False,
+    ("model", "lane_refinement"): 0,
 }
 """Config keys added within this format version, with what a stored config that predates each one
 meant: such a checkpoint is read with that value, not with whatever the key's default is today

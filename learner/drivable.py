@@ -26,29 +26,38 @@ OFFROAD_EVERY = 10
 leave the road between them)."""
 
 
-def lane_waypoints(batch: dict[str, Tensor], first: int, count: int) -> tuple[Tensor, Tensor]:
-    """Every observed waypoint in the frame of agent tokens first..first+count-1:
-    (B, A, N_m * N_w, 2) positions and (B, A, N_m * N_w) validity."""
+def waypoints_of(batch: dict[str, Tensor], tokens: Tensor) -> tuple[Tensor, Tensor]:
+    """Every observed waypoint in the frame of each agent token of `tokens` (A,): (B, A, N_m,
+    N_w, 2) positions and (B, A, N_m, N_w) validity."""
     na = batch["agents"].shape[1]
-    pose = batch["rel_pose"][:, first : first + count, na:]  # (B, A, N_m, 3): polyline origins in agent frames
+    pose = batch["rel_pose"][:, tokens, na:]  # (B, A, N_m, 3): polyline origins in agent frames
     local = batch["polylines"][..., :2]  # (B, N_m, N_w, 2) in each polyline's own frame
     c, s = torch.cos(pose[..., 2:3]), torch.sin(pose[..., 2:3])  # (B, A, N_m, 1)
     lx, ly = local[:, None, ..., 0], local[:, None, ..., 1]  # (B, 1, N_m, N_w)
-    x = pose[..., 0:1] + c * lx - s * ly
-    y = pose[..., 1:2] + s * lx + c * ly
-    points = torch.stack([x, y], -1).flatten(2, 3)
-    valid = batch["polylines_mask"][:, None].expand(-1, count, -1, -1).flatten(2, 3)
-    return points, valid
+    points = torch.stack([pose[..., 0:1] + c * lx - s * ly, pose[..., 1:2] + s * lx + c * ly], -1)
+    return points, batch["polylines_mask"][:, None].expand(-1, len(tokens), -1, -1)
+
+
+def headings_of(batch: dict[str, Tensor], tokens: Tensor) -> Tensor:
+    """The lane direction at every observed waypoint in the frame of each agent token of
+    `tokens` (A,): (B, A, N_m, N_w) radians."""
+    na = batch["agents"].shape[1]
+    pose = batch["rel_pose"][:, tokens, na:]  # (B, A, N_m, 3)
+    local = batch["polylines"]
+    heading = torch.atan2(local[..., MAP_SIN_H], local[..., MAP_COS_H])  # (B, N_m, N_w)
+    return pose[..., 2:3] + heading[:, None]
+
+
+def lane_waypoints(batch: dict[str, Tensor], first: int, count: int) -> tuple[Tensor, Tensor]:
+    """`waypoints_of` agent tokens first..first+count-1, flat: (B, A, N_m * N_w, 2) positions and
+    (B, A, N_m * N_w) validity."""
+    points, valid = waypoints_of(batch, torch.arange(first, first + count))
+    return points.flatten(2, 3), valid.flatten(2, 3)
 
 
 def lane_headings(batch: dict[str, Tensor], first: int, count: int) -> Tensor:
-    """The lane direction at every observed waypoint (`lane_waypoints`' order), in the frame of
-    agent tokens first..first+count-1: (B, A, N_m * N_w) radians."""
-    na = batch["agents"].shape[1]
-    pose = batch["rel_pose"][:, first : first + count, na:]  # (B, A, N_m, 3)
-    local = batch["polylines"]
-    heading = torch.atan2(local[..., MAP_SIN_H], local[..., MAP_COS_H])  # (B, N_m, N_w)
-    return (pose[..., 2:3] + heading[:, None]).flatten(2, 3)
+    """`headings_of` agent tokens first..first+count-1, flat (`lane_waypoints`' order)."""
+    return headings_of(batch, torch.arange(first, first + count)).flatten(2, 3)
 
 
 def centreline_distance(points: Tensor, waypoints: Tensor, valid: Tensor) -> Tensor:

@@ -44,7 +44,8 @@ from learner.models.networks import Networks, current_speed, other_tokens
 
 
 def offline_parameters(net: Networks) -> list[torch.nn.Parameter]:
-    return [*net.encoder.parameters(), *net.decoder.parameters(), *net.ego_head.parameters()]
+    refine = [] if net.refine is None else list(net.refine.parameters())
+    return [*net.encoder.parameters(), *net.decoder.parameters(), *refine, *net.ego_head.parameters()]
 
 
 def scored_futures(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -66,6 +67,11 @@ def offline_losses(
     anchor = net.anchors(batch)
     fut, valid = scored_futures(batch)
     agent_loss, others = net.decoder.loss(z[:, 1:na], anchor[:, 1:], fut[:, 1:], valid[:, 1:], ctx, other_tokens(z, na))
+    # every lane refinement stage is supervised as the decoder is, each on the one before it
+    stages = net.refine_stages(others, z[:, 1:na], batch, torch.arange(1, na))
+    if stages:
+        refined = [gmm_loss(stage, fut[:, 1:], valid[:, 1:])[0] for stage in stages]
+        agent_loss, others = torch.stack([agent_loss, *refined]).mean(), stages[-1]
     ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], anchor[:, :1]), fut[:, :1], valid[:, :1])
     offroad, offroad_score = offroad_losses(others, fut[:, 1:], valid[:, 1:], batch, 1)
     with torch.no_grad():

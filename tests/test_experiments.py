@@ -375,9 +375,16 @@ def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: Predic
 
     cfg = experiments.spec_config(load_spec(SPECS[0]))
     # the attention-decoder baselines are offline models only: their untrained f_rho predates the
-    # frame gate, and a run takes the key from the checkpoint it starts from
-    gate = cfg.model.frame_gate if predictor == "gmm" else False
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, predictor=predictor, frame_gate=gate))
+    # frame gate, their decoders the lane refinement, and a run takes both keys from the
+    # checkpoint it starts from
+    ours = predictor == "gmm"
+    model = dataclasses.replace(
+        cfg.model,
+        predictor=predictor,
+        frame_gate=cfg.model.frame_gate if ours else False,
+        lane_refinement=cfg.model.lane_refinement if ours else 0,
+    )
+    cfg = dataclasses.replace(cfg, model=model)
     ckpt = load_checkpoint(ROOT / "checkpoints" / name, expect=cfg)  # raises on any shape mismatch
     assert ckpt.config.model == cfg.model and ckpt.config.observation == cfg.observation
 

@@ -21,6 +21,7 @@ from learner.models.context import SceneContext
 from learner.models.decoder import GMMDecoder, GMMOutput
 from learner.models.encoder import SceneEncoder
 from learner.models.gameformer import GameFormerDecoder
+from learner.models.lane_refine import LaneRefinement, Lanes
 from learner.models.mtr import MTRDecoder
 from learner.models.qnet import TwinQ
 
@@ -48,6 +49,11 @@ class Networks(nn.Module):
             self.decoder = GameFormerDecoder(cfg)
         else:
             self.decoder = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
+        self.refine = (
+            LaneRefinement(m.hidden_dim, o.future_steps, cfg.scenario.dt, m.lane_refinement)
+            if m.lane_refinement
+            else None
+        )
         self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
         self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps, m.frame_gate)
         self.q = TwinQ(m.hidden_dim, m.num_actions)
@@ -148,6 +154,21 @@ class Networks(nn.Module):
         `prior` (B, N_a, K, 2): where each agent's previous lane anchor is now (`lane_anchor`)."""
         return agent_anchors(batch, current_speed(batch["agents"]), self.anchor_times, self.anchor, prior)
 
+    def refine_stages(
+        self, pred: GMMOutput, latent: Tensor, batch: dict[str, Tensor], tokens: Tensor
+    ) -> list[GMMOutput]:
+        """Every `model.lane_refinement` stage's output for `pred` (B, A, ...) of agent tokens
+        `tokens` (A,) with latents (B, A, D), modes in each agent's current frame; none when off."""
+        if self.refine is None or tokens.numel() == 0:
+            return []
+        return self.refine(pred, latent, Lanes.of(batch, tokens))  # type: ignore[no-any-return]
+
+    def with_map(self, pred: GMMOutput, latent: Tensor, batch: dict[str, Tensor], tokens: Tensor) -> GMMOutput:
+        """The predictions every user of f_phi reads: `pred` refined on the lanes, then with the
+        map prior on its scores (`refine_stages`, `with_map_prior`)."""
+        stages = self.refine_stages(pred, latent, batch, tokens)
+        return self.with_map_prior(stages[-1] if stages else pred, batch, tokens)
+
     def with_map_prior(self, pred: GMMOutput, batch: dict[str, Tensor], tokens: Tensor) -> GMMOutput:
         """`pred` (B, A, ...) of agent tokens `tokens` (A,) with `model.offroad_prior`'s map
         likelihood on its scores (`learner.drivable.map_prior`); unchanged at 0."""
@@ -163,6 +184,7 @@ class Networks(nn.Module):
         z, na = ctx.z, batch["agents"].shape[1]
         anchor = self.anchors(batch)
         others = self.decoder(z[:, 1:na], anchor[:, 1:], ctx, other_tokens(z, na))
+        others = self.with_map(others, z[:, 1:na], batch, torch.arange(1, na))
         return others, self.ego_head(z[:, :1], anchor[:, :1]), ctx.mask[:, :na]
 
 

@@ -1,0 +1,170 @@
+"""The lane refinement of decoded modes: what it reads of the lanes near a mode's points (a smooth,
+local lookup), that untrained it changes nothing, and that it trains with f_phi offline."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from common.config import Config
+from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from learner.models.decoder import GMMOutput
+from learner.models.lane_refine import FAR_M, FEATURES, POLYLINES, SIGMA_M, LaneRefinement, Lanes, lane_features
+from learner.models.networks import Networks
+from learner.offline import offline_losses
+from tests.test_models import make_batch as model_batch
+
+N_W = 20
+
+
+def lanes(*lateral: float, heading: float = 0.0, valid: bool = True) -> Lanes:
+    """Straight parallel lanes along x from -10 m, one per lateral offset, 1 m waypoints; one agent."""
+    xs = torch.arange(-10, N_W - 10, dtype=torch.float32)
+    points = torch.stack([torch.stack([xs, torch.full_like(xs, y)], -1) for y in lateral])  # (N_m, N_w, 2)
+    n_m = len(lateral)
+    return Lanes.of_points(
+        points[None, None], torch.full((1, 1, n_m, N_W), valid), torch.full((1, 1, n_m, N_W), heading)
+    )
+
+
+def at(*points: tuple[float, float]) -> torch.Tensor:
+    """(1, 1, 1, P, 2): one mode's points of the one agent."""
+    return torch.tensor(points, dtype=torch.float32)[None, None, None]
+
+
+def softmax_over_all(point: torch.Tensor, lane: Lanes) -> torch.Tensor:
+    """The features written out for one point over every waypoint (what the lookup approximates)."""
+    wp, direction = lane.table[..., :2].reshape(-1, 2), lane.table[..., 2:].reshape(-1, 2)
+    d2 = ((wp - point) ** 2).sum(-1)
+    w = torch.softmax(-d2 / (2 * SIGMA_M**2), 0)
+    offset = (w[:, None] * wp).sum(0) - point
+    return torch.cat([offset / 5, (w[:, None] * direction).sum(0), d2.min().sqrt()[None] / 5])
+
+
+def test_a_point_reads_the_weighted_waypoints_near_it() -> None:
+    lane = lanes(0.0, 4.0, heading=0.3)  # no more polylines than a point weighs: every waypoint counts
+    pts = at((2.3, 1.0), (5.0, 3.9), (-4.0, -7.0))
+    got = lane_features(pts, lane)[0, 0, 0]
+    for i, point in enumerate(pts[0, 0, 0]):
+        torch.testing.assert_close(got[i], softmax_over_all(point, lane), atol=1e-5, rtol=0)
+    # on a lone lane's centre: no offset across it, its direction at full length
+    on = lane_features(at((3.0, 4.0)), lanes(4.0, heading=0.3))[0, 0, 0, 0]
+    assert abs(float(on[1])) < 0.01 and abs(float(on[4])) < 1e-6
+    torch.testing.assert_close(on[2:4], torch.tensor([math.cos(0.3), math.sin(0.3)]), atol=1e-3, rtol=0)
+
+
+def test_polylines_beyond_the_nearest_few_change_nothing() -> None:
+    near = [0.0, 4.0, 8.0][:POLYLINES]
+    pts = at((1.0, 2.5), (6.0, 0.4))
+    far = lanes(*near, *[40.0 + 4 * i for i in range(6)])
+    torch.testing.assert_close(lane_features(pts, far), lane_features(pts, lanes(*near)), atol=1e-6, rtol=0)
+
+
+def test_the_lookup_is_continuous_between_two_lanes() -> None:
+    # a hard nearest waypoint would flip the offset by a lane width (0.8 in its units) at the midline
+    lane = lanes(0.0, 4.0)
+    ys = torch.arange(0.0, 4.0001, 0.01)
+    feats = lane_features(torch.stack([torch.full_like(ys, 3.0), ys], -1)[None, None, None], lane)[0, 0, 0]
+    step = (feats[1:, :4] - feats[:-1, :4]).abs().max()
+    assert float(step) < 0.02
+
+
+@pytest.mark.parametrize("valid", [False, True])
+def test_an_agent_without_waypoints_reads_as_far_at_every_point(valid: bool) -> None:
+    lane = lanes(0.0, valid=valid)
+    feats = lane_features(at((1.0, 0.0), (30.0, 0.0)), lane)[0, 0, 0]
+    if valid:
+        assert float(feats[0, 4]) < 1e-6 and float(feats[1, 4]) == pytest.approx(FAR_M / 5)
+    else:
+        torch.testing.assert_close(feats, torch.tensor([[0, 0, 0, 0, FAR_M / 5]] * 2), atol=0, rtol=0)
+
+
+def test_lanes_of_a_batch_drop_agents_not_present(smoke_cfg: Config) -> None:
+    cfg = smoke_cfg
+    ds_batch = make_batch(cfg)
+    ds_batch["agents_mask"][0, 2, -1] = False
+    lane = Lanes.of(ds_batch, torch.arange(1, 4))
+    assert lane.table.shape == (2, 3, cfg.observation.num_polylines, cfg.observation.waypoints, 4)
+    assert lane.seen[0, 0] and not lane.seen[0, 1] and lane.seen[1].all()
+
+
+def prediction(modes: int = 3, steps: int = 80) -> GMMOutput:
+    g = torch.Generator().manual_seed(0)
+    mean = torch.cumsum(torch.rand(1, 1, modes, steps, 2, generator=g), -2)
+    return GMMOutput(mean, torch.ones_like(mean), torch.randn(1, 1, modes, generator=g))
+
+
+def test_an_untrained_refinement_returns_the_decoders_modes() -> None:
+    pred, refine = prediction(), LaneRefinement(16, 80, 0.1, stages=2)
+    outs = refine(pred, torch.randn(1, 1, 16), lanes(0.0, 4.0))
+    assert len(outs) == 2
+    for out in outs:
+        torch.testing.assert_close(out.mean, pred.mean, atol=0, rtol=0)
+        torch.testing.assert_close(out.logits, pred.logits, atol=0, rtol=0)
+
+
+def test_a_refined_mode_still_starts_at_the_agent_and_stays_smooth() -> None:
+    pred, refine = prediction(), LaneRefinement(16, 80, 0.1, stages=1)
+    with torch.no_grad():
+        refine.output_layer(0).bias.normal_(0, 1.0)  # a large residual on every coefficient
+        out = refine(pred, torch.randn(1, 1, 16), lanes(0.0, 4.0))[0]
+    moved = out.mean - pred.mean
+    assert float(moved.abs().max()) > 1.0
+    at_zero = 2 * moved[..., 0, :] - moved[..., 1, :]  # extrapolated to t = 0, where b_0 has no term
+    assert float(at_zero.abs().max()) < 0.05 * float(moved.abs().max())
+    second = moved[..., 2:, :] - 2 * moved[..., 1:-1, :] + moved[..., :-2, :]
+    flips = (torch.sign(second[..., 1:, :]) != torch.sign(second[..., :-1, :])).sum(-2)
+    assert int(flips.max()) <= 5  # a degree-7 polynomial's curvature turns at most 5 times: no zig-zag
+
+
+def make_batch(cfg: Config) -> dict[str, torch.Tensor]:
+    """Random model inputs with futures, as the offline dataset's batches have them."""
+    batch = model_batch(cfg)
+    b, na = batch["agents"].shape[:2]
+    g = torch.Generator().manual_seed(1)
+    batch["futures"] = torch.cumsum(torch.rand(b, na, cfg.observation.future_steps, 2, generator=g), -2)
+    batch["futures_valid"] = torch.ones(b, na, cfg.observation.future_steps, dtype=torch.bool)
+    return batch
+
+
+def test_an_untrained_refinement_leaves_the_offline_loss_and_gets_gradients(smoke_cfg: Config) -> None:
+    torch.manual_seed(0)
+    cfg = smoke_cfg
+    off = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, lane_refinement=0))
+    on = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, lane_refinement=1))
+    net_off, net_on = Networks(off), Networks(on)
+    net_on.load_state_dict({**net_on.state_dict(), **net_off.state_dict()})
+    batch = make_batch(cfg)
+    loss_off, _ = offline_losses(net_off, batch)
+    loss_on, _ = offline_losses(net_on, batch)
+    torch.testing.assert_close(loss_on["loss"], loss_off["loss"])
+    loss_on["loss"].backward()
+    assert net_on.refine is not None
+    assert float(net_on.refine.output_layer(0).weight.grad.abs().sum()) > 0  # type: ignore[union-attr]
+
+
+def test_every_refinement_stage_has_features_per_point() -> None:
+    refine = LaneRefinement(16, 80, 0.1, stages=1)
+    assert refine.points == 8
+    first = next(refine.stages[0].children())
+    assert isinstance(first, torch.nn.Linear) and first.in_features == 16 + 8 * (2 + FEATURES)
+
+
+def test_a_checkpoint_saved_before_the_refinement_loads_without_it(smoke_cfg: Config, tmp_path: Path) -> None:
+    off = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, lane_refinement=0))
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, Checkpoint(off, Networks(off).state_dict()))
+    raw = torch.load(path, weights_only=True)
+    del raw["config"]["model"]["lane_refinement"]  # as every checkpoint from before the key
+    torch.save(raw, path)
+    ck = load_checkpoint(path)
+    assert ck.config.model.lane_refinement == 0
+    net = Networks(ck.config)
+    net.load_state_dict(ck.model)
+    assert net.refine is None
+    with pytest.raises(CheckpointError, match="refine"):  # today's default expects the stages' weights
+        load_checkpoint(path, expect=smoke_cfg)
