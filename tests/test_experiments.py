@@ -362,27 +362,25 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
 
 
 @pytest.mark.parametrize(
-    ("name", "predictor"),
+    ("name", "predictor", "refined"),
     [
-        ("offline_default.pt", "gmm"),
-        ("full_method.pt", "gmm"),
-        ("offline_mtr.pt", "mtr"),
-        ("offline_gameformer.pt", "gameformer"),
+        ("offline_default.pt", "gmm", True),
+        ("full_method.pt", "gmm", False),  # trained online from the offline model before the refinement
+        ("offline_mtr.pt", "mtr", False),
+        ("offline_gameformer.pt", "gameformer", False),
     ],
 )
-def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: PredictorName) -> None:
+def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: PredictorName, refined: bool) -> None:
     from learner.checkpoint import load_checkpoint
 
     cfg = experiments.spec_config(load_spec(SPECS[0]))
     # the attention-decoder baselines are offline models only: their untrained f_rho predates the
-    # frame gate, their decoders the lane refinement, and a run takes both keys from the
-    # checkpoint it starts from
-    ours = predictor == "gmm"
+    # frame gate; a run takes both keys from the checkpoint it starts from
     model = dataclasses.replace(
         cfg.model,
         predictor=predictor,
-        frame_gate=cfg.model.frame_gate if ours else False,
-        lane_refinement=cfg.model.lane_refinement if ours else 0,
+        frame_gate=cfg.model.frame_gate if predictor == "gmm" else False,
+        lane_refinement=cfg.model.lane_refinement if refined else 0,
     )
     cfg = dataclasses.replace(cfg, model=model)
     ckpt = load_checkpoint(ROOT / "checkpoints" / name, expect=cfg)  # raises on any shape mismatch
