@@ -115,10 +115,10 @@ class ModelConfig:
     """f_rho also holds each agent's frame: a learned gate keeps part of the heading its
     predictions were made in, so they stop turning with every change of the agent's heading
     (`learner.models.belief`); off: predictions in the agent's current frame."""
-    lane_refinement: int = bounded(2, 0, 4)
+    lane_refinement: int = bounded(0, 0, 4)
     """Stages that move and rescore every decoded mode by the observed lanes near its own points
     (`learner.models.lane_refine`), trained with f_phi offline and frozen online; 0: the decoder's
-    modes as they are."""
+    modes as they are (the default until the belief's hindsight loss sees the refinement too)."""
     offroad_prior: float = bounded(0.0, 0.0, None)
     """Nats a mode's score loses per unit of the share of its points off the observed lanes: a map
     likelihood on the mode probabilities wherever predictions are used (actors, validation), not in

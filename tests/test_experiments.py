@@ -364,8 +364,9 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
 @pytest.mark.parametrize(
     ("name", "predictor", "refined"),
     [
-        ("offline_default.pt", "gmm", True),
-        ("full_method.pt", "gmm", False),  # trained online from the offline model before the refinement
+        ("offline_default.pt", "gmm", False),
+        ("offline_lanes.pt", "gmm", True),  # the opt-in offline model with 2 lane-refinement stages
+        ("full_method.pt", "gmm", False),
         ("offline_mtr.pt", "mtr", False),
         ("offline_gameformer.pt", "gameformer", False),
     ],
@@ -375,12 +376,12 @@ def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: Predic
 
     cfg = experiments.spec_config(load_spec(SPECS[0]))
     # the attention-decoder baselines are offline models only: their untrained f_rho predates the
-    # frame gate; a run takes both keys from the checkpoint it starts from
+    # frame gate; a run takes both keys, and the lane refinement's, from the checkpoint it starts from
     model = dataclasses.replace(
         cfg.model,
         predictor=predictor,
         frame_gate=cfg.model.frame_gate if predictor == "gmm" else False,
-        lane_refinement=cfg.model.lane_refinement if refined else 0,
+        lane_refinement=2 if refined else 0,
     )
     cfg = dataclasses.replace(cfg, model=model)
     ckpt = load_checkpoint(ROOT / "checkpoints" / name, expect=cfg)  # raises on any shape mismatch

@@ -166,5 +166,6 @@ def test_a_checkpoint_saved_before_the_refinement_loads_without_it(smoke_cfg: Co
     net = Networks(ck.config)
     net.load_state_dict(ck.model)
     assert net.refine is None
-    with pytest.raises(CheckpointError, match="refine"):  # today's default expects the stages' weights
-        load_checkpoint(path, expect=smoke_cfg)
+    on = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, lane_refinement=2))
+    with pytest.raises(CheckpointError, match="refine"):  # a refined model expects the stages' weights
+        load_checkpoint(path, expect=on)
