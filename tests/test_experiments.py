@@ -376,7 +376,8 @@ def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: Predic
 
     cfg = experiments.spec_config(load_spec(SPECS[0]))
     # the attention-decoder baselines are offline models only: their untrained f_rho predates the
-    # frame gate; a run takes both keys, and the lane refinement's, from the checkpoint it starts from
+    # frame gate; only offline_lanes.pt has lane-refinement stages; a run takes these keys from the
+    # checkpoint it starts from
     model = dataclasses.replace(
         cfg.model,
         predictor=predictor,

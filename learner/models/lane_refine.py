@@ -12,7 +12,8 @@ mode still starts at the agent and stays as smooth as the decoder's; the lookup 
 gradient (a point does not learn to move by where the waypoints are), the residual does.
 
 Refinement runs on predictions in each agent's current frame, after the decoder (and after a held
-belief frame is undone), so it is the same for the offline model and the belief: it is trained
+belief frame is undone), and reads the agent's current encoding z as its latent even where the
+modes come from a belief, so it is the same for the offline model and the belief: it is trained
 offline with f_phi and frozen online like f_theta; the belief's hindsight loss reads the decoder's
 own modes, because the episode buffers carry no map.
 """

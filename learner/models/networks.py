@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from common.config import Config
 from common.layout import AGENT_FEATURES
-from learner.drivable import lane_waypoints, map_prior
+from learner.drivable import map_prior, waypoints_of
 from learner.models.anchor import agent_anchors, anchor_times
 from learner.models.belief import BeliefUpdate
 from learner.models.context import SceneContext
@@ -174,8 +174,8 @@ class Networks(nn.Module):
         likelihood on its scores (`learner.drivable.map_prior`); unchanged at 0."""
         if not self.offroad_prior or tokens.numel() == 0:
             return pred
-        waypoints, valid = lane_waypoints(batch, 0, batch["agents"].shape[1])
-        logits = map_prior(pred.logits, pred.mean, waypoints[:, tokens], valid[:, tokens], self.offroad_prior)
+        waypoints, valid = waypoints_of(batch, tokens)  # only the agents predicted for
+        logits = map_prior(pred.logits, pred.mean, waypoints.flatten(2, 3), valid.flatten(2, 3), self.offroad_prior)
         return GMMOutput(pred.mean, pred.sigma, logits)
 
     def predict_offline(self, batch: dict[str, Tensor]) -> tuple[GMMOutput, GMMOutput, Tensor]:
