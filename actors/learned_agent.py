@@ -19,7 +19,14 @@ from actors.env import DrivingEnv, Scene
 from actors.geometry import to_local, wrap_angle
 from actors.planner.agent import MCTSPolicy
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
-from actors.predictors import LaneMemory, ModelPredictor, Prediction, decode_prediction, encode_observation
+from actors.predictors import (
+    LaneMemory,
+    ModelPredictor,
+    Prediction,
+    decode_prediction,
+    encode_observation,
+    observed_lanes,
+)
 from common.config import Config
 from common.variants import Variant
 from learner.models.belief import BeliefTable, step_beliefs
@@ -159,6 +166,8 @@ class LearnedAgent:
             "anchor": anchor[rows].numpy().copy(),
             "q": pred.q_values,
         }
+        assert ctx.inputs is not None
+        self.last["lanes"], self.last["lanes_valid"] = observed_lanes(self.net, ctx.inputs, scene.agents.pose[0])
         return pred
 
     def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:

@@ -18,8 +18,9 @@ from numpy.typing import NDArray
 
 from actors.env import DrivingEnv, Scene
 from actors.expert import privileged_futures
-from actors.geometry import to_global, to_local
+from actors.geometry import to_global, to_local, wrap_angle
 from actors.scenario_log import LogCache, ScenarioLog
+from learner.drivable import headings_of, waypoints_of
 from learner.models.anchor import ANCHORS
 from learner.models.belief import held_prediction
 from learner.models.context import SceneContext
@@ -220,6 +221,22 @@ def encode_observation(
     else:
         anchor = net.anchors(batch)[0]
     return tracked_rows(obs), net.context(batch), anchor
+
+
+def observed_lanes(
+    net: Networks, batch: dict[str, torch.Tensor], ego_pose: F
+) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """The observation's centreline waypoints in the world frame, (L, N_w, 3) x, y and lane
+    heading, and which exist: what the lane refinement reads, as the episode buffer carries it so
+    the learner can re-run the refinement in hindsight; none (L = 0) for a model without one."""
+    if net.refine is None:
+        w = batch["polylines"].shape[2]
+        return np.zeros((0, w, 3), np.float32), np.zeros((0, w), np.bool_)
+    ego = torch.zeros(1, dtype=torch.long)
+    points, valid = waypoints_of(batch, ego)  # in the ego's frame, whose world pose the scene knows
+    xy = to_global(points[0, 0].double().numpy(), ego_pose)
+    heading = wrap_angle(headings_of(batch, ego)[0, 0].double().numpy() + ego_pose[2])
+    return np.concatenate([xy, heading[..., None]], -1).astype(np.float32), valid[0, 0].numpy().copy()
 
 
 def decode_prediction(

@@ -1,6 +1,9 @@
 """Wire codec throughput: encode + decode of transition chunks and one episode buffer.
 
-    python benchmarks/codec.py [--chunk 1000] [--dim 128] [--repeats 200]
+    python benchmarks/codec.py [--chunk 1000] [--dim 128] [--repeats 200] [--lanes 0]
+
+`--lanes L`: the episode carries L polylines of 20 waypoints a step, as a model with
+`model.lane_refinement` sends (the default config's 50), or none (0, the default model).
 
 Last line: one JSON object with transitions per second (encode, decode) and episode bytes.
 """
@@ -28,6 +31,7 @@ def main() -> None:
     p.add_argument("--chunk", type=int, default=1000)
     p.add_argument("--dim", type=int, default=128)
     p.add_argument("--repeats", type=int, default=200)
+    p.add_argument("--lanes", type=int, default=0)
     args = p.parse_args()
     rng = np.random.default_rng(0)
     n, d = args.chunk, args.dim
@@ -57,6 +61,8 @@ def main() -> None:
         np.zeros((steps, tracked, 3), np.float32),
         np.zeros((steps, tracked, 80, 2), np.float32),
         np.ones((steps, tracked, 80), bool),
+        rng.normal(size=(steps, args.lanes, 20, 3)).astype(np.float32),
+        np.ones((steps, args.lanes, 20), bool),
         1,
         "merge:0",
     )
@@ -67,7 +73,8 @@ def main() -> None:
     ep_ms = (time.perf_counter() - t0) / 20 * 1e3
     print(f"transitions (chunk {n}, D = {d}): encode {enc:,.0f}/s, decode {dec:,.0f}/s, {len(blob) / n:.0f} bytes each")
     print(
-        f"episode buffer ({steps} steps x {tracked} agents): {len(ep_blob) / 1e6:.2f} MB, encode+decode {ep_ms:.1f} ms"
+        f"episode buffer ({steps} steps x {tracked} agents, {args.lanes} lanes): "
+        f"{len(ep_blob) / 1e6:.2f} MB, encode+decode {ep_ms:.1f} ms"
     )
     print(
         json.dumps(

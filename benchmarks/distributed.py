@@ -106,6 +106,8 @@ def fake_episode(cfg: Config, steps: int, version: int) -> tuple[list[Transition
         np.zeros((t, n, 3), np.float32),
         rng.normal(size=(t, n, o.future_steps, 2)).astype(np.float32),
         np.ones((t, n, o.future_steps), bool),
+        np.zeros((t, o.num_polylines if cfg.model.lane_refinement else 0, o.waypoints, 3), np.float32),
+        np.ones((t, o.num_polylines if cfg.model.lane_refinement else 0, o.waypoints), bool),
         version,
         "bench:0",
     )

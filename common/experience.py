@@ -45,7 +45,9 @@ class EpisodeBuffer:
     anchor (T, N, R, K, 2) each agent's anchors' points (what the decoder's modes are residuals on);
     pose (T, N, 3) each agent's world x, y, heading (its frame at that step: consecutive
     predictions are compared in one frame); futures (T, N, T_f, 2) and future_valid (T, N, T_f)
-    the ground truth in each agent's frame, known only after the episode.
+    the ground truth in each agent's frame, known only after the episode; lanes (T, L, N_w, 3) the
+    observed centreline waypoints' world x, y and lane heading, lanes_valid (T, L, N_w) which
+    exist: what the lane refinement read at that step (L = 0 for a model without one).
     """
 
     z: NDArray[np.float32]
@@ -55,6 +57,8 @@ class EpisodeBuffer:
     pose: NDArray[np.float32]
     futures: NDArray[np.float32]
     future_valid: NDArray[np.bool_]
+    lanes: NDArray[np.float32]
+    lanes_valid: NDArray[np.bool_]
     version: int
     scenario: str
 

@@ -21,8 +21,9 @@ import numpy as np
 
 from common.experience import EpisodeBuffer, Transitions
 
-SCHEMA_VERSION = 4
-"""4: episode buffers carry each agent's anchors' points (R x K x 2) instead of its speed."""
+SCHEMA_VERSION = 5
+"""5: episode buffers carry each step's lanes, for the lane refinement (4: each agent's anchors'
+points instead of its speed)."""
 # the only dtypes on the wire (little-endian); anything else is rejected before numpy parses it
 WIRE_DTYPES = {"<f4": np.float32, "<f8": np.float64, "<i8": np.int64, "<i4": np.int32, "|b1": np.bool_, "|u1": np.uint8}
 
@@ -85,6 +86,8 @@ EPISODE_SCHEMA: dict[str, tuple[str, tuple[Any, ...]]] = {
     "pose": ("float32", ("N", 3)),
     "futures": ("float32", ("N", "Tf", 2)),
     "future_valid": ("bool", ("N", "Tf")),
+    "lanes": ("float32", ("L", "W", 3)),
+    "lanes_valid": ("bool", ("L", "W")),
 }
 
 

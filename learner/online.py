@@ -25,6 +25,7 @@ from learner.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from learner.losses import consistency_loss, gmm_loss
 from learner.models.belief import BeliefTable, held_prediction, step_beliefs
 from learner.models.decoder import GMMOutput
+from learner.models.lane_refine import Lanes
 from learner.models.networks import Networks
 
 
@@ -109,7 +110,12 @@ def episode_state(ep: EpisodeBuffer) -> dict[str, Any]:
     return out
 
 
-EPISODE_FIELDS_ADDED = {"pose": "the agents' poses", "anchor": "the agents' anchor points instead of their speeds"}
+EPISODE_FIELDS_ADDED = {
+    "pose": "the agents' poses",
+    "anchor": "the agents' anchor points instead of their speeds",
+    "lanes": "each step's lanes, for the lane refinement",
+    "lanes_valid": "each step's lanes, for the lane refinement",
+}
 """Episode buffer fields older releases did not save, and what they hold, for the message that refuses them."""
 
 
@@ -139,6 +145,13 @@ def filled_rows(episodes: list[EpisodeBuffer], name: str) -> Tensor:
     """One field of the episodes at every filled (episode, step, slot), in that order: the rows
     `episodes_beliefs` and `consecutive_pairs` number."""
     return torch.cat([torch.from_numpy(getattr(ep, name))[torch.from_numpy(ep.ids >= 0)] for ep in episodes])
+
+
+def filled_steps(episodes: list[EpisodeBuffer], name: str) -> Tensor:
+    """A per-step field (T, ...) of the episodes at every filled (episode, step, slot): the step's
+    value repeated for each of its filled slots, in `filled_rows`' order."""
+    steps = [torch.from_numpy(getattr(ep, name))[torch.nonzero(torch.from_numpy(ep.ids >= 0))[:, 0]] for ep in episodes]
+    return torch.cat(steps)
 
 
 def episodes_beliefs(
@@ -218,14 +231,44 @@ def hindsight_predictions(
     """f_phi's predictions from the beliefs of every (step, agent) of the episodes, re-run with the
     current f_rho (from the latents themselves without `recurrent`: the offline model). The
     recurrence is sequential in time, the decoder is not: everything is decoded in one batch."""
-    anchor = filled_rows(episodes, "anchor")
+    anchor, z = filled_rows(episodes, "anchor"), filled_rows(episodes, "z")
     if recurrent:
         latent, frame = episodes_beliefs(net, episodes, use_ego, bptt_steps)
         pred = held_prediction(net.decoder(latent, anchor), frame)
     else:
-        pred = net.decoder(filled_rows(episodes, "z"), anchor)
+        pred = net.decoder(z, anchor)
     futures, valid, pose = (filled_rows(episodes, k) for k in ("futures", "future_valid", "pose"))
+    pred = refined_in_hindsight(net, pred, z, episodes, pose)
     return Hindsight(pred, futures, valid, pose, consecutive_pairs(episodes))
+
+
+REFINE_ROWS = 1024
+"""Rows refined at once in hindsight: bounds the lane lookup's memory (about 0.1 GB a chunk)."""
+
+
+def refined_in_hindsight(
+    net: Networks, pred: GMMOutput, z: Tensor, episodes: list[EpisodeBuffer], pose: Tensor
+) -> GMMOutput:
+    """`pred` (R, M, T_f, ...) of the filled rows refined on the lanes their agents were seen
+    with, as the actor refined its modes (`Networks.with_map`; the map prior is not replayed).
+    The refinement is frozen online and reads z and the modes' points without gradients, so its
+    moves are constants added to the modes: the loss's gradient reaches the beliefs unchanged."""
+    if net.refine is None or not len(z):
+        return pred
+    if any(ep.lanes.shape[1] == 0 for ep in episodes):
+        raise ValueError(
+            "an episode buffer carries no lanes (recorded by a model with model.lane_refinement=0), so the "
+            "lane refinement cannot be re-run in hindsight: train a refined model's belief on its own episodes"
+        )
+    lanes, lanes_valid = filled_steps(episodes, "lanes"), filled_steps(episodes, "lanes_valid")
+    moves, rescores = [], []
+    with torch.no_grad():
+        for rows in torch.split(torch.arange(len(z)), REFINE_ROWS):
+            p = GMMOutput(pred.mean[rows, None], pred.sigma[rows, None], pred.logits[rows, None])
+            out = net.refine(p, z[rows, None], Lanes.of_world(lanes[rows], lanes_valid[rows], pose[rows]))[-1]
+            moves.append(out.mean[:, 0] - p.mean[:, 0])
+            rescores.append(out.logits[:, 0] - p.logits[:, 0])
+    return GMMOutput(pred.mean + torch.cat(moves), pred.sigma, pred.logits + torch.cat(rescores))
 
 
 def hindsight_belief_loss(

@@ -36,6 +36,8 @@ def episode(t: int = 5) -> EpisodeBuffer:
         rng.normal(size=(t, 2, 3)).astype(np.float32),
         rng.normal(size=(t, 2, 6, 2)).astype(np.float32),
         np.ones((t, 2, 6), bool),
+        rng.normal(size=(t, 4, 5, 3)).astype(np.float32),
+        np.ones((t, 4, 5), bool),
         3,
         "merge:5",
     )

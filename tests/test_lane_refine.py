@@ -6,16 +6,22 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
 
+from actors.online_actor import OnlineActor
+from actors.predictors import Prediction
+from actors.scenarios import Scenario
 from common.config import Config
+from common.variants import get_variant
 from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from learner.models.decoder import GMMOutput
 from learner.models.lane_refine import FAR_M, FEATURES, POLYLINES, SIGMA_M, LaneRefinement, Lanes, lane_features
 from learner.models.networks import Networks
 from learner.offline import offline_losses
+from learner.online import hindsight_predictions
 from tests.test_models import make_batch as model_batch
 
 N_W = 20
@@ -169,3 +175,57 @@ def test_a_checkpoint_saved_before_the_refinement_loads_without_it(smoke_cfg: Co
     on = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, lane_refinement=2))
     with pytest.raises(CheckpointError, match="refine"):  # a refined model expects the stages' weights
         load_checkpoint(path, expect=on)
+
+
+def refined_actor(cfg: Config, seed: int = 0) -> OnlineActor:
+    """An online actor whose model has two refinement stages that move every mode (random output
+    layers) and a random f_rho, acting greedily on Q so it decodes at every step."""
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, lane_refinement=2))
+    net = Networks(cfg)
+    assert net.refine is not None
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for i in range(2):
+            layer = net.refine.output_layer(i)
+            layer.weight.copy_(0.05 * torch.randn(layer.weight.shape, generator=gen))
+            layer.bias.copy_(0.5 * torch.randn(layer.bias.shape, generator=gen))
+        for p in net.belief.parameters():  # contracting, as in the belief's own equality test
+            p.copy_(0.1 * torch.randn(p.shape, generator=gen))
+    variant = dataclasses.replace(get_variant("mcts-dqn-online-ego"), search=False)
+    return OnlineActor(cfg, variant, net, seed=seed, suite="test")
+
+
+def test_the_learner_refines_the_modes_the_actor_refined(smoke_cfg: Config) -> None:
+    actor = refined_actor(smoke_cfg)
+    agent, acted = actor.agent, []
+    predict = agent.predict
+
+    def recording(obs: Any, scene: Any) -> Prediction:
+        pred = predict(obs, scene)
+        acted.append(pred)
+        return pred
+
+    agent.predict = recording  # type: ignore[method-assign]
+    _, ep = actor.run_episode(Scenario("roundabout", 900000), 0.0, lambda t: None)
+    assert ep.lanes.shape[1:] == (smoke_cfg.observation.num_polylines, smoke_cfg.observation.waypoints, 3)
+    with torch.no_grad():
+        h = hindsight_predictions(agent.net, [ep], use_ego=True)
+    counts = (ep.ids >= 0).sum(-1).tolist()
+    means = torch.split(h.pred.mean, counts)
+    probs = torch.split(h.pred.probs, counts)
+    for t, pred in enumerate(acted[: len(ep)]):
+        torch.testing.assert_close(means[t].double(), torch.from_numpy(pred.local()), atol=2e-3, rtol=0)
+        torch.testing.assert_close(probs[t].double(), torch.from_numpy(pred.probs), atol=1e-4, rtol=0)
+    agent.net.refine = None  # the same episode without the refinement: the modes it moved
+    with torch.no_grad():
+        plain = hindsight_predictions(agent.net, [ep], use_ego=True)
+    moved = float((plain.pred.mean - h.pred.mean).abs().max())
+    assert moved > 0.5, "the refinement moves the modes, so the comparison tests its replay"
+
+
+def test_a_refined_belief_cannot_learn_from_episodes_without_lanes(smoke_cfg: Config) -> None:
+    actor = refined_actor(smoke_cfg)
+    _, ep = actor.run_episode(Scenario("roundabout", 900000), 1.0, lambda t: None)
+    bare = dataclasses.replace(ep, lanes=ep.lanes[:, :0], lanes_valid=ep.lanes_valid[:, :0])
+    with pytest.raises(ValueError, match="carries no lanes"):
+        hindsight_predictions(actor.agent.net, [bare], use_ego=True)

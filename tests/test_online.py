@@ -24,6 +24,7 @@ from distributed.probe import Probe
 from learner.models.decoder import GMMOutput
 from learner.models.networks import Networks
 from learner.online import (
+    EPISODE_FIELDS_ADDED,
     Learner,
     ReplayBuffer,
     clipped_double_q_target,
@@ -182,12 +183,16 @@ def test_the_consistency_weight_makes_the_beliefs_predictions_steadier(
     assert after[10.0] < 0.5 * after[0.0]
 
 
-def test_a_replayed_episode_without_poses_is_a_clear_error(episode: EpisodeBuffer) -> None:
+@pytest.mark.parametrize("field", ["pose", "anchor", "lanes"])
+def test_a_replayed_episode_of_an_older_release_is_a_clear_error(episode: EpisodeBuffer, field: str) -> None:
     state = episode_state(episode)
-    np.testing.assert_array_equal(episode_from_state(state).pose, episode.pose)
-    del state["pose"]  # what a run saved before buffers carried poses holds
-    with pytest.raises(ValueError, match="older release.*start a new run"):
+    np.testing.assert_array_equal(getattr(episode_from_state(state), field), getattr(episode, field))
+    del state[field]  # what a run saved before buffers carried the field holds
+    if field == "lanes":
+        del state["lanes_valid"]
+    with pytest.raises(ValueError, match="older release.*start a new run") as err:
         episode_from_state(state)
+    assert field in str(err.value) and EPISODE_FIELDS_ADDED[field] in str(err.value)
 
 
 def test_a_variant_without_belief_learning_leaves_the_decoder_alone(smoke_cfg: Config, episode: EpisodeBuffer) -> None:

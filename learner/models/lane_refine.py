@@ -14,8 +14,8 @@ gradient (a point does not learn to move by where the waypoints are), the residu
 Refinement runs on predictions in each agent's current frame, after the decoder (and after a held
 belief frame is undone), and reads the agent's current encoding z as its latent even where the
 modes come from a belief, so it is the same for the offline model and the belief: it is trained
-offline with f_phi and frozen online like f_theta; the belief's hindsight loss reads the decoder's
-own modes, because the episode buffers carry no map.
+offline with f_phi and frozen online like f_theta. Episode buffers carry each step's lanes, so the
+belief's hindsight loss re-runs the refinement on the re-run beliefs' modes as the actor ran it.
 """
 
 from __future__ import annotations
@@ -62,6 +62,18 @@ class Lanes:
         heading = headings_of(batch, tokens)
         valid = valid & batch["agents_mask"][:, tokens, -1].bool()[..., None, None]
         return cls.of_points(points, valid, heading)
+
+    @classmethod
+    def of_world(cls, lanes: Tensor, valid: Tensor, pose: Tensor) -> Lanes:
+        """From world waypoints (R, L, N_w, 3: x, y, lane heading) and their validity (R, L, N_w),
+        each row in the frame of its own agent at world pose (R, 3): R samples of one agent each
+        (what an episode buffer carries, `actors.predictors.observed_lanes`)."""
+        lanes, pose = lanes.double(), pose.double()  # world metres: relative first, then float32
+        c, s = torch.cos(pose[:, 2, None, None]), torch.sin(pose[:, 2, None, None])
+        dx, dy = lanes[..., 0] - pose[:, 0, None, None], lanes[..., 1] - pose[:, 1, None, None]
+        points = torch.stack([c * dx + s * dy, -s * dx + c * dy], -1).float()
+        heading = (lanes[..., 2] - pose[:, 2, None, None]).float()
+        return cls.of_points(points[:, None], valid[:, None], heading[:, None])
 
     @classmethod
     def of_points(cls, points: Tensor, valid: Tensor, heading: Tensor) -> Lanes:
