@@ -250,7 +250,8 @@ def refined_in_hindsight(
     net: Networks, pred: GMMOutput, z: Tensor, episodes: list[EpisodeBuffer], pose: Tensor
 ) -> GMMOutput:
     """`pred` (R, M, T_f, ...) of the filled rows refined on the lanes their agents were seen
-    with, as the actor refined its modes (`Networks.with_map`; the map prior is not replayed).
+    with, as the actor refined its modes (`Networks.with_map`; not its map prior, which is never
+    trained through: `learner.drivable.map_prior`).
     The refinement is frozen online and reads z and the modes' points without gradients, so its
     moves are constants added to the modes: the loss's gradient reaches the beliefs unchanged."""
     if net.refine is None or not len(z):
