@@ -262,9 +262,9 @@ def decode_prediction(
     if frame is not None:
         agents = held_prediction(agents, frame[None])
     if ctx.inputs is not None:
-        # the refinement reads the agents' current encodings, which it was trained on, also where
-        # the modes come from beliefs: on the beliefs themselves it cost a third of minADE
-        agents = net.with_map(agents, z[rows][None], ctx.inputs, tokens[0])
+        # the refinement is part of the decoder, so it reads what f_phi read (z or the beliefs);
+        # the belief learns through it in hindsight (`learner.online.refined_in_hindsight`)
+        agents = net.with_map(agents, latent[None], ctx.inputs, tokens[0])
     agents = GMMOutput(agents.mean[0], agents.sigma[0], agents.logits[0])
     q = net.q.q1(z[0])
     pose = scene.agents.pose[rows]

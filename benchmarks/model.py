@@ -62,8 +62,8 @@ def main() -> None:
             t2 = time.perf_counter()
             anchor = net.anchors(batch)[0]
             pred = net.decode(b[None], anchor[tracked][None], ctx, tracked[None])
-            # the lane refinement and map prior, if on; the refinement reads z, as the actors'
-            net.with_map(pred, z[0, tracked][None], batch, tracked)
+            # the lane refinement and map prior, if on; the refinement reads the beliefs, as the actors'
+            net.with_map(pred, b[None], batch, tracked)
             net.decode_ego(z[0, 0], anchor[0])
             net.q.q1(z[0, 0])
             t3 = time.perf_counter()

@@ -237,8 +237,9 @@ def hindsight_predictions(
         pred = held_prediction(net.decoder(latent, anchor), frame)
     else:
         pred = net.decoder(z, anchor)
+        latent = z
     futures, valid, pose = (filled_rows(episodes, k) for k in ("futures", "future_valid", "pose"))
-    pred = refined_in_hindsight(net, pred, z, episodes, pose)
+    pred = refined_in_hindsight(net, pred, latent, episodes, pose)
     return Hindsight(pred, futures, valid, pose, consecutive_pairs(episodes))
 
 
@@ -247,14 +248,14 @@ REFINE_ROWS = 1024
 
 
 def refined_in_hindsight(
-    net: Networks, pred: GMMOutput, z: Tensor, episodes: list[EpisodeBuffer], pose: Tensor
+    net: Networks, pred: GMMOutput, latent: Tensor, episodes: list[EpisodeBuffer], pose: Tensor
 ) -> GMMOutput:
-    """`pred` (R, M, T_f, ...) of the filled rows refined on the lanes their agents were seen
-    with, as the actor refined its modes (`Networks.with_map`; not its map prior, which is never
-    trained through: `learner.drivable.map_prior`).
-    The refinement is frozen online and reads z and the modes' points without gradients, so its
-    moves are constants added to the modes: the loss's gradient reaches the beliefs unchanged."""
-    if net.refine is None or not len(z):
+    """`pred` (R, M, T_f, ...) of the filled rows, decoded from `latent` (R, D), refined on the
+    lanes their agents were seen with, as the actor refined its modes (`Networks.with_map`; not
+    its map prior, which is never trained through: `learner.drivable.map_prior`). The refinement
+    is frozen online; the loss's gradient reaches the beliefs through its residual's latent input
+    and through the modes it moves (the lookup at the modes' points carries none)."""
+    if net.refine is None or not len(latent):
         return pred
     if any(ep.lanes.shape[1] == 0 for ep in episodes):
         raise ValueError(
@@ -262,14 +263,13 @@ def refined_in_hindsight(
             "lane refinement cannot be re-run in hindsight: train a refined model's belief on its own episodes"
         )
     lanes, lanes_valid = filled_steps(episodes, "lanes"), filled_steps(episodes, "lanes_valid")
-    moves, rescores = [], []
-    with torch.no_grad():
-        for rows in torch.split(torch.arange(len(z)), REFINE_ROWS):
-            p = GMMOutput(pred.mean[rows, None], pred.sigma[rows, None], pred.logits[rows, None])
-            out = net.refine(p, z[rows, None], Lanes.of_world(lanes[rows], lanes_valid[rows], pose[rows]))[-1]
-            moves.append(out.mean[:, 0] - p.mean[:, 0])
-            rescores.append(out.logits[:, 0] - p.logits[:, 0])
-    return GMMOutput(pred.mean + torch.cat(moves), pred.sigma, pred.logits + torch.cat(rescores))
+    means, logits = [], []
+    for rows in torch.split(torch.arange(len(latent)), REFINE_ROWS):
+        p = GMMOutput(pred.mean[rows, None], pred.sigma[rows, None], pred.logits[rows, None])
+        out = net.refine(p, latent[rows, None], Lanes.of_world(lanes[rows], lanes_valid[rows], pose[rows]))[-1]
+        means.append(out.mean[:, 0])
+        logits.append(out.logits[:, 0])
+    return GMMOutput(torch.cat(means), pred.sigma, torch.cat(logits))
 
 
 def hindsight_belief_loss(
@@ -324,6 +324,8 @@ class Learner:
             )
         self.cfg, self.variant, self.net = cfg, variant, networks
         self.net.encoder.requires_grad_(False)  # f_theta is frozen online
+        if networks.refine is not None:
+            networks.refine.requires_grad_(False)  # and so is the lane refinement
         self.replay = ReplayBuffer(t.replay_capacity, cfg.model.hidden_dim)
         q_params = [*networks.q.q1.parameters(), *networks.q.q2.parameters()]
         self.q_opt = torch.optim.Adam(q_params, lr=t.lr, fused=True)  # one kernel, not a loop over tensors

@@ -12,10 +12,10 @@ mode still starts at the agent and stays as smooth as the decoder's; the lookup 
 gradient (a point does not learn to move by where the waypoints are), the residual does.
 
 Refinement runs on predictions in each agent's current frame, after the decoder (and after a held
-belief frame is undone), and reads the agent's current encoding z as its latent even where the
-modes come from a belief, so it is the same for the offline model and the belief: it is trained
-offline with f_phi and frozen online like f_theta. Episode buffers carry each step's lanes, so the
-belief's hindsight loss re-runs the refinement on the re-run beliefs' modes as the actor ran it.
+belief frame is undone), and reads the latent the modes were decoded from: z for the offline
+model, the belief for the online one, as the rest of f_phi. It is trained offline with f_phi and
+frozen online like f_theta. Episode buffers carry each step's lanes, so the belief's hindsight loss
+re-runs the refinement on the re-run beliefs as the actor ran it, and f_rho learns through it.
 """
 
 from __future__ import annotations
