@@ -98,6 +98,7 @@ def fake_episode(cfg: Config, steps: int, version: int) -> tuple[list[Transition
     ]
     t = len(chunks) * c
     o = cfg.observation
+    lanes = o.num_polylines if cfg.model.lane_refinement else 0  # what the actors send
     ep = EpisodeBuffer(
         rng.normal(size=(t, n, d)).astype(np.float32),
         np.tile(np.arange(n), (t, 1)),
@@ -106,8 +107,8 @@ def fake_episode(cfg: Config, steps: int, version: int) -> tuple[list[Transition
         np.zeros((t, n, 3), np.float32),
         rng.normal(size=(t, n, o.future_steps, 2)).astype(np.float32),
         np.ones((t, n, o.future_steps), bool),
-        np.zeros((t, o.num_polylines if cfg.model.lane_refinement else 0, o.waypoints, 3), np.float32),
-        np.ones((t, o.num_polylines if cfg.model.lane_refinement else 0, o.waypoints), bool),
+        np.zeros((t, lanes, o.waypoints, 3), np.float32),
+        np.ones((t, lanes, o.waypoints), bool),
         version,
         "bench:0",
     )

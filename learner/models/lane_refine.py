@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from learner.drivable import headings_of, waypoints_of
+from learner.losses import change_frame
 from learner.models.decoder import RESIDUAL_SCALE, GMMOutput, TrajectoryBasis
 from learner.models.encoder import POSE_SCALE, mlp
 
@@ -69,9 +70,7 @@ class Lanes:
         each row in the frame of its own agent at world pose (R, 3): R samples of one agent each
         (what an episode buffer carries, `actors.predictors.observed_lanes`)."""
         lanes, pose = lanes.double(), pose.double()  # world metres: relative first, then float32
-        c, s = torch.cos(pose[:, 2, None, None]), torch.sin(pose[:, 2, None, None])
-        dx, dy = lanes[..., 0] - pose[:, 0, None, None], lanes[..., 1] - pose[:, 1, None, None]
-        points = torch.stack([c * dx + s * dy, -s * dx + c * dy], -1).float()
+        points = change_frame(lanes[..., :2], torch.zeros_like(pose), pose).float()
         heading = (lanes[..., 2] - pose[:, 2, None, None]).float()
         return cls.of_points(points[:, None], valid[:, None], heading[:, None])
 
