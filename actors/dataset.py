@@ -22,7 +22,7 @@ from actors.env import DrivingEnv
 from actors.episode import play
 from actors.expert import ExpertCache, admitted_scenarios
 from actors.learned_agent import LearnedAgent, plan_in_agent_frames
-from actors.online_actor import prediction_buffer
+from actors.online_actor import OnlineActor, prediction_buffer
 from actors.policies import ExpertPolicy
 from actors.scenarios import Scenario, load_suite
 from common.config import Config
@@ -72,8 +72,10 @@ def expert_prediction_buffer(
     env: DrivingEnv, agent: LearnedAgent, scenario: Scenario, plan_steps: int
 ) -> EpisodeBuffer:
     """The expert driving one scenario, seen by the learned agent's frozen encoder: the prediction
-    buffer the online actor would send. The ego's plan input at step t is the expert's own next
-    T_o poses, known in hindsight: what the online agent's plan from a step earlier stands for."""
+    buffer the online actor would send. The ego's plan input at step t is what the online agent's
+    plan from a step earlier stands for, known here in hindsight: the expert's own T_o poses from
+    step t on (that plan's first point is where the ego is at step t); at step 0, with no plan
+    before it, zeros, as online."""
     steps: list[dict[str, Any]] = []
     ego: list[NDArray[np.float64]] = []
 
@@ -87,21 +89,27 @@ def expert_prediction_buffer(
     assert last is not None, "an episode has at least one step"
     ego.append(last.next_info["scene"].agents.pose[0].copy())
     poses = np.asarray(ego)
-    for t, rec in enumerate(steps):
-        ahead = np.minimum(np.arange(t + 1, t + 1 + plan_steps), len(poses) - 1)  # the last pose holds
+    for t, rec in enumerate(steps[1:], start=1):
+        ahead = np.minimum(np.arange(t, t + plan_steps), len(poses) - 1)  # the last pose holds
         rec["plan"] = plan_in_agent_frames(poses[ahead], rec["poses"])
     return prediction_buffer(env.cfg, steps, last.next_info["hindsight"], str(scenario), agent.version)
 
 
 def log_belief_episodes(cfg: Config, networks: Networks, progress: bool = True) -> list[EpisodeBuffer]:
-    """`training.belief_pretrain_episodes` expert episodes of the `offline` suite (the first
-    admitted, the dataset's own) as prediction buffers of the frozen offline model: the consecutive
-    frames f_rho's offline pre-training learns from."""
+    """`training.belief_pretrain_episodes` episodes of the `offline` suite (the first admitted, the
+    dataset's own) as prediction buffers of the frozen offline model: the consecutive frames f_rho's
+    offline pre-training learns from. `training.belief_pretrain_driver` says who drives them: the
+    expert, or the planner on the offline model's predictions, through the online actor's own
+    episode (epsilon 0), so the buffers are what an online actor of the offline model would send."""
+    t = cfg.training
     cache = ExpertCache(cfg.scenario)
-    scenarios = admitted_scenarios(load_suite("offline"), cfg.training.belief_pretrain_episodes, cache)
+    scenarios = admitted_scenarios(load_suite("offline"), t.belief_pretrain_episodes, cache)
+    bar = tqdm(scenarios, desc=f"{t.belief_pretrain_driver} episodes for f_rho", unit="ep", disable=not progress)
+    if t.belief_pretrain_driver == "planner":
+        actor = OnlineActor(cfg, get_variant("mcts-offline"), networks, cfg.seed, "offline", cache)
+        return [actor.run_episode(sc, 0.0, lambda _: None)[1] for sc in bar]
     env = DrivingEnv(cfg, None, expert_cache=cache)
     agent = LearnedAgent(cfg, get_variant("mcts-offline"), networks)
-    bar = tqdm(scenarios, desc="expert episodes for f_rho", unit="ep", disable=not progress)
     return [expert_prediction_buffer(env, agent, sc, cfg.model.ego_plan_steps) for sc in bar]
 
 

@@ -17,6 +17,7 @@ import torch
 
 from actors.env import DrivingEnv
 from actors.episode import play
+from actors.expert import ExpertCache
 from actors.learned_agent import LearnedAgent
 from actors.scenarios import Scenario
 from common.config import Config
@@ -36,9 +37,17 @@ class EpisodeStats:
 
 
 class OnlineActor:
-    def __init__(self, cfg: Config, variant: Variant, networks: Networks, seed: int, suite: str = "online") -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        variant: Variant,
+        networks: Networks,
+        seed: int,
+        suite: str = "online",
+        expert_cache: ExpertCache | None = None,
+    ) -> None:
         self.cfg = cfg
-        self.env = DrivingEnv(cfg, suite)
+        self.env = DrivingEnv(cfg, suite, expert_cache)
         self.agent = LearnedAgent(cfg, variant, networks, seed)
 
     def update(self, weights: dict[str, torch.Tensor], version: int) -> bool:

@@ -224,6 +224,12 @@ class TrainingConfig:
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
     """Offline pre-training of f_rho: expert episodes of the `offline` suite whose consecutive frames
     it learns from before any online step (0: off, f_rho starts untrained)."""
+    belief_pretrain_driver: Literal["expert", "planner"] = "expert"
+    """Who drives those episodes: the expert, with its own next poses as the ego's plan input (the
+    shipped checkpoints' pre-training), or MCTS on the frozen offline model's predictions (uniform
+    prior), with its previous plan as the input, as the online actors drive. On the lane-refined
+    model, planner-driven pre-training took the online belief from 1.16x to 1.12x the offline
+    model's minADE (docs/MEASUREMENTS.md, "Lane refinement")."""
     belief_pretrain_epochs: int = bounded(30, 1, 10_000)
     """Passes of f_rho's offline pre-training over those episodes."""
     belief_pretrain_lr: float = bounded(1e-3, 0.0, 1.0)

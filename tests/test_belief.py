@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -219,3 +219,37 @@ def test_episodes_side_by_side_get_the_beliefs_each_gets_alone(smoke_cfg: Config
     assert len(together[0]) == len(together[1]) == rows
     for k in range(2):  # latents, then frames
         torch.testing.assert_close(together[k], torch.cat([a[k] for a in alone]), atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("driver", ["expert", "planner"])
+def test_pretraining_episodes_give_the_ego_plan_input_the_online_actor_gives(
+    smoke_cfg: Config, driver: Literal["expert", "planner"]
+) -> None:
+    """Whoever drives f_rho's pre-training episodes, the ego's plan input at step t is a plan made a
+    step earlier, as online: it starts where the ego is at step t, and is zeros at step 0."""
+    from actors.dataset import log_belief_episodes
+    from actors.env import DrivingEnv
+    from actors.episode import play
+    from actors.expert import ExpertCache, admitted_scenarios
+    from actors.learned_agent import LearnedAgent
+    from actors.policies import ExpertPolicy
+    from actors.scenarios import load_suite
+
+    t = dataclasses.replace(smoke_cfg.training, belief_pretrain_driver=driver, belief_pretrain_episodes=1)
+    cfg = dataclasses.replace(smoke_cfg, training=t)
+    torch.manual_seed(0)
+    net = Networks(cfg)
+    (buffer,) = log_belief_episodes(cfg, net, progress=False)
+    # the same drive again, for the ego's poses (both drivers are deterministic)
+    (scenario,) = admitted_scenarios(load_suite("offline"), 1, ExpertCache(cfg.scenario))
+    agent = LearnedAgent(cfg, get_variant("mcts-offline"), net)
+    policy = ExpertPolicy() if driver == "expert" else agent
+    ego = np.array([r.info["scene"].agents.pose[0] for r in play(DrivingEnv(cfg, None), policy, scenario, agent)])
+    assert len(ego) == len(buffer) > 2
+    seen = buffer.ids >= 0
+    assert not buffer.ego_plan[0].any()
+    first = to_global(buffer.ego_plan[1:, :, 0, :2].astype(np.float64), buffer.pose[1:].astype(np.float64))
+    gap = np.linalg.norm(first - ego[1:, None, :2], axis=-1)[seen[1:]]
+    assert gap.max() < 1e-3
+    # the input moves with the ego, so a plan a step ahead (or behind) would miss by a step's travel
+    assert np.linalg.norm(np.diff(ego[:, :2], axis=0), axis=-1).min() > 0.1
