@@ -207,8 +207,24 @@ def evaluate(
         pairs = [(r.offline_predictions, r.hindsight) for r in results if r.hindsight is not None]
         found = prediction_metrics(pairs) if any(r.offline_predictions for r in results) else {}
         report.update({f"offline_{k}": (None if np.isnan(found.get(k, np.nan)) else found[k]) for k in PREDICTION_KEYS})
+    if reported is not None:
+        report["prediction_by_template"] = by_template(results)
     report["scenarios"] = [r.row() for r in results]
     return report
+
+
+def by_template(results: list[EpisodeResult]) -> dict[str, dict[str, float | int | None]]:
+    """The prediction metrics pooled over each scenario template's episodes, with the compared
+    offline model's where there is one: where a belief's gap to the offline model comes from."""
+    out: dict[str, dict[str, float | int | None]] = {}
+    for name in sorted({r.template for r in results}):
+        rs = [r for r in results if r.template == name]
+        row = dict(prediction_metrics([(r.predictions, r.hindsight) for r in rs if r.hindsight is not None]))
+        if any(r.offline_predictions for r in rs):
+            pairs = [(r.offline_predictions, r.hindsight) for r in rs if r.hindsight is not None]
+            row.update({f"offline_{k}": v for k, v in prediction_metrics(pairs).items()})
+        out[name] = {"episodes": len(rs), **{k: (None if np.isnan(v) else v) for k, v in row.items()}}
+    return out
 
 
 def without(hindsight: dict[str, Any], ids: list[int]) -> dict[str, Any]:
@@ -273,12 +289,18 @@ def build_policy_label(policy_name: str, predictor_name: str | None) -> str | No
 def write_report(report: dict[str, Any], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2))
-    summary = [k for k in report if k not in ("scenarios",)]
+    summary = [k for k in report if k not in ("scenarios", "prediction_by_template")]
     lines = [f"# Evaluation: {report['policy']} on {report['suite']}", ""]
     if "warning" in report:
         lines += [f"**Warning: {report['warning']}.**", ""]
     lines += ["| metric | value |", "|---|---|"]
     lines += [f"| {k} | {_fmt(report[k])} |" for k in summary]
+    templates = report.get("prediction_by_template") or {}
+    if templates:
+        cols = list(next(iter(templates.values())))
+        lines += ["", "## Predictions by template", "", "| template | " + " | ".join(cols) + " |"]
+        lines += ["|" + "---|" * (len(cols) + 1)]
+        lines += [f"| {name} | " + " | ".join(_fmt(row.get(c)) for c in cols) + " |" for name, row in templates.items()]
     rows = report["scenarios"]
     if rows:
         cols = list(rows[0])

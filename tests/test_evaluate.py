@@ -215,6 +215,12 @@ def test_a_belief_model_is_compared_with_the_offline_model_on_the_same_steps(
         assert report[f"offline_{k}"] is not None
     same = [report[k] == pytest.approx(report[f"offline_{k}"], abs=1e-6) for k in ("minADE", "consistency")]
     assert all(same) == (keep_bias < 0)
+    # one episode, so its template's pooled metrics are the report's, for both models
+    ((template, row),) = report["prediction_by_template"].items()
+    assert template == report["scenarios"][0]["template"] and row["episodes"] == 1
+    for k in ("minADE", "consistency", "score_accuracy", "offline_minADE", "offline_consistency"):
+        assert row[k] == pytest.approx(report[k])
+    assert "## Predictions by template" in (out / "report.md").read_text()
 
 
 def test_the_compared_offline_models_time_is_not_the_decisions(smoke_cfg: Config) -> None:
