@@ -228,8 +228,9 @@ class TrainingConfig:
     """Who drives those episodes: the expert, with its own next poses as the ego's plan input (the
     shipped checkpoints' pre-training), or MCTS on the frozen offline model's predictions (uniform
     prior), with its previous plan as the input, as the online actors drive. On the lane-refined
-    model, planner-driven pre-training took the online belief from 1.16x to 1.12x the offline
-    model's minADE (docs/MEASUREMENTS.md, "Lane refinement")."""
+    model, 3 seeds of 10,000 steps: the planner's episodes gave the belief 0.27x the offline
+    model's consistency at 1.13x its minADE; the expert's, one seed, 0.29x at 1.18x
+    (docs/MEASUREMENTS.md, "Lane refinement")."""
     belief_pretrain_epochs: int = bounded(30, 1, 10_000)
     """Passes of f_rho's offline pre-training over those episodes."""
     belief_pretrain_lr: float = bounded(1e-3, 0.0, 1.0)
