@@ -193,8 +193,7 @@ def evaluate(
     report.update({k: None for k in PREDICTION_KEYS})
     if reported is not None:
         report["predictor"] = reported
-        found = prediction_metrics([(r.predictions, r.hindsight) for r in results if r.hindsight is not None])
-        report.update({k: (None if np.isnan(v) else v) for k, v in found.items()})
+        report.update(pooled(results, offline=False))
         # the log is exact only for agents the ego has not influenced: the error over those alone
         # (in reactive traffic every agent perceives the ego, so there are none)
         report["minADE_uninfluenced"] = None
@@ -204,26 +203,33 @@ def evaluate(
             report["minADE_uninfluenced"] = None if np.isnan(alone) else alone
     if compare_offline is not None:
         report["offline_model"] = Path(compare_offline).name  # which model, not where it was on disk
-        pairs = [(r.offline_predictions, r.hindsight) for r in results if r.hindsight is not None]
-        found = prediction_metrics(pairs) if any(r.offline_predictions for r in results) else {}
-        report.update({f"offline_{k}": (None if np.isnan(found.get(k, np.nan)) else found[k]) for k in PREDICTION_KEYS})
+        report.update(pooled(results, offline=True))
     if reported is not None:
         report["prediction_by_template"] = by_template(results)
     report["scenarios"] = [r.row() for r in results]
     return report
 
 
+def pooled(results: list[EpisodeResult], offline: bool) -> dict[str, float | None]:
+    """The prediction metrics pooled over the episodes: the evaluated predictor's, or (`offline`,
+    keys `offline_*`) the compared offline model's on the same steps; None where nothing was
+    predicted."""
+    prefix = "offline_" if offline else ""
+    pairs = [
+        (r.offline_predictions if offline else r.predictions, r.hindsight) for r in results if r.hindsight is not None
+    ]
+    found = prediction_metrics(pairs) if any(p for p, _ in pairs) else {}
+    return {prefix + k: (None if np.isnan(found.get(k, np.nan)) else found[k]) for k in PREDICTION_KEYS}
+
+
 def by_template(results: list[EpisodeResult]) -> dict[str, dict[str, float | int | None]]:
-    """The prediction metrics pooled over each scenario template's episodes, with the compared
-    offline model's where there is one: where a belief's gap to the offline model comes from."""
+    """`pooled` over each scenario template's episodes, with the compared offline model's where
+    there is one: where a belief's gap to the offline model comes from."""
     out: dict[str, dict[str, float | int | None]] = {}
     for name in sorted({r.template for r in results}):
         rs = [r for r in results if r.template == name]
-        row = dict(prediction_metrics([(r.predictions, r.hindsight) for r in rs if r.hindsight is not None]))
-        if any(r.offline_predictions for r in rs):
-            pairs = [(r.offline_predictions, r.hindsight) for r in rs if r.hindsight is not None]
-            row.update({f"offline_{k}": v for k, v in prediction_metrics(pairs).items()})
-        out[name] = {"episodes": len(rs), **{k: (None if np.isnan(v) else v) for k, v in row.items()}}
+        offline = pooled(rs, offline=True) if any(r.offline_predictions for r in rs) else {}
+        out[name] = {"episodes": len(rs), **pooled(rs, offline=False), **offline}
     return out
 
 
