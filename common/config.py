@@ -220,7 +220,7 @@ class TrainingConfig:
     belief_pretrain_consistency_weight: float = bounded(1.0, 0.0, None)
     """The same weight in f_rho's offline pre-training: 1 gave 0.25x the offline model's consistency
     at 0.96x its minADE on held-out expert episodes, 0.5 gave 0.30x at 0.93x (docs/MEASUREMENTS.md,
-    "The belief's frame")."""
+    "The belief's frame"). The lane-refined model's belief needs 0.3 (see `belief_pretrain_driver`)."""
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
     """Offline pre-training of f_rho: expert episodes of the `offline` suite whose consecutive frames
     it learns from before any online step (0: off, f_rho starts untrained)."""
@@ -229,7 +229,8 @@ class TrainingConfig:
     shipped checkpoints' pre-training), or MCTS on the frozen offline model's predictions (uniform
     prior), with its previous plan as the input, as the online actors drive. On the lane-refined
     model, 3 seeds of 10,000 steps: the planner's episodes gave the belief 0.27x the offline
-    model's consistency at 1.13x its minADE; the expert's, one seed, 0.29x at 1.18x
+    model's consistency at 1.13x its minADE, and 0.32x at 1.04x with
+    `belief_pretrain_consistency_weight` 0.3; the expert's, one seed, 0.29x at 1.18x
     (docs/MEASUREMENTS.md, "Lane refinement")."""
     belief_pretrain_epochs: int = bounded(30, 1, 10_000)
     """Passes of f_rho's offline pre-training over those episodes."""
