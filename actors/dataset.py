@@ -89,6 +89,7 @@ def expert_prediction_buffer(
     assert last is not None, "an episode has at least one step"
     ego.append(last.next_info["scene"].agents.pose[0].copy())
     poses = np.asarray(ego)
+    # step 0 keeps the agent's own input: zeros, as this agent never plans
     for t, rec in enumerate(steps[1:], start=1):
         ahead = np.minimum(np.arange(t, t + plan_steps), len(poses) - 1)  # the last pose holds
         rec["plan"] = plan_in_agent_frames(poses[ahead], rec["poses"])

@@ -222,11 +222,13 @@ class TrainingConfig:
     at 0.96x its minADE on held-out expert episodes, 0.5 gave 0.30x at 0.93x (docs/MEASUREMENTS.md,
     "The belief's frame"). The lane-refined model's belief needs 0.3 (see `belief_pretrain_driver`)."""
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
-    """Offline pre-training of f_rho: expert episodes of the `offline` suite whose consecutive frames
-    it learns from before any online step (0: off, f_rho starts untrained)."""
+    """Offline pre-training of f_rho: episodes of the `offline` suite (driven as
+    `belief_pretrain_driver` says) whose consecutive frames it learns from before any online step
+    (0: off, f_rho starts untrained)."""
     belief_pretrain_driver: Literal["expert", "planner"] = "expert"
-    """Who drives those episodes: the expert, with its own next poses as the ego's plan input (the
-    shipped checkpoints' pre-training), or MCTS on the frozen offline model's predictions (uniform
+    """Who drives those episodes: the expert, with its own poses from the current step on as the
+    ego's plan input (the shipped checkpoints were pre-trained on expert episodes, with that input
+    a step further ahead, since fixed), or MCTS on the frozen offline model's predictions (uniform
     prior), with its previous plan as the input, as the online actors drive. On the lane-refined
     model, 3 seeds of 10,000 steps: the planner's episodes gave the belief 0.27x the offline
     model's consistency at 1.13x its minADE, and 0.32x at 1.04x with
