@@ -118,11 +118,12 @@ class ModelConfig:
     lane_refinement: int = bounded(0, 0, 4)
     """Stages that move and rescore every decoded mode by the observed lanes near its own points
     (`learner.models.lane_refine`), trained with f_phi offline and frozen online; 0: the decoder's
-    modes as they are (the default until the belief's hindsight loss sees the refinement too)."""
+    modes as they are (the straight model); `configs/default.yaml` and its shipped model use 2."""
     offroad_prior: float = bounded(0.0, 0.0, None)
     """Nats a mode's score loses per unit of the share of its points off the observed lanes: a map
     likelihood on the mode probabilities wherever predictions are used (actors, validation), not in
-    training, so any checkpoint takes any value (`learner.drivable.map_prior`); 0: none."""
+    training, so any checkpoint takes any value (`learner.drivable.map_prior`); 0: none.
+    `configs/default.yaml` and the shipped refined checkpoints use 1."""
     inference: InferenceRuntime = "onnx"
     """What runs the frozen networks on one observation without gradients (actors, evaluation):
     ONNX Runtime, the weights refilled per version (`learner.models.frozen_graph`: f_theta, f_rho's
@@ -227,9 +228,9 @@ class TrainingConfig:
     (0: off, f_rho starts untrained)."""
     belief_pretrain_driver: Literal["expert", "planner"] = "expert"
     """Who drives those episodes: the expert, with its own poses from the current step on as the
-    ego's plan input (the shipped checkpoints were pre-trained on expert episodes, with that input
-    a step further ahead, since fixed), or MCTS on the frozen offline model's predictions (uniform
-    prior), with its previous plan as the input, as the online actors drive. On the lane-refined
+    ego's plan input (the shipped straight model's f_rho saw that input a step further ahead, since
+    fixed), or MCTS on the frozen offline model's predictions (uniform prior), with its previous
+    plan as the input, as the online actors drive (`configs/default.yaml`). On the lane-refined
     model, 3 seeds of 10,000 steps: the planner's episodes gave the belief 0.27x the offline
     model's consistency at 1.13x its minADE, and 0.32x at 1.04x with
     `belief_pretrain_consistency_weight` 0.3; the expert's, one seed, 0.29x at 1.18x

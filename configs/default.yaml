@@ -19,6 +19,8 @@ model:
   attention_heads: 4
   ffn_dim: 512
   modes: 6
+  lane_refinement: 2   # each mode moved and rescored by the lanes near its own points (README, "Configuration")
+  offroad_prior: 1.0   # nats off a mode's score per unit of its share off the lanes; nothing learns it
 planner:
   option_length: 20
   horizon: 80
@@ -32,6 +34,8 @@ training:
   online_steps: 20000
   probe_every_steps: 4000   # greedy probe on 10 fixed held-out scenarios: the learning curve
   probe_episodes: 10
+  belief_pretrain_driver: planner          # f_rho pre-trained on MCTS's own episodes, as it is used online
+  belief_pretrain_consistency_weight: 0.3  # holding less in pre-training: the belief's minADE ratio 1.13 -> 1.04
 evaluation:
   suite: test
   episodes: 20

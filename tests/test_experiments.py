@@ -364,9 +364,9 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
 @pytest.mark.parametrize(
     ("name", "predictor", "refined"),
     [
-        ("offline_default.pt", "gmm", False),
-        ("offline_lanes.pt", "gmm", True),  # the opt-in offline model with 2 lane-refinement stages
-        ("full_method.pt", "gmm", False),
+        ("offline_default.pt", "gmm", True),  # 2 lane-refinement stages, as configs/default.yaml
+        ("offline_straight.pt", "gmm", False),  # the straight decoder docs/RESULTS.md was measured on
+        ("full_method.pt", "gmm", True),
         ("offline_mtr.pt", "mtr", False),
         ("offline_gameformer.pt", "gameformer", False),
     ],
@@ -376,13 +376,14 @@ def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: Predic
 
     cfg = experiments.spec_config(load_spec(SPECS[0]))
     # the attention-decoder baselines are offline models only: their untrained f_rho predates the
-    # frame gate; only offline_lanes.pt has lane-refinement stages; a run takes these keys from the
-    # checkpoint it starts from
+    # frame gate; only the refined models have lane-refinement stages, and they carry the map
+    # prior's W = 1; a run takes these keys from the checkpoint it starts from
     model = dataclasses.replace(
         cfg.model,
         predictor=predictor,
         frame_gate=cfg.model.frame_gate if predictor == "gmm" else False,
         lane_refinement=2 if refined else 0,
+        offroad_prior=1.0 if refined else 0.0,
     )
     cfg = dataclasses.replace(cfg, model=model)
     ckpt = load_checkpoint(ROOT / "checkpoints" / name, expect=cfg)  # raises on any shape mismatch

@@ -276,6 +276,34 @@ def test_export_keeps_the_weights_and_halves_the_size(cfg: Config, tmp_path: Pat
         assert b.dtype == a.dtype
 
 
+@pytest.mark.parametrize(
+    ("override", "error"),
+    [("model.offroad_prior=1.0", None), ("model.modes=4", "may set only"), ("model.offroad_prior=-1", "offroad_prior")],
+)
+def test_an_export_sets_only_what_no_network_learns(
+    cfg: Config, tmp_path: Path, override: str, error: str | None
+) -> None:
+    """The exported model runs under the map prior's weight wherever a run leaves it unset; a key
+    the weights depend on, or an out-of-range value, is refused and writes nothing."""
+    from common.config import ConfigError
+    from common.loading import load_config_for
+    from learner.export import export
+
+    src, dst = tmp_path / "full.pt", tmp_path / "small.pt"
+    save_checkpoint(src, Checkpoint(cfg, Networks(cfg).state_dict()))
+    if error:
+        with pytest.raises(ConfigError, match=error):
+            export(src, dst, half=False, overrides=[override])
+        assert not dst.exists()
+        return
+    export(src, dst, half=False, overrides=[override])
+    stored = load_checkpoint(dst, expect=cfg).config
+    assert stored.model.offroad_prior == 1.0 and stored.training == cfg.training
+    smoke = ROOT / "configs" / "smoke.yaml"
+    assert load_config_for(stored, "small.pt", smoke).model.offroad_prior == 1.0  # a run that leaves it unset
+    assert load_config_for(stored, "small.pt", smoke, ["model.offroad_prior=0"]).model.offroad_prior == 0.0
+
+
 def test_an_encoder_seeds_a_new_model_from_a_checkpoint_of_an_older_format(cfg: Config, tmp_path: Path) -> None:
     old = Networks(cfg)
     path = tmp_path / "old.pt"
