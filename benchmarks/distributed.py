@@ -38,12 +38,11 @@ import ray  # noqa: E402
 
 from common.config import Config  # noqa: E402
 from common.experience import EpisodeBuffer, Transitions  # noqa: E402
-from common.loading import load_config  # noqa: E402
 from common.variants import get_variant  # noqa: E402
 from distributed.builder import build_learner  # noqa: E402
 from distributed.cluster import connect  # noqa: E402
 from distributed.codec import Source, encode  # noqa: E402
-from distributed.launch import default_init  # noqa: E402
+from distributed.launch import start_config  # noqa: E402
 from distributed.learner_service import LearnerService  # noqa: E402
 from distributed.ray_runner import RayRunner  # noqa: E402
 from learner.models.anchor import anchor_shape  # noqa: E402
@@ -51,7 +50,9 @@ from learner.models.anchor import anchor_shape  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def throughput(cfg: Config, actors: int, seconds: float, warmup: float, variant: str) -> dict[str, Any]:
+def throughput(
+    cfg: Config, init: Path | None, actors: int, seconds: float, warmup: float, variant: str
+) -> dict[str, Any]:
     marks: dict[str, tuple[float, int]] = {}
 
     def watch(runner: RayRunner, s: dict[str, Any]) -> None:
@@ -64,7 +65,7 @@ def throughput(cfg: Config, actors: int, seconds: float, warmup: float, variant:
             runner.request_stop()
 
     with TemporaryDirectory() as out:
-        runner = RayRunner(cfg, get_variant(variant), Path(out), actors, default_init(cfg), None, False)
+        runner = RayRunner(cfg, get_variant(variant), Path(out), actors, init, None, False)
         marks["created"] = (time.monotonic(), 0)
         runner.run(on_status=watch)
     (t0, s0), (t1, s1) = marks["start"], marks["end"]
@@ -194,13 +195,15 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     p.add_argument("--training-only", action="store_true", help="only the 1- and 2-actor runs with training")
     args = p.parse_args()
-    cfg = load_config(args.config, ["training.probe_every_steps=0", "training.online_steps=100000000", *args.set])
+    cfg, init = start_config(
+        args.config, ["training.probe_every_steps=0", "training.online_steps=100000000", *args.set]
+    )
     connect(None, args.cpus)
     try:
         full = "mcts-dqn-online-ego"
-        one = throughput(cfg, 1, args.seconds, args.warmup, full)
+        one = throughput(cfg, init, 1, args.seconds, args.warmup, full)
         print(f"1 actor : {one['steps_per_s']:.1f} env steps/s (training included)")
-        two = throughput(cfg, 2, args.seconds, args.warmup, full)
+        two = throughput(cfg, init, 2, args.seconds, args.warmup, full)
         print(
             f"2 actors: {two['steps_per_s']:.1f} env steps/s = {two['steps_per_s'] / one['steps_per_s']:.2f} x one; "
             f"steps per actor {two['per_actor']}; staleness median {two['staleness_median']}; "
@@ -211,7 +214,7 @@ def main() -> None:
             print(json.dumps({"steps_per_s_1": one["steps_per_s"], "steps_per_s_2": two["steps_per_s"]}))
             return
         # the same without training (the learner only ingests): how the actors alone scale
-        bare = {n: throughput(cfg, n, args.seconds, args.warmup, "mcts-offline")["steps_per_s"] for n in (1, 2)}
+        bare = {n: throughput(cfg, init, n, args.seconds, args.warmup, "mcts-offline")["steps_per_s"] for n in (1, 2)}
         print(
             f"without training: 1 actor {bare[1]:.1f}, 2 actors {bare[2]:.1f} env steps/s = {bare[2] / bare[1]:.2f} x"
         )

@@ -11,12 +11,13 @@ networks start from (default: checkpoints/offline_default.pt when present).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
-from common.config import Config, ConfigError
-from common.loading import apply_overrides, config_from_dict, load_config, load_config_for
+from common.config import Config, ConfigError, ObservationConfig
+from common.loading import UNTRAINED, apply_overrides, config_from_dict, load_config, load_config_for
 from common.variants import VARIANTS, Variant, get_variant
 
 CHECKPOINTS = Path(__file__).resolve().parent.parent / "checkpoints"
@@ -30,21 +31,40 @@ def offline_checkpoint(predictor: str | None = None) -> Path:
 DEFAULT_INIT = offline_checkpoint()
 
 
-def default_init(cfg: Config) -> Path | None:
-    """The shipped offline model, when it was trained for this config's model and observation sizes."""
+def start_config(path: Path | None, overrides: list[str]) -> tuple[Config, Path | None]:
+    """A new run's config and the offline model it starts from when `--init` names none: the
+    shipped model, with every model and observation key the config leaves unset taken from it, as
+    `--init` takes them; or no model (random weights, with a note) where the config sets one of
+    those keys to another value than the shipped model was trained with."""
+    from learner.checkpoint import load_checkpoint
+
+    cfg = load_config(path, overrides)  # a config that is wrong on its own is an error, not a note
+    if not DEFAULT_INIT.is_file():
+        return cfg, None
+    try:
+        return load_config_for(load_checkpoint(DEFAULT_INIT).config, DEFAULT_INIT.name, path, overrides), DEFAULT_INIT
+    except ConfigError as exc:
+        print(
+            f"note: starting from random weights, not the shipped model ({exc}; pass --init to start "
+            "from a checkpoint of your own)",
+            file=sys.stderr,
+        )
+        return cfg, None
+
+
+def shipped_if_fits(cfg: Config) -> Path | None:
+    """The shipped model where `cfg`'s model and observation are the ones it was trained with, keys
+    no network learns aside (a resumed run's probes compare with it, as they did from the start)."""
     from learner.checkpoint import load_checkpoint
 
     if not DEFAULT_INIT.is_file():
         return None
     shipped = load_checkpoint(DEFAULT_INIT).config
-    if shipped.model == cfg.model and shipped.observation == cfg.observation:
-        return DEFAULT_INIT
-    print(
-        f"note: {DEFAULT_INIT.name} was trained for other model/observation sizes; starting from random "
-        "weights (pass --init to start from a checkpoint of your own)",
-        file=sys.stderr,
-    )
-    return None
+
+    def trained(c: Config) -> tuple[dict[str, object], ObservationConfig]:
+        return {k: v for k, v in dataclasses.asdict(c.model).items() if f"model.{k}" not in UNTRAINED}, c.observation
+
+    return DEFAULT_INIT if trained(shipped) == trained(cfg) else None
 
 
 RESUMABLE = ("training.", "distributed.", "evaluation.")
@@ -89,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
                 get_variant(str(ck.state.get("variant"))),
                 args.resume,
             )
+            init = args.init if args.init is not None else shipped_if_fits(cfg)
         else:
             if args.out is None:
                 raise ConfigError("--out is required for a new run")
@@ -97,10 +118,10 @@ def main(argv: list[str] | None = None) -> int:
             if args.init is not None:
                 # the offline model fixes the model and observation sizes; a config need not repeat them
                 cfg = load_config_for(load_checkpoint(args.init).config, str(args.init), args.config, args.set)
+                init = args.init
             else:
-                cfg = load_config(args.config, args.set)
+                cfg, init = start_config(args.config, args.set)
             variant, out = get_variant(args.variant), args.out
-        init = args.init if args.init is not None else default_init(cfg)
         if init is not None and not args.resume:
             trained = load_checkpoint(init).config.scenario.traffic
             if trained != cfg.scenario.traffic:

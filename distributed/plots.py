@@ -206,8 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     from actors.scenarios import TEMPLATES
     from common.config import ConfigError
-    from common.loading import load_config
-    from learner.checkpoint import CheckpointError
+    from common.loading import load_config_for
+    from learner.checkpoint import CheckpointError, load_checkpoint
 
     try:
         if args.select_from is not None:
@@ -217,8 +217,10 @@ def main(argv: list[str] | None = None) -> int:
             if template not in TEMPLATES or not seed.isdigit():
                 raise ConfigError(f"--scenario must be TEMPLATE:SEED with TEMPLATE one of {sorted(TEMPLATES)}")
             scenario, steps = Scenario(template, int(seed)), sorted(args.steps)
-        cfg = load_config(args.config, args.set)
         models = [(name, Path(ckpt)) for name, ckpt in args.policy]
+        # the model keys the config leaves unset are the first model's, as in distributed.evaluate;
+        # a second model trained with others stops with an error naming them
+        cfg = load_config_for(load_checkpoint(models[0][1]).config, str(models[0][1]), args.config, args.set)
         outcomes = figure5(cfg, models, scenario, steps, args.out)
     except (ConfigError, CheckpointError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)

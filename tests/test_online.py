@@ -17,6 +17,7 @@ from actors.online_actor import OnlineActor
 from actors.scenarios import Scenario
 from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
+from common.loading import load_config
 from common.variants import VARIANTS, get_variant
 from distributed.launch import main as launch_main
 from distributed.local import LocalRunner
@@ -316,14 +317,34 @@ def test_learner_hands_out_weights_only_when_newer(smoke_cfg: Config) -> None:
     assert learner.get_weights(v1) is None
 
 
-def test_the_shipped_model_is_the_default_start_only_where_it_fits(smoke_cfg: Config) -> None:
-    from distributed.launch import DEFAULT_INIT, default_init
+@pytest.mark.parametrize(
+    ("config", "overrides", "starts"),
+    [
+        ("default.yaml", [], True),  # sets the shipped model's keys, refinement included
+        ("experiments/results.yaml", [], True),  # leaves the refinement and the map prior to the model
+        ("default.yaml", ["model.offroad_prior=0"], True),  # no network learns it
+        ("default.yaml", ["model.lane_refinement=0"], False),  # another decoder than the shipped one
+        ("smoke.yaml", [], False),  # other sizes
+    ],
+)
+def test_the_shipped_model_is_the_default_start_where_the_config_fits_it(
+    config: str, overrides: list[str], starts: bool, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Without --init a run starts from the shipped model and takes the model keys its config
+    leaves unset from it, as --init would; a config that sets one differently starts from random
+    weights, and says so."""
+    from distributed.launch import DEFAULT_INIT, shipped_if_fits, start_config
     from learner.checkpoint import load_checkpoint
 
-    assert DEFAULT_INIT.is_file()
     shipped = load_checkpoint(DEFAULT_INIT).config
-    assert default_init(shipped) == DEFAULT_INIT
-    assert default_init(smoke_cfg) is None
+    cfg, init = start_config(ROOT / "configs" / config, overrides)
+    assert (init == DEFAULT_INIT) is starts and ("random weights" in capsys.readouterr().err) is not starts
+    if starts:
+        assert cfg.model.lane_refinement == shipped.model.lane_refinement == 2
+        assert cfg.model.offroad_prior == (0.0 if overrides else shipped.model.offroad_prior)
+        assert shipped_if_fits(cfg) == DEFAULT_INIT  # a resumed run's probes compare with it too
+    else:
+        assert cfg == load_config(ROOT / "configs" / config, overrides)
 
 
 def test_reward_scale_scales_what_q_learns_from_not_the_episode(smoke_cfg: Config) -> None:
