@@ -5,7 +5,8 @@ a cluster started with `ray start`; `--num-actors N` sets the rollout actors. `-
 and learner in this process without importing Ray (tests, debugging, and the reference for the
 distributed run). `--resume runs/NAME` continues a run exactly where its last
 checkpoint stopped, with the config and variant stored in it. `--init` names the offline model the
-networks start from (default: checkpoints/offline_default.pt when present).
+networks start from (default: checkpoints/offline_default.pt when present and the config fits it);
+either way the model keys the config leaves unset are that model's.
 """
 
 from __future__ import annotations
