@@ -18,10 +18,11 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from actors.expert import ExpertCache, ExpertLog
+from actors.failures import LOOKBACK_STEPS, Failure, collision_class, timeout_class
 from actors.geometry import ReferencePath, values_equal
 from actors.observation import AGENT_FEATURES, MAP_FEATURES, LaneMap, ObservationBuilder, TrajectoryLog
 from actors.scenarios import Scenario, Suite, load_suite
-from actors.simulator import AgentStates, Simulator
+from actors.simulator import EGO_ID, AgentStates, Simulator
 from common.config import Config
 
 ACTION_LOW = np.array([-8.0, -2.0], dtype=np.float32)
@@ -181,6 +182,25 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         rows = self.builder.picked
         seen = AgentStates(states.ids[rows], states.pose[rows], states.speed[rows], states.size[rows])
         return Scene(self.sim.path, self.sim.goal_s, ego.s, ego.l, ego.v, ego.acc, seen, self._t, self.cfg.scenario.dt)
+
+    def failure(self, reason: str | None) -> Failure | None:
+        """The class of an episode that ended for `reason` without arriving (`actors.failures`)."""
+        if reason in (None, "arrived"):
+            return None
+        if reason == "offroad":
+            return Failure("offroad_lane_end" if self.sim.past_lane_end() else "offroad")
+        if reason == "timeout":
+            return Failure(timeout_class(self.log.recent(EGO_ID, self.cfg.scenario.max_steps)[1]))
+        partner = self.sim.collision_partner()
+        if partner is None:
+            return Failure("unclassified")
+        other_id, influenced, width, pose = partner
+        ego, _ = self.log.recent(EGO_ID, LOOKBACK_STEPS + 1)
+        other = self.log.recent(other_id, LOOKBACK_STEPS + 1)[0] if other_id is not None else pose[None]
+        # a track shorter than the ego's (a road object is not logged) is held at its first pose
+        other = np.concatenate([np.repeat(other[:1], max(0, len(ego) - len(other)), axis=0), other])[-len(ego) :]
+        kind = collision_class(self.sim.path, ego, other, (float(self.sim.ego.WIDTH), width))
+        return Failure(kind, other_id, influenced if other_id is not None else None)
 
     def hindsight_futures(self) -> dict[str, NDArray[Any]]:
         """Ground truth for every step so far: tracked ids and their futures in their own frames."""

@@ -21,6 +21,9 @@ from actors.policies import Policy
 from actors.predictors import Prediction, Predictor
 from actors.scenarios import Scenario
 
+RISK_DECISIONS = 5
+"""Decisions before a failure whose planner risk an episode's row reports."""
+
 
 @dataclass
 class EpisodeResult:
@@ -44,6 +47,14 @@ class EpisodeResult:
     """Ids of the agents whose decisions read the ego during the episode (`actors.traffic`)."""
     prior_entropy: list[float] = field(default_factory=list, repr=False)
     """Per searched decision, the root prior's entropy (nats), for policies that report one."""
+    failure: str | None = None
+    """The failure's class (`actors.failures.CLASSES`); None for a success."""
+    failure_other: int | None = None
+    """The id of the vehicle a collision was with."""
+    failure_other_influenced: bool | None = None
+    """Whether that vehicle had read the ego."""
+    risk: list[float] = field(default_factory=list, repr=False)
+    """Per searched decision, the planner's collision risk of the option it chose."""
 
     def row(self) -> dict[str, Any]:
         d = {
@@ -55,6 +66,9 @@ class EpisodeResult:
         d["decision_ms_median"] = float(np.median(ms)) if ms else None
         entropies = d.pop("prior_entropy")
         d["prior_entropy"] = float(np.mean(entropies)) if entropies else None
+        # what the planner believed of its chosen options just before a failure
+        risk = d.pop("risk")
+        d["failure_risk"] = [round(r, 3) for r in risk[-RISK_DECISIONS:]] if self.failure and risk else None
         return d
 
 
@@ -144,7 +158,7 @@ def run_episode(
     """One evaluation episode; a predictor, if given, runs before the policy each step
     (info["prediction"]). Decision time covers prediction and planning; `on_step(env, info)` (e.g.
     a renderer) sees each step after the decision and before the env moves, outside the timing."""
-    total, dists, ms, entropies = 0.0, [], [], []
+    total, dists, ms, entropies, risks = 0.0, [], [], [], []
     records: list[PredictionRecord] = []
     offline: list[PredictionRecord] = []
     last: StepRecord | None = None
@@ -155,6 +169,9 @@ def run_episode(
         h = getattr(policy, "prior_entropy", None)
         if h is not None:
             entropies.append(h)
+        risk = getattr(policy, "risk", None)
+        if risk is not None:
+            risks.append(risk)
         if predictor is not None:
             pred: Prediction = last.info["prediction"]
             records.append(PredictionRecord.of(pred))
@@ -165,6 +182,7 @@ def run_episode(
     assert last is not None, "an episode has at least one step"
     info = last.next_info
     reason = info["reason"]
+    failure = env.failure(reason)
     return EpisodeResult(
         scenario=str(scenario),
         template=scenario.template,
@@ -180,4 +198,8 @@ def run_episode(
         hindsight=info["hindsight"] if predictor is not None else None,
         influenced=sorted(env.sim.influenced_ids()),
         prior_entropy=entropies,
+        failure=failure.kind if failure else None,
+        failure_other=failure.other if failure else None,
+        failure_other_influenced=failure.other_influenced if failure else None,
+        risk=risks,
     )

@@ -69,6 +69,10 @@ class BeliefTracker:
         return self.table.beliefs[self.rows[agent_id]]
 
 
+BRAKE_OPTION = int(np.argmin(OPTIONS[:, 0]))
+"""The hardest-braking option: what an emergency brake is recorded as in a transition."""
+
+
 def unpredicted(scene: Scene, rows: NDArray[np.intp], future_steps: int) -> Prediction:
     """The tracked agents with no modes: what an exploring decision, which reads no prediction, is
     given."""
@@ -117,6 +121,11 @@ class LearnedAgent:
     def prior_entropy(self) -> float | None:
         """The root prior's entropy of this decision's search (None without one)."""
         return self.planner.prior_entropy
+
+    @property
+    def risk(self) -> float | None:
+        """The chosen option's collision risk in this decision's search (None without one)."""
+        return self.planner.risk
 
     def reset(self, env: DrivingEnv) -> None:
         self.tracker.reset()
@@ -175,7 +184,8 @@ class LearnedAgent:
         this observation), else MCTS (or argmax Q)."""
         scene: Scene = info["scene"]
         pred: Prediction = info["prediction"]
-        self.planner.prior_entropy = None
+        self.planner.prior_entropy = self.planner.risk = None
+        self.planner.braking = False
         if self._explore:
             option = int(self.rng.integers(NUM_OPTIONS))
         elif not self.variant.search:
@@ -183,8 +193,11 @@ class LearnedAgent:
             option = int(np.argmax(self.last["q"]))
         else:
             option = self.planner.plan(scene, pred).option
+            if self.planner.braking:
+                # learned from as the hardest of the 11 options, the nearest one a Q value has
+                option = BRAKE_OPTION
         self.last["option"] = option
         self._prev_plan = option_trajectory(
             scene.path, scene.s, scene.l, scene.speed, option, self.cfg.model.ego_plan_steps, scene.dt
         )
-        return OPTIONS[option].astype(np.float32)
+        return self.planner.action(option)

@@ -243,6 +243,13 @@ class TrajectoryLog:
             self._dense = (rows, pose, valid)
         return self._dense
 
+    def recent(self, agent_id: int, steps: int) -> tuple[F, F]:
+        """An agent's poses (n, 3) and speeds (n,) over the last `steps` steps, where present."""
+        picked = [(st.pose[k], st.speed[k]) for st in self._steps[-steps:] for k in np.flatnonzero(st.ids == agent_id)]
+        if not picked:
+            return np.zeros((0, 3)), np.zeros(0)
+        return np.array([p for p, _ in picked]), np.array([v for _, v in picked])
+
     def futures(self, t: int, ids: NDArray[np.int64], horizon: int) -> tuple[F, NDArray[np.bool_]]:
         """Positions of agents `ids` at steps t+1..t+horizon in each agent's frame at step t.
 

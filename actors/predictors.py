@@ -125,10 +125,14 @@ class RoutePredictor:
 class LogPredictor:
     """Privileged: the scenario's logged futures (cached; recorded on a simulator of its own).
 
-    An agent that has reacted to the ego, and so is no longer where its log has it, is predicted
-    along its logged path from the logged point nearest to it (see `ScenarioLog.futures`). Where
-    the log has no future for an agent (not logged, or it left the road), the prediction continues
-    at constant velocity from the agent's last logged state."""
+    Two modes per agent. An agent that is where its log has it gets its logged future with
+    probability 1 (the second mode a copy at probability 0): in `replay` traffic that is exact.
+    An agent that has reacted to the ego, and so is no longer where its log has it, has no true
+    future in the log: it gets two guesses at 0.5 each, its logged path from the logged point
+    nearest to it (see `ScenarioLog.futures`) and its current state continued at constant
+    velocity, which shows a lane change under way. Where the log has no future for an agent (not
+    logged, or it left the road), the logged mode continues at constant velocity from the agent's
+    last logged state."""
 
     name = "log"
     privileged = True
@@ -137,6 +141,7 @@ class LogPredictor:
         self.cache = cache
         self.steps = future_steps
         self.dt = dt
+        self.times = _times(future_steps, dt)
         self.log: ScenarioLog | None = None
 
     def reset(self, env: DrivingEnv) -> None:
@@ -150,7 +155,10 @@ class LogPredictor:
         fut, ok, start = self.log.futures(ids, scene.step, self.steps, pose[:, :2])
         for a in np.flatnonzero(~ok.all(axis=1)):
             fut[a] = self._extrapolate(fut[a], ok[a], pose[a], speed[a], int(start[a]), int(ids[a]))
-        return Prediction.of_tracked(scene, rows, fut[:, None], np.ones((len(rows), 1)))
+        left = ~self.log.on_log(ids, scene.step, pose[:, :2])
+        guess = np.where(left[:, None, None], constant_velocity(pose, speed, self.times), fut)
+        probs = np.where(left[:, None], 0.5, np.array([1.0, 0.0]))
+        return Prediction.of_tracked(scene, rows, np.stack([fut, guess], axis=1), probs)
 
     def _extrapolate(self, fut: F, ok: NDArray[np.bool_], pose: F, speed: float, start: int, agent: int) -> F:
         """Constant velocity past the last logged step (from the observed state if none is logged)."""

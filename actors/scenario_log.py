@@ -37,6 +37,15 @@ class ScenarioLog:
         """Agent id -> its column in `pose` and `speed`."""
         return {int(i): k for k, i in enumerate(self.ids)}
 
+    def on_log(self, ids: NDArray[np.int64], t: int, where: F) -> NDArray[np.bool_]:
+        """Which agents are exactly where their log has them at step t (positions `where` (A, 2)):
+        those the ego has not moved off their log."""
+        out = np.zeros(len(ids), dtype=bool)
+        for a, agent in enumerate(ids):
+            k = self.columns.get(int(agent))
+            out[a] = k is not None and t < len(self.pose) and np.array_equal(self.pose[t, k, :2], where[a])
+        return out
+
     def futures(
         self, ids: NDArray[np.int64], t: int, steps: int, where: F | None = None
     ) -> tuple[F, NDArray[np.bool_], NDArray[np.int64]]:
@@ -51,13 +60,14 @@ class ScenarioLog:
         out = np.zeros((len(ids), steps, 2))
         ok = np.zeros((len(ids), steps), dtype=bool)
         start = np.full(len(ids), t, dtype=np.int64)
+        on_log = self.on_log(ids, t, where) if where is not None else np.ones(len(ids), dtype=bool)
         for a, agent in enumerate(ids):
             k = self.columns.get(int(agent))
             if k is None:
                 continue
             track = self.pose[:, k, :2]
             s = t
-            if where is not None and not (t < len(track) and np.array_equal(track[t], where[a])):
+            if where is not None and not on_log[a]:
                 d = np.linalg.norm(track - where[a], axis=1)
                 if not np.isfinite(d).any():
                     continue

@@ -83,6 +83,7 @@ class Simulator:
         self.steps = 0
         self.template = ""
         self._influenced: set[int] = set()
+        self._influenced_before: set[int] = set()
 
     # ---- scene construction -------------------------------------------------------------
     def reset(self, scenario: Scenario) -> None:
@@ -110,6 +111,7 @@ class Simulator:
         self.ego = ego
         self.steps = 0
         self._influenced = set()
+        self._influenced_before = set()
         self._assign_ids()
 
     def detach_ego(self) -> None:
@@ -139,13 +141,15 @@ class Simulator:
         bounds: list[NDArray[np.float64]] = []
         starts: dict[tuple[str, str, int], float] = {}
         s = 0.0
-        for index in route:
+        for k, index in enumerate(route):
             lane = net.get_lane(index)
             length = min(float(lane.length), 5000.0)
             pts = _sample_lane(lane, 0.0, length, 0.5)
             starts[index] = s
             s += length
-            pieces.append(pts if not pieces else pts[1:])
+            # a point's limit and bounds are those of the segment that starts at it, so each lane
+            # keeps its own start and leaves its end to the next lane (the junction point)
+            pieces.append(pts if k == len(route) - 1 else pts[:-1])
             limits.append(np.full(len(pieces[-1]), float(lane.speed_limit or 30.0)))
             bounds.append(np.tile(self._lateral_bounds(index), (len(pieces[-1]), 1)))
         pts = np.concatenate(pieces)
@@ -203,6 +207,7 @@ class Simulator:
         self.steps += 1
         self._assign_ids()
         # kept for the whole episode: a vehicle that leaves the road stays influenced
+        self._influenced_before = set(self._influenced)
         self._influenced |= {int(v.agent_id) for v in self.others if getattr(v, "ego_influenced", False)}
 
     def _assign_ids(self) -> None:
@@ -241,6 +246,32 @@ class Simulator:
         """Ids of the vehicles whose decisions have read the ego (directly or through another) so
         far this episode, those that have since left the road included."""
         return set(self._influenced)
+
+    def collision_partner(self) -> tuple[int | None, bool, float, NDArray[np.float64]] | None:
+        """The crashed vehicle or road object nearest the ego: its id (None for an object), whether
+        it was ego-influenced before this step (a collision with the ego marks it), its width and
+        its pose now; None if nothing crashed."""
+        crashed = [v for v in [*self.others, *self.env.road.objects] if v.crashed]
+        if not crashed:
+            return None
+        v = min(crashed, key=lambda u: float(np.linalg.norm(u.position - self.ego.position)))
+        agent_id = getattr(v, "agent_id", None)
+        influenced = agent_id in self._influenced_before
+        return agent_id, influenced, float(v.WIDTH), np.array([*v.position, v.heading])
+
+    def past_lane_end(self, reach_m: float = 20.0) -> bool:
+        """Whether the ego is within half a lane width of a lane that ends without a continuation
+        of the same index, less than `reach_m` past that end."""
+        graph = self.env.road.network.graph
+        for tos in graph.values():
+            for b, lanes in tos.items():
+                for i, lane in enumerate(lanes):
+                    if any(len(after) > i for after in graph.get(b, {}).values()):
+                        continue  # the lane goes on
+                    s, lat = lane.local_coordinates(self.ego.position)
+                    if 0.0 <= s - lane.length < reach_m and abs(lat) < lane.width / 2.0:
+                        return True
+        return False
 
     @property
     def crashed(self) -> bool:

@@ -26,6 +26,7 @@ from typing import Any
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from actors.failures import CLASSES  # noqa: E402
 from common.files import sha256  # noqa: E402
 from common.loading import load_config, load_config_for  # noqa: E402
 from distributed.evaluate import evaluate  # noqa: E402
@@ -68,7 +69,8 @@ def run_row(args: argparse.Namespace, traffic: str, predictor: str | None, itera
         "episode_reward": report["episode_reward"],
         "minADE": report["minADE"],
         "minADE_uninfluenced": report.get("minADE_uninfluenced"),
-        "failures": sorted({r["reason"] for r in report["scenarios"] if not r["success"]}),
+        "failures": report["failures"],
+        "decision_ms_median": report["decision_ms_median"],
     }
 
 
@@ -91,6 +93,17 @@ def markdown(rows: list[dict[str, Any]], traffics: list[str], iterations: list[i
         lines.append(f"| {LABELS[policy]} | {it if it is not None else '–'} | " + " | ".join(cells) + " |")
     n = sorted({r["episodes"] for r in rows})
     lines += ["", f"First {', '.join(map(str, n))} admitted `test` scenarios of each mode; uniform root prior."]
+    for t in traffics:
+        measured = [(p, i, by[key(t, p, i)]) for p, i in plan if key(t, p, i) in by]
+        classes = [c for c in CLASSES if any(c in r.get("failures", {}) for _, _, r in measured)]
+        if not classes:
+            continue
+        lines += ["", f"Failures by class, {t} (`actors/failures.py`):", ""]
+        lines += ["| policy | iterations | " + " | ".join(classes) + " |", "|---|---|" + "---|" * len(classes)]
+        for name, budget, r in measured:
+            counts = r.get("failures", {})
+            counted = " | ".join(str(counts.get(c, 0)) for c in classes)
+            lines.append(f"| {LABELS[name]} | {budget if budget is not None else '–'} | {counted} |")
     return "\n".join(lines)
 
 

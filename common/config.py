@@ -150,6 +150,36 @@ class PlannerConfig:
     """Use only each agent's most likely mode in collision risk (Table III's p_max row)."""
     prior: Literal["uniform", "q", "il"] = "q"
     """Root prior: uniform, softmax of Q values, or imitation-learning prior."""
+    full_horizon: bool = True
+    """Judge every branch over the whole horizon (beyond the paper): a newly reached leaf adds the
+    return of the better of holding and hard braking to the horizon (both are options), and a
+    node's Q~ is the best return found below it rather than the mean. False: the paper's leaf
+    reward and mean backup, under which every reward is <= 0 and a branch explored deeper looks
+    worse for being deeper."""
+    collision_ends: bool = True
+    """A predicted contact counts from its first step to the node's end (beyond the paper, whose
+    Eq. (7) counts the steps in contact): a collision ends an episode, so a graze or a prediction
+    that passes through the ego costs what a crash does."""
+    clearance_m: float = bounded(0.5, 0.0, 5.0)
+    """Added to every predicted agent's covering circles (beyond the paper): highway-env crashes a
+    contact it foresees one step ahead, and three circles leave about 0.3 m at the sides and none
+    at the corners of a vehicle, so a plan that grazes the prediction collides."""
+    lane_ends_merge: bool = True
+    """Keep a predicted agent that drives along the ego's route on the road where it narrows
+    (beyond the paper: a lane that ends forces its vehicles into the lanes that go on, whatever
+    a prediction says; `costs.merged_at_lane_ends`)."""
+    cut_in_probability: float = bounded(0.2, 0.0, 1.0)
+    """Weight of an extra mode for each vehicle beside the ego, ahead or alongside in the next lane,
+    that changes into the ego's lane (beyond the paper: `replay` vehicles change lanes without
+    checking for the ego; `costs.with_cut_ins`); 0 adds none."""
+    followers_keep_distance: bool = True
+    """Leave out of the collision risk a contact from behind by an agent that follows the ego in its
+    lane (beyond the paper: such a vehicle has the ego as its leader and keeps its distance, in
+    both traffic modes, so a prediction that drives it into the ego is not one to flee)."""
+    emergency_brake: float = bounded(6.0, 0.0, 8.0)
+    """Deceleration (m/s^2) executed instead of the searched option when every option predicts a
+    contact within its first T_o steps and braking this hard predicts less (beyond the paper: a
+    fallback as in PDM-Closed and Predictive-Decision); 0 never brakes beyond the options."""
     w_collision: float = bounded(500.0, 0.0, None)
     """Weight of collision risk. The weights are balanced so that a sure collision in a node costs more
     than standing still for a whole horizon (w_speed * limit^2 per node)."""

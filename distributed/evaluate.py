@@ -23,6 +23,8 @@ from tqdm import tqdm
 from actors.env import DrivingEnv
 from actors.episode import EpisodeResult, run_episode
 from actors.expert import ExpertCache, admitted_scenarios
+from actors.failures import CLASSES, Failure
+from actors.failures import count as count_failures
 from actors.learned_agent import LearnedAgent
 from actors.policies import POLICIES, Policy, make_policy
 from actors.predictors import ConstantVelocityPredictor, LogPredictor, ModelPredictor, Predictor, RoutePredictor
@@ -190,6 +192,11 @@ def evaluate(
                 f"the checkpoint was trained in '{trained}' traffic and is evaluated in '{cfg.scenario.traffic}'"
             )
     report.update(task_metrics(results))
+    report["failures"] = failure_counts(results)
+    report["failures_by_template"] = {
+        name: failure_counts([r for r in results if r.template == name])
+        for name in sorted({r.template for r in results})
+    }
     report.update({k: None for k in PREDICTION_KEYS})
     if reported is not None:
         report["predictor"] = reported
@@ -208,6 +215,11 @@ def evaluate(
         report["prediction_by_template"] = by_template(results)
     report["scenarios"] = [r.row() for r in results]
     return report
+
+
+def failure_counts(results: list[EpisodeResult]) -> dict[str, int]:
+    """Failed episodes by class (`actors.failures`)."""
+    return count_failures([Failure(r.failure) if r.failure else None for r in results])
 
 
 def pooled(results: list[EpisodeResult], offline: bool) -> dict[str, float | None]:
@@ -295,12 +307,21 @@ def build_policy_label(policy_name: str, predictor_name: str | None) -> str | No
 def write_report(report: dict[str, Any], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2))
-    summary = [k for k in report if k not in ("scenarios", "prediction_by_template")]
+    summary = [
+        k for k in report if k not in ("scenarios", "prediction_by_template", "failures", "failures_by_template")
+    ]
     lines = [f"# Evaluation: {report['policy']} on {report['suite']}", ""]
     if "warning" in report:
         lines += [f"**Warning: {report['warning']}.**", ""]
     lines += ["| metric | value |", "|---|---|"]
     lines += [f"| {k} | {_fmt(report[k])} |" for k in summary]
+    by_class = report.get("failures_by_template") or {}
+    classes = [c for c in CLASSES if any(c in row for row in by_class.values())]
+    if classes:
+        lines += ["", "## Failures by class", "", "| template | " + " | ".join(classes) + " |"]
+        lines += ["|" + "---|" * (len(classes) + 1)]
+        rows_by = [*by_class.items(), ("all", report["failures"])]
+        lines += [f"| {name} | " + " | ".join(str(row.get(c, 0)) for c in classes) + " |" for name, row in rows_by]
     templates = report.get("prediction_by_template") or {}
     if templates:
         cols = list(next(iter(templates.values())))

@@ -35,13 +35,14 @@ def _step_state(path: ReferencePath, s0: float, l0: float, v0: float, a: float, 
     return s, l, v, acc, x, y, heading, path.seg_curvature[i], path.speed_limits[i], offroad
 
 
-def _reward(path, state, option, depth, cfg: PlannerConfig, dt: float, obs: Obstacles):
+def _reward(path, state, option, depth, cfg: PlannerConfig, dt: float, obs: Obstacles, options=OPTIONS):
     s0, l0, v0, acc0 = state
-    a, v_l = OPTIONS[option]
+    a, v_l = options[option]
     ego_off, ego_r = circle_geometry(np.array(EGO_SIZE[0]), np.array(EGO_SIZE[1]))
     n = cfg.option_length
     sums = [0.0] * 6
     risk_sum, prev_acc, last = 0.0, acc0, None
+    touched: set[int] = set()  # agent-modes in contact so far (absorbing contacts)
     for k in range(1, n + 1):
         s, l, v, acc, x, y, h, kappa, limit, offroad = _step_state(path, s0, l0, v0, a, v_l, k * dt)
         jerk = (acc - prev_acc) / dt
@@ -51,6 +52,9 @@ def _reward(path, state, option, depth, cfg: PlannerConfig, dt: float, obs: Obst
         sums[5] += float(offroad)
         step = depth * n + k - 1
         for q in range(len(obs.weight)):
+            if q in touched:
+                risk_sum += obs.weight[q]
+                continue
             hit = False
             for ce in ego_off:
                 ex, ey = x + math.cos(h) * ce, y + math.sin(h) * ce
@@ -60,11 +64,34 @@ def _reward(path, state, option, depth, cfg: PlannerConfig, dt: float, obs: Obst
                         hit = True
             if hit:
                 risk_sum += obs.weight[q]
+                if cfg.collision_ends:
+                    touched.add(q)
         last = (s, l, v, acc)
     w = (cfg.w_acceleration, cfg.w_jerk, cfg.w_lateral_acceleration, cfg.w_route, cfg.w_speed)
     cost = sum(wi * si / n for wi, si in zip(w, sums[:5], strict=True))
     cost += cfg.w_offroad * sums[5] / n + cfg.w_collision * risk_sum / n
     return -cost, last
+
+
+def _value(node: dict[str, Any], cfg: PlannerConfig) -> float:
+    """Q~: the immediate reward until visited, then the mean return (the paper) or the best one."""
+    if node["n"] == 0:
+        return node["r"]
+    return node["q"] if cfg.full_horizon else node["w"] / node["n"]
+
+
+def _continuation(path, state, level, depth_max, cfg, dt, obs, g) -> float:
+    """Hold, or brake at -4 m/s^2, from `state` to the horizon: the better discounted return."""
+    options = np.array([[0.0, 0.0], [-4.0, 0.0]])
+    best = -math.inf
+    for o in range(len(options)):
+        total, scale, st = 0.0, 1.0, state
+        for d in range(level, depth_max):
+            r, st = _reward(path, st, o, d, cfg, dt, obs, options)
+            total += scale * r
+            scale *= g
+        best = max(best, total)
+    return best
 
 
 def reference_plan(path: ReferencePath, ego: EgoState, obs: Obstacles, cfg: PlannerConfig, dt: float, prior=None):
@@ -99,7 +126,7 @@ def reference_plan(path: ReferencePath, ego: EgoState, obs: Obstacles, cfg: Plan
             best, best_score = -1, -math.inf
             for j, c in enumerate(kids):
                 ch = nodes[c]
-                q = ch["w"] / ch["n"] if ch["n"] > 0 else ch["r"]
+                q = _value(ch, cfg)
                 score = q + p[j] * cfg.c_p * math.sqrt(2.0 * math.log(max(nodes[node]["n"], 1.0)) / (ch["n"] + 1.0))
                 if score > best_score:
                     best, best_score = c, score
@@ -107,6 +134,18 @@ def reference_plan(path: ReferencePath, ego: EgoState, obs: Obstacles, cfg: Plan
             trail.append(node)
             if nodes[node]["n"] == 0:
                 break
+        if cfg.full_horizon:
+            leaf = nodes[node]
+            if leaf["n"] == 0:
+                leaf["q"] = leaf["r"]
+                if leaf["d"] < depth_max:
+                    leaf["q"] += g * _continuation(path, leaf["state"], leaf["d"], depth_max, cfg, dt, obs, g)
+            for j in range(len(trail) - 1, -1, -1):
+                nodes[trail[j]]["n"] += 1
+                if j < len(trail) - 1:
+                    i = nodes[trail[j]]
+                    i["q"] = max(i.get("q", -math.inf), i["r"] + g * nodes[trail[j + 1]]["q"])
+            continue
         ret = nodes[node]["r"]
         for j in range(len(trail) - 1, -1, -1):
             nodes[trail[j]]["n"] += 1
@@ -115,7 +154,7 @@ def reference_plan(path: ReferencePath, ego: EgoState, obs: Obstacles, cfg: Plan
                 ret = nodes[trail[j - 1]]["r"] + g * ret
     kids = nodes[0]["kids"]
     visits = [nodes[c]["n"] for c in kids]
-    values = [nodes[c]["w"] / nodes[c]["n"] if nodes[c]["n"] else nodes[c]["r"] for c in kids]
+    values = [_value(nodes[c], cfg) for c in kids]
     best = max(range(k_opts), key=lambda j: (visits[j], values[j], -j))
     return best, np.array(visits, dtype=float)
 

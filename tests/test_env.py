@@ -197,3 +197,50 @@ def test_reset_without_a_scenario_draws_an_admitted_one(smoke_cfg: Config) -> No
     assert env.experts.admits(info["scenario"])
     _, again = env.reset(seed=5)
     assert again["scenario"] == info["scenario"]
+
+
+def test_lane_bounds_along_a_merge_route_are_highway_envs_lanes(smoke_cfg: Config) -> None:
+    # each route lane's own bounds, up to its end: the acceleration lane beside b->c is drivable,
+    # and it ends at c (highway-env's lanes say where the road is, not the path's bookkeeping)
+    env = DrivingEnv(smoke_cfg, "test")
+    env.reset(options={"scenario": Scenario("merge", 900001)})
+    sim, net = env.sim, env.sim.env.road.network
+    path = sim.path
+    for s in np.arange(2.5, path.length - 400.0, 5.0):  # off the junctions, where two edges meet
+        i = path._segment(np.array(s))
+        lo, hi = float(path.l_min[i]), float(path.l_max[i])
+        a, b, _ = net.get_closest_lane_index(path.position(s, 0.0), float(path.heading(s)))
+        beside = net.graph[a][b]  # the route lane's edge: the lanes parallel to it
+        on = [any(lane.on_lane(path.position(s, l)) for lane in beside) for l in (lo + 0.3, hi - 0.3)]
+        off = [any(lane.on_lane(path.position(s, l)) for lane in beside) for l in (lo - 0.3, hi + 0.3)]
+        assert all(on) and not any(off), (s, lo, hi)
+
+
+def test_driving_past_the_end_of_a_lane_is_an_offroad_at_a_lane_end(smoke_cfg: Config) -> None:
+    env = DrivingEnv(smoke_cfg, "test")
+    env.reset(options={"scenario": Scenario("merge", 900001)})
+    ego = env.sim.ego
+    ego.s, ego.l = 290.0, 4.0  # in the acceleration lane beside b->c, 20 m before it ends
+    ego._sync_pose()
+    env.sim.env.road.objects.clear()  # merge-v1 marks the lane's end with an obstacle: the end itself here
+    for _ in range(60):
+        _, _, terminated, truncated, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+        if terminated or truncated:
+            break
+    assert info["reason"] == "offroad"
+    failure = env.failure("offroad")
+    assert failure is not None and failure.kind == "offroad_lane_end"
+
+
+def test_a_collision_with_an_obstacle_ahead_is_a_rear_end(smoke_cfg: Config) -> None:
+    env = DrivingEnv(smoke_cfg, "test")
+    env.reset(options={"scenario": SCENARIOS[3]})
+    ego = env.sim.ego
+    env.sim.env.road.objects.append(Obstacle(env.sim.env.road, env.sim.path.position(ego.s + 12.0, 0.0)))
+    for _ in range(20):
+        _, _, terminated, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+        if terminated:
+            break
+    failure = env.failure(info["reason"])
+    assert info["reason"] == "collision" and failure is not None and failure.kind == "rear_end"
+    assert failure.other is None

@@ -10,6 +10,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from actors.geometry import ReferencePath
+from actors.planner.agent import brakes, first_node_risk
 from actors.planner.costs import (
     CIRCLES,
     circle_centres,
@@ -20,6 +21,7 @@ from actors.planner.costs import (
 )
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
 from actors.planner.mcts import MCTS, EgoState
+from actors.planner.world_rules import followers, merged_at_lane_ends, with_cut_ins
 from actors.vehicles import frenet_step
 from common.config import PlannerConfig
 from tests.planner_reference import fanned_trajectories, reference_plan
@@ -219,9 +221,10 @@ def random_scene(seed: int, agents: int = 4, modes: int = 3, t: int = 80) -> tup
     return traj, probs, np.tile([5.0, 2.0], (agents, 1)), heading
 
 
+@pytest.mark.parametrize("beyond", [True, False], ids=["full-horizon-absorbing", "paper"])
 @pytest.mark.parametrize("seed", range(6))
-def test_vectorized_search_equals_the_plain_python_reference(seed: int) -> None:
-    cfg = dataclasses.replace(CFG, iterations=40, p_threshold=0.0)
+def test_vectorized_search_equals_the_plain_python_reference(seed: int, beyond: bool) -> None:
+    cfg = dataclasses.replace(CFG, iterations=40, p_threshold=0.0, full_horizon=beyond, collision_ends=beyond)
     traj, probs, sizes, heading = random_scene(seed)
     obs = prepare_obstacles(traj, probs, sizes, cfg, np.zeros(2), 200.0, heading)
     ego = EgoState(0.0, 0.2, 6.0, 0.5)
@@ -229,3 +232,112 @@ def test_vectorized_search_equals_the_plain_python_reference(seed: int) -> None:
     option, visits = reference_plan(STRAIGHT, ego, obs, cfg, DT)
     assert fast.option == option
     np.testing.assert_array_equal(fast.visits, visits)
+
+
+# ---- safety beyond the paper: followers, cut-ins, the braking fallback, the full horizon ---------
+
+
+def _moving(x0: float, y0: float, vx: float, vy: float, t: int = 80) -> np.ndarray:
+    """(1, 1, t, 2): one agent, one mode, at constant velocity."""
+    time = DT * np.arange(1, t + 1)
+    return np.stack([x0 + vx * time, y0 + vy * time], -1)[None, None]
+
+
+def _plan(traj: np.ndarray, follows: np.ndarray | None, cfg: PlannerConfig = CFG, road: ReferencePath = SINGLE_LANE):
+    obs = prepare_obstacles(
+        traj,
+        np.ones((len(traj), 1)),
+        np.tile([5.0, 2.0], (len(traj), 1)),
+        cfg,
+        np.zeros(2),
+        200.0,
+        np.zeros(len(traj)),
+        follows,
+    )
+    return MCTS(cfg, DT).plan(road, EgoState(0.0, 0.0, 10.0, 0.0), obs)
+
+
+def test_a_follower_predicted_through_the_ego_is_not_fled() -> None:
+    # a vehicle 12 m behind in the ego's lane, predicted at 16 m/s straight through it: the
+    # follower keeps its distance, so the ego plans as on a free road instead of fleeing
+    phantom = _moving(-12.0, 0.0, 16.0, 0.0)
+    free = _plan(np.zeros((0, 1, 80, 2)), None)
+    kept = _plan(phantom, np.array([True]))
+    fled = _plan(phantom, np.array([False]))
+    assert kept.option == free.option
+    assert fled.option != free.option  # without the rule the phantom decides the plan
+
+
+def test_only_agents_behind_in_the_egos_lane_and_heading_along_it_follow() -> None:
+    pose = np.array(
+        [
+            [-12.0, 0.3, 0.0],  # behind, in the lane: a follower
+            [12.0, 0.0, 0.0],  # ahead
+            [-12.0, 4.0, 0.0],  # behind, next lane
+            [-12.0, 0.0, np.pi],  # behind, oncoming
+        ]
+    )
+    np.testing.assert_array_equal(followers(STRAIGHT, 0.0, 0.0, pose, np.full(4, 2.0)), [True, False, False, False])
+
+
+def test_a_cut_in_ahead_is_not_driven_into() -> None:
+    # a slower vehicle in the next lane, 8 m ahead, moving into the ego's lane at 1.5 m/s
+    cut_in = _moving(8.0, -3.5, 6.0, 1.5)
+    result = _plan(cut_in, np.array([False]), road=STRAIGHT)
+    a, v_l = OPTIONS[result.option]
+    assert a < 0 or v_l > 0  # brakes, or moves away from it
+
+
+def test_the_braking_fallback_brakes_only_when_every_option_collides() -> None:
+    cfg = CFG
+    ego = EgoState(0.0, 0.0, 12.0, 0.0)
+    sizes = np.array([[5.0, 2.0]])
+    close = prepare_obstacles(*_static_obstacle(18.0)[:2], sizes, cfg, np.zeros(2), 200.0, np.zeros(1))
+    risk = first_node_risk(SINGLE_LANE, ego, close, cfg, DT)
+    assert risk[:-1].min() > 0 and brakes(risk, cfg)
+    assert not brakes(risk, dataclasses.replace(cfg, emergency_brake=0.0))
+    far = prepare_obstacles(*_static_obstacle(60.0)[:2], sizes, cfg, np.zeros(2), 200.0, np.zeros(1))
+    assert not brakes(first_node_risk(SINGLE_LANE, ego, far, cfg, DT), cfg)
+
+
+@pytest.mark.parametrize("full_horizon", [True, False], ids=["full-horizon", "paper"])
+def test_a_stopped_vehicle_ahead_is_braked_for_in_time(full_horizon: bool) -> None:
+    # 30 m ahead at 12 m/s: the first node of holding on is still free, the horizon is not
+    cfg = dataclasses.replace(CFG, full_horizon=full_horizon)
+    traj, probs, sizes = _static_obstacle(30.0)
+    obs = prepare_obstacles(traj, probs, sizes, cfg, np.zeros(2), 200.0, np.zeros(1))
+    result = MCTS(cfg, DT).plan(SINGLE_LANE, EgoState(0.0, 0.0, 12.0, 0.0), obs)
+    assert OPTIONS[result.option][0] < 0
+
+
+# a road of two lanes (l in [-2, 6]) that narrows to one (l in [-2, 2]) at s = 100
+NARROWING = ReferencePath(
+    np.array([[0.0, 0.0], [100.0, 0.0], [300.0, 0.0]]),
+    np.full(3, 15.0),
+    np.array([[-2.0, 6.0], [-2.0, 2.0], [-2.0, 2.0]]),
+)
+
+
+def test_a_vehicle_in_a_lane_that_ends_is_kept_on_the_road() -> None:
+    # an agent in the ending lane at l = 4, predicted straight on past the end: moved into the
+    # lane that goes on from where the road narrows; one ahead of the narrowing is left alone
+    traj = _moving(60.0, 4.0, 10.0, 0.0)
+    moved = merged_at_lane_ends(NARROWING, traj, np.array([[60.0, 4.0, 0.0]]), np.array([2.0]))
+    x, y = moved[0, 0, :, 0], moved[0, 0, :, 1]
+    assert np.all(y[x < 100.0] == 4.0) and np.allclose(y[x > 100.5], 1.0)
+    # on a road that keeps its width (an exit), a prediction that leaves it is not moved
+    leaving = _moving(60.0, 4.0, 10.0, 1.0)
+    np.testing.assert_array_equal(
+        merged_at_lane_ends(STRAIGHT, leaving, np.array([[60.0, 4.0, 0.0]]), np.array([2.0])), leaving
+    )
+
+
+def test_a_vehicle_beside_the_ego_may_cut_in_and_one_behind_or_far_does_not() -> None:
+    pose = np.array([[5.0, 4.0, 0.0], [-20.0, 4.0, 0.0], [5.0, 12.0, 0.0]])  # beside; behind; two lanes over
+    traj = np.stack([_moving(x, y, 8.0, 0.0)[0] for x, y, _ in pose])
+    probs = np.ones((3, 1))
+    out, p = with_cut_ins(STRAIGHT, 0.0, 0.0, traj, probs, pose, np.full(3, 8.0), np.tile([5.0, 2.0], (3, 1)), 0.2, DT)
+    assert out.shape == (3, 2, 80, 2)
+    np.testing.assert_array_equal(p[:, 1], [0.2, 0.0, 0.0])
+    np.testing.assert_allclose(out[0, 1, 29:, 1], 0.0, atol=1e-9)  # in the ego's lane after 3 s
+    np.testing.assert_allclose(out[0, 1, :, 0], 5.0 + 8.0 * DT * np.arange(1, 81))  # at its speed

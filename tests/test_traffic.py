@@ -9,14 +9,15 @@ from typing import TypeVar
 import numpy as np
 import pytest
 
-from actors.env import DrivingEnv
+from actors.env import DrivingEnv, Scene
 from actors.episode import run_episode
 from actors.expert import ExpertCache
+from actors.geometry import ReferencePath
 from actors.policies import IDMPolicy, make_policy
 from actors.predictors import LogPredictor
 from actors.scenario_log import LogCache, ScenarioLog, record_log
 from actors.scenarios import Scenario, load_suite
-from actors.simulator import Simulator
+from actors.simulator import AgentStates, Simulator
 from common.config import Config, ConfigError, ScenarioConfig
 from common.loading import load_config
 from tests.conftest import ROOT
@@ -156,7 +157,7 @@ SMOKE_SCENARIOS = [Scenario("intersection", 900000), Scenario("roundabout", 9000
     [
         ("smoke.yaml", "idm", SMOKE_SCENARIOS),
         ("smoke.yaml", "mcts", SMOKE_SCENARIOS),
-        # MCTS on the log brushes past a vehicle here: one that collides with the ego is influenced
+        # MCTS on the log drives among vehicles it influences here
         ("experiments/results.yaml", "mcts", [Scenario("highway", 900003)]),
     ],
 )
@@ -180,6 +181,7 @@ def test_the_log_oracle_predicts_exactly_what_uninfluenced_agents_do(
             for a, agent_id in enumerate(rec.ids):
                 if int(agent_id) in result.influenced:
                     continue
+                np.testing.assert_array_equal(np.exp(rec.logits[a]), [1.0, 0.0])
                 valid = truth["valid"][t, a]
                 np.testing.assert_allclose(rec.local[a, 0][valid], truth["futures"][t, a][valid], atol=1e-3)
                 compared += int(valid.sum())
@@ -217,6 +219,24 @@ def test_an_agent_that_left_its_log_is_predicted_along_its_logged_path_from_wher
     assert ok.all() and start[0] == 2
     # an agent the log never saw has no logged future
     assert not log.futures(np.array([8]), 6, 3, where=np.zeros((1, 2)))[1].any()
+
+
+def test_an_agent_off_its_log_gets_two_stated_guesses_and_one_on_it_its_log() -> None:
+    track = np.stack([np.arange(10.0), np.zeros(10), np.zeros(10)], axis=1)  # 1 m per step along x
+    log = ScenarioLog(np.array([7, 8]), np.stack([track, track + [0.0, 4.0, 0.0]], axis=1), np.full((10, 2), 10.0))
+    predictor = LogPredictor(None, 3, 0.1)  # type: ignore[arg-type]  # the log is set below, not cached
+    predictor.log = log
+    # agent 7 where its log has it at step 4; agent 8 held up 2 m behind its logged point, turning
+    pose = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [2.0, 4.0, 0.3]])
+    agents = AgentStates(np.array([0, 7, 8]), pose, np.array([5.0, 10.0, 10.0]), np.tile([5.0, 2.0], (3, 1)))
+    path = ReferencePath(np.array([[0.0, 0.0], [100.0, 0.0]]))
+    scene = Scene(path, 100.0, 0.0, 0.0, 5.0, 0.0, agents, 4, 0.1)
+    pred = predictor.predict({"tracked": np.array([1, 2])}, scene)
+    np.testing.assert_array_equal(pred.probs, [[1.0, 0.0], [0.5, 0.5]])
+    np.testing.assert_array_equal(pred.traj[0, 0], track[5:8, :2])
+    np.testing.assert_array_equal(pred.traj[1, 0], track[3:6, :2] + [0.0, 4.0])  # its logged path, late
+    held = pose[2, :2] + 10.0 * 0.1 * np.arange(1, 4)[:, None] * [np.cos(0.3), np.sin(0.3)]
+    np.testing.assert_allclose(pred.traj[1, 1], held)  # its current state continued
 
 
 def spawn_on_entry_lane(sim: Simulator, log: ScenarioLog) -> tuple[int, int, float] | None:

@@ -14,12 +14,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.env import DrivingEnv, Scene
-from actors.planner.costs import prepare_obstacles
+from actors.geometry import ReferencePath
+from actors.planner.costs import EGO_SIZE, Obstacles, collision_risk, prepare_obstacles
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
 from actors.planner.mcts import MCTS, EgoState, PlanResult
+from actors.planner.world_rules import assumed
 from actors.predictors import Prediction
 from common.config import PlannerConfig
 
+F = NDArray[np.float64]
 IL_SIGMA_M = 2.0
 MAX_ACC = 3.0  # the largest option acceleration, for the reach filter
 
@@ -58,6 +61,20 @@ def root_prior(scene: Scene, pred: Prediction, cfg: PlannerConfig, dt: float) ->
     return il_prior(scene, pred, cfg, dt)
 
 
+def first_node_risk(path: ReferencePath, ego: EgoState, obstacles: Obstacles, cfg: PlannerConfig, dt: float) -> F:
+    """Eq. (7) over the first T_o steps of each of the 11 options and, last, of the emergency brake
+    (12,), against the same beliefs the search read."""
+    first = np.vstack([OPTIONS, [[-cfg.emergency_brake, 0.0]]])
+    seg = rollout(path, ego.s, ego.l, ego.v, first, cfg.option_length, dt)
+    return collision_risk(seg, 0, obstacles, EGO_SIZE, cfg.collision_ends)
+
+
+def brakes(risk: F, cfg: PlannerConfig) -> bool:
+    """The braking fallback: every option predicts a contact in its first node, and braking at
+    `planner.emergency_brake` predicts less than the best of them."""
+    return bool(cfg.emergency_brake > 0 and risk[:-1].min() > 0 and risk[-1] < risk[:-1].min())
+
+
 class MCTSPolicy:
     name = "mcts"
 
@@ -67,26 +84,36 @@ class MCTSPolicy:
         self.last: PlanResult | None = None
         self.prior_entropy: float | None = None
         """The last plan's root prior entropy (read per decision by the evaluation)."""
+        self.braking = False
+        """Whether the last plan fell back to the emergency brake."""
+        self.risk: float | None = None
+        """The last plan's collision risk (Eq. 7) of the chosen first option (read like `prior_entropy`)."""
 
     def reset(self, env: DrivingEnv) -> None:
         self.last = None
         self.prior_entropy = None
+        self.risk = None
 
     def plan(self, scene: Scene, pred: Prediction) -> PlanResult:
         horizon_s = self.cfg.horizon * self.dt
         reach = scene.speed * horizon_s + 0.5 * MAX_ACC * horizon_s**2 + 10.0
+        traj, probs, follows = assumed(scene, pred, self.cfg)
         obstacles = prepare_obstacles(
-            pred.traj[:, :, : self.cfg.horizon],
-            pred.probs,
+            traj,
+            probs,
             pred.sizes,
             self.cfg,
             scene.agents.pose[0, :2],
             reach,
             pred.heading,
+            follows,
         )
         ego = EgoState(scene.s, scene.l, scene.speed, scene.acceleration)
         result = self.planner.plan(scene.path, ego, obstacles, root_prior(scene, pred, self.cfg, self.dt))
         self.prior_entropy = entropy(result.prior)
+        risk = first_node_risk(scene.path, ego, obstacles, self.cfg, self.dt)
+        self.braking = brakes(risk, self.cfg)
+        self.risk = float(risk[-1] if self.braking else risk[result.option])
         return result
 
     def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:
@@ -94,4 +121,10 @@ class MCTSPolicy:
         if pred is None:
             raise ValueError("the MCTS policy needs a predictor (--predictor log|route|cv|checkpoint)")
         self.last = self.plan(info["scene"], pred)
-        return OPTIONS[self.last.option].astype(np.float32)
+        return self.action(self.last.option)
+
+    def action(self, option: int) -> NDArray[np.float32]:
+        """The executed action of the last plan: its first option, or the emergency brake."""
+        if self.braking:
+            return np.array([-self.cfg.emergency_brake, 0.0], dtype=np.float32)
+        return OPTIONS[option].astype(np.float32)

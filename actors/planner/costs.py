@@ -20,6 +20,8 @@ from common.config import PlannerConfig
 
 F = NDArray[np.float64]
 CIRCLES = 3
+EGO_SIZE = (5.0, 2.0)
+"""The ego's length and width (highway-env's vehicle)."""
 
 
 def circle_geometry(length: F, width: F) -> tuple[F, F]:
@@ -55,6 +57,10 @@ class Obstacles:
         z = np.zeros(0)
         return cls(np.zeros((horizon, 0, 3, 2)), z, z, np.zeros((horizon, 0, 2)), z)
 
+    def arrays(self) -> tuple[F, F, F, F, F]:
+        """The fields in the order the compiled kernels take them."""
+        return (self.centre_xy, self.centres, self.radius, self.weight, self.extent)
+
 
 def mode_weights(probs: F, cfg: PlannerConfig) -> F:
     """p * 1(p >= p_th), or only each agent's most likely mode (Table III's p_max row)."""
@@ -66,9 +72,17 @@ def mode_weights(probs: F, cfg: PlannerConfig) -> F:
 
 
 def prepare_obstacles(
-    traj: F, probs: F, sizes: F, cfg: PlannerConfig, ego_xy: F, reach_m: float, current_heading: F
+    traj: F,
+    probs: F,
+    sizes: F,
+    cfg: PlannerConfig,
+    ego_xy: F,
+    reach_m: float,
+    current_heading: F,
+    follows: NDArray[np.bool_] | None = None,
 ) -> Obstacles:
-    """traj (A, M, T, 2) world positions, probs (A, M), sizes (A, 2) length/width.
+    """traj (A, M, T, 2) world positions, probs (A, M), sizes (A, 2) length/width; `follows` (A,):
+    which agents follow the ego (`followers`; none if not given), whose modes are left out.
 
     Agent-modes that never come within `reach_m` of the ego's position, or whose weight is zero,
     are dropped here, so the per-node work only sees what can matter.
@@ -79,6 +93,8 @@ def prepare_obstacles(
     w = mode_weights(probs, cfg)
     near = (np.linalg.norm(traj - ego_xy, axis=-1) < reach_m).any(-1)
     keep = (w > 0) & near
+    if follows is not None:
+        keep &= ~follows[:, None]
     if not keep.any():
         return Obstacles.empty(t)
     ai, mi = np.nonzero(keep)
@@ -89,6 +105,7 @@ def prepare_obstacles(
     still = np.linalg.norm(d, axis=-1) < 1e-3
     heading = np.where(still, current_heading[ai][:, None], heading)
     offsets, radius = circle_geometry(sizes[ai, 0], sizes[ai, 1])
+    radius = radius + cfg.clearance_m
     centres = circle_centres(pts[..., 0], pts[..., 1], heading, offsets[:, None, :])  # (Q, T, 3, 2)
     extent = offsets.max(axis=-1) + radius
     # step-major and contiguous: the compiled risk loop reads one step's agent-modes together
@@ -101,16 +118,17 @@ def prepare_obstacles(
     )
 
 
-def collision_risk(seg: Segment, start_step: int, obs: Obstacles, ego_size: tuple[float, float]) -> F:
+def collision_risk(
+    seg: Segment, start_step: int, obs: Obstacles, ego_size: tuple[float, float], absorbing: bool = True
+) -> F:
     """Paper Eq. (7): per rollout k, sum over agents i and modes j with p_j >= p_th of
-    p_j * overlap(s^e(n), b^i(j, n)), averaged over the node's steps. Returns (K,)."""
+    p_j * overlap(s^e(n), b^i(j, n)), averaged over the node's steps; with `absorbing`
+    (`planner.collision_ends`), a contact counts from its first step on. Returns (K,)."""
     k = seg.states.shape[1]
     if obs.weight.size == 0:
         return np.zeros(k)
     ego_off, ego_r = ego_circles(ego_size)
-    return collision_risk_sum(
-        seg.states, start_step, obs.centre_xy, obs.centres, obs.radius, obs.weight, obs.extent, ego_off, ego_r
-    )
+    return collision_risk_sum(seg.states, start_step, *obs.arrays(), ego_off, ego_r, absorbing)
 
 
 _EGO_CIRCLES: dict[tuple[float, float], tuple[F, float]] = {}

@@ -24,11 +24,11 @@ from numpy.typing import NDArray
 from torch import Tensor
 
 from actors.env import DrivingEnv, Scene
+from actors.planner.costs import EGO_SIZE
 from actors.planner.macro_actions import OPTIONS
 from actors.predictors import Prediction
 from common.config import PlannerConfig
 
-EGO_SIZE = (5.0, 2.0)  # highway-env's vehicle length and width
 MARGIN_M = (1.0, 0.5)
 """Longitudinal and lateral clearance added to the half-sizes of the safety ellipse."""
 SOFT_BAND = 0.2

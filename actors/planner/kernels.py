@@ -102,22 +102,29 @@ def collision_risk_sum(
     extent: F,
     ego_offsets: F,
     ego_radius: float,
+    absorbing: bool,
 ) -> F:
     """Paper Eq. (7) for K rollouts (K,): sum over kept agent-modes q of weight_q times whether
-    the ego's covering circles overlap q's at each step, averaged over the node's steps. A pair
-    whose centres are farther apart than the two vehicles' extents is skipped before any circle."""
+    the ego's covering circles overlap q's at each step, averaged over the node's steps. With
+    `absorbing`, a contact counts from its first step to the node's end. A pair whose centres are
+    farther apart than the two vehicles' extents is skipped before any circle."""
     k, t = states.shape[1], states.shape[2]
     q_count = weight.shape[0]
     ego_reach = ego_offsets.max() + ego_radius
     risk = np.zeros(k)
+    touched = np.zeros(q_count, dtype=np.bool_)
     for i in range(k):
         total = 0.0
+        touched[:] = False
         for j in range(t):
             step = start + j
             x, y = states[4, i, j], states[5, i, j]
             c, s = math.cos(states[6, i, j]), math.sin(states[6, i, j])
             at_step = 0.0
             for q in range(q_count):
+                if touched[q]:
+                    at_step += weight[q]
+                    continue
                 dx, dy = x - centre_xy[step, q, 0], y - centre_xy[step, q, 1]
                 reach = ego_reach + extent[q]
                 if dx * dx + dy * dy >= reach * reach:
@@ -132,6 +139,7 @@ def collision_risk_sum(
                             hit = True
                 if hit:
                     at_step += weight[q]
+                    touched[q] = absorbing
             total += at_step
         risk[i] = total / t
     return risk
@@ -147,19 +155,40 @@ def node_rewards(
     dt: float,
     start: int,
     obstacles: tuple[F, F, F, F, F],
-    ego: tuple[F, float],
+    ego: tuple[F, float, bool],
     weights: F,
 ) -> tuple[F, F]:
     """One node's term of the paper's Eq. (6), -sum_i w_i c_i(n), for the K options from a node's
     end state (s, l, v, acc), and the K children's end states (K, 4). `weights`: collision,
     off-road, then the 5 `node_cost_terms` weights. The discount is applied in the tree's backup."""
     k = options.shape[0]
+    starts = np.empty((k, 4))
+    for i in range(k):
+        starts[i] = state
+    return option_rewards(table, interior, starts, options, steps, dt, start, obstacles, ego, weights)
+
+
+@jit
+def option_rewards(
+    table: F,
+    interior: F,
+    starts: F,
+    options: F,
+    steps: int,
+    dt: float,
+    start: int,
+    obstacles: tuple[F, F, F, F, F],
+    ego: tuple[F, float, bool],
+    weights: F,
+) -> tuple[F, F]:
+    """`node_rewards` of option k from its own start state `starts[k]` (K, 4)."""
+    k = options.shape[0]
     states = rollout_states(
-        table, interior, np.full(k, state[0]), np.full(k, state[1]), np.full(k, state[2]), options, steps, dt
+        table, interior, starts[:, 0].copy(), starts[:, 1].copy(), starts[:, 2].copy(), options, steps, dt
     )
-    costs = node_cost_terms(states, np.full(k, state[3]), dt)
+    costs = node_cost_terms(states, starts[:, 3].copy(), dt)
     centre_xy, centres, radius, weight, extent = obstacles
-    risk = collision_risk_sum(states, start, centre_xy, centres, radius, weight, extent, ego[0], ego[1])
+    risk = collision_risk_sum(states, start, centre_xy, centres, radius, weight, extent, ego[0], ego[1], ego[2])
     reward = np.empty(k)
     last = np.empty((k, 4))
     for i in range(k):
@@ -191,10 +220,35 @@ def backed_up(reward: float, discount: float, ret: float) -> float:
 
 Tree = tuple[F, F, NDArray[np.int64], F, F, NDArray[np.int64], NDArray[np.int64]]
 """The search tree's node arrays: state (s, l, v, acc), reward, visits, value_sum, q, children, node_depth."""
-Expansion = tuple[tuple[F, F], F, int, float, tuple[F, F, F, F, F], tuple[F, float], F]
+Expansion = tuple[tuple[F, F], F, int, float, tuple[F, F, F, F, F], tuple[F, float, bool], F]
 """What an expansion scores children with: the path (table, interior), the options, the option
-length, dt, the obstacles (centre_xy, centres, radius, weight, extent), the ego's circles
-(offsets, radius) and the reward weights (`node_rewards`)."""
+length, dt, the obstacles (centre_xy, centres, radius, weight, extent), the ego's
+circles (offsets, radius) with whether a contact is absorbing, and the reward weights
+(`node_rewards`)."""
+DEFAULT_OPTIONS = np.array([[0.0, 0.0], [-4.0, 0.0]])
+"""The default policies a leaf's continuation may follow to the horizon: hold the speed and
+lateral offset, or brake as hard as the hardest option."""
+
+
+@jit
+def continuation(expansion: Expansion, state: F, level: int, depth: int, discount: float) -> float:
+    """The discounted return of the better of the `DEFAULT_OPTIONS` held from a node's end state,
+    from tree level `level` to `depth`, scored level by level as children are: what a leaf carries
+    for the rest of the horizon, so that a branch is not judged better for being explored less
+    deeply, and a leaf that can still stop is not charged for what holding on would hit."""
+    path, _, option_length, dt, obstacles, ego, weights = expansion
+    k = DEFAULT_OPTIONS.shape[0]
+    at = np.empty((k, 4))
+    for i in range(k):
+        at[i] = state
+    total, scale = np.zeros(k), 1.0
+    for d in range(level, depth):
+        r, at = option_rewards(
+            path[0], path[1], at, DEFAULT_OPTIONS, option_length, dt, d * option_length, obstacles, ego, weights
+        )
+        total += scale * r
+        scale *= discount
+    return total.max()
 
 
 @jit
@@ -208,13 +262,19 @@ def search(
     cp_root: F,
     cp_below: F,
     inv_sqrt: F,
+    full_horizon: bool,
 ) -> int:
     """`iterations` MCTS iterations on the tree (the root expanded, `n` nodes in use); returns the
     nodes in use after.
 
     Selection by Eq. (8) from the root; a leaf is expanded on its second visit (below `depth`) and
-    selection continues into one of its new children; the reached node's return is its own
-    reward, backed up the trail with `backed_up`. Ties in selection go to the lower option."""
+    selection continues into one of its new children. The paper's evaluation: the reached node's
+    return is its own reward, backed up the trail with `backed_up` into mean returns. With
+    `full_horizon`: a newly reached node's return adds its `continuation` to the horizon, and a
+    node's Q~ is the best return found below it. The tree is deterministic (exact ego rollouts
+    against fixed beliefs) and both default policies are options, so that return is one the
+    planner can achieve; a mean would charge a node for the poor children it tried. Ties in
+    selection go to the lower option."""
     state, reward, visits, value_sum, q, children, node_depth = tree
     k = expansion[1].shape[0]
     trail = np.empty(depth + 2, dtype=np.int64)
@@ -240,6 +300,18 @@ def search(
             length += 1
             if visits[node] == 0:
                 break
+        if full_horizon:
+            if visits[node] == 0:
+                q[node] = reward[node]
+                if node_depth[node] < depth:
+                    q[node] += discount * continuation(expansion, state[node], node_depth[node], depth, discount)
+            # the best return found below each node of the trail, its own continuation included
+            for j in range(length - 1, -1, -1):
+                i = trail[j]
+                visits[i] += 1
+                if j < length - 1:
+                    q[i] = max(q[i], backed_up(reward[i], discount, q[trail[j + 1]]))
+            continue
         ret = reward[node]
         # G_node = r_node + discount * G_next, accumulated from the leaf up (the root's reward is 0)
         for j in range(length - 1, -1, -1):

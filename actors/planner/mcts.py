@@ -21,13 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.geometry import ReferencePath
-from actors.planner.costs import Obstacles, cost_weights, ego_circles
+from actors.planner.costs import EGO_SIZE, Obstacles, cost_weights, ego_circles
 from actors.planner.kernels import expand, search
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
 from common.config import PlannerConfig
 
 F = NDArray[np.float64]
-EGO_SIZE = (5.0, 2.0)
+__all__ = ["EGO_SIZE", "MCTS", "EgoState", "PlanResult"]
 
 
 @dataclass
@@ -88,11 +88,18 @@ class MCTS:
         self.value_sum[0] = 0
         self.node_depth[0] = 0
         tree = (self.state, self.reward, self.visits, self.value_sum, self.q, self.children, self.node_depth)
-        obs = (obstacles.centre_xy, obstacles.centres, obstacles.radius, obstacles.weight, obstacles.extent)
         geometry = (path.table, path.interior)
-        expansion = (geometry, OPTIONS, cfg.option_length, self.dt, obs, ego_circles(EGO_SIZE), self.weights)
+        expansion = (
+            geometry,
+            OPTIONS,
+            cfg.option_length,
+            self.dt,
+            obstacles.arrays(),
+            (*ego_circles(EGO_SIZE), cfg.collision_ends),
+            self.weights,
+        )
         self.n = expand(tree, 1, 0, expansion)
-        search_args = (expansion, self.depth, self.discount, cp_root, cp_below, self._inv_sqrt)
+        search_args = (expansion, self.depth, self.discount, cp_root, cp_below, self._inv_sqrt, cfg.full_horizon)
         if cfg.time_budget_ms is None:
             self.n = search(tree, self.n, cfg.iterations, *search_args)
             return self._result(path, prior, cfg.iterations)
