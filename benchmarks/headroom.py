@@ -92,7 +92,12 @@ def markdown(rows: list[dict[str, Any]], traffics: list[str], iterations: list[i
             cells.append(f"{r['success_rate']:.2f} / {r['episode_reward']:.1f} / {ade}")
         lines.append(f"| {LABELS[policy]} | {it if it is not None else '–'} | " + " | ".join(cells) + " |")
     n = sorted({r["episodes"] for r in rows})
-    lines += ["", f"First {', '.join(map(str, n))} admitted `test` scenarios of each mode; uniform root prior."]
+    lines += [
+        "",
+        f"First {', '.join(map(str, n))} admitted `test` scenarios of each mode; uniform root prior. The exact log "
+        "is exact for every agent the ego did not influence; one that left its log gets two guesses at 0.5, its "
+        "logged path from the nearest logged point and its current state at constant velocity.",
+    ]
     for t in traffics:
         measured = [(p, i, by[key(t, p, i)]) for p, i in plan if key(t, p, i) in by]
         classes = [c for c in CLASSES if any(c in r.get("failures", {}) for _, _, r in measured)]

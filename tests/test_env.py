@@ -83,6 +83,8 @@ def test_a_collision_terminates_with_r_col(smoke_cfg: Config) -> None:
     assert info["reason"] == "collision"
     assert info["r_col"] == -10.0
     assert r == pytest.approx(-10.0 + info["r_prog"] - 0.01 * info["r_expert"])
+    failure = env.failure(info["reason"])  # an object ahead: a rear-end, with no vehicle id
+    assert failure is not None and failure.kind == "rear_end" and failure.other is None
 
 
 def test_a_foreseen_contact_crashes_the_ego_as_it_crashes_any_vehicle(smoke_cfg: Config) -> None:
@@ -103,6 +105,10 @@ def test_driving_off_the_road_terminates(smoke_cfg: Config) -> None:
         if terminated or truncated:
             break
     assert info["reason"] in ("offroad", "collision")
+    failure = env.failure(info["reason"])
+    assert failure is not None
+    if info["reason"] == "offroad":  # beside a lane that goes on: not a lane end
+        assert failure.kind == "offroad"
 
 
 def test_the_expert_policy_replays_the_cached_expert(smoke_cfg: Config) -> None:
@@ -230,17 +236,3 @@ def test_driving_past_the_end_of_a_lane_is_an_offroad_at_a_lane_end(smoke_cfg: C
     assert info["reason"] == "offroad"
     failure = env.failure("offroad")
     assert failure is not None and failure.kind == "offroad_lane_end"
-
-
-def test_a_collision_with_an_obstacle_ahead_is_a_rear_end(smoke_cfg: Config) -> None:
-    env = DrivingEnv(smoke_cfg, "test")
-    env.reset(options={"scenario": SCENARIOS[3]})
-    ego = env.sim.ego
-    env.sim.env.road.objects.append(Obstacle(env.sim.env.road, env.sim.path.position(ego.s + 12.0, 0.0)))
-    for _ in range(20):
-        _, _, terminated, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
-        if terminated:
-            break
-    failure = env.failure(info["reason"])
-    assert info["reason"] == "collision" and failure is not None and failure.kind == "rear_end"
-    assert failure.other is None

@@ -29,6 +29,8 @@ REPORT_KEYS = {
     "decision_ms_median",
     "decision_ms_p95",
     "prior_entropy",
+    "failures",
+    "failures_by_template",
     "scenarios",
 }
 
@@ -47,6 +49,11 @@ def test_idm_report(smoke_args: list[str], tmp_path: Path) -> None:
     rows = report["scenarios"]
     assert report["task_time"] == pytest.approx(sum(r["steps"] for r in rows) / 3)
     assert report["success_rate"] == pytest.approx(sum(r["success"] for r in rows) / 3)
+    # every failed episode has a class, counted once pooled and once in its template
+    assert sum(report["failures"].values()) == sum(not r["success"] for r in rows)
+    assert all((r["failure"] is None) == r["success"] for r in rows)
+    for name, counts in report["failures_by_template"].items():
+        assert sum(counts.values()) == sum(not r["success"] for r in rows if r["template"] == name)
     md = (tmp_path / "report.md").read_text()
     assert "success_rate" in md and rows[0]["scenario"] in md
 

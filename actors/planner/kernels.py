@@ -149,29 +149,6 @@ def collision_risk_sum(
 def node_rewards(
     table: F,
     interior: F,
-    state: F,
-    options: F,
-    steps: int,
-    dt: float,
-    start: int,
-    obstacles: tuple[F, F, F, F, F],
-    ego: tuple[F, float, bool],
-    weights: F,
-) -> tuple[F, F]:
-    """One node's term of the paper's Eq. (6), -sum_i w_i c_i(n), for the K options from a node's
-    end state (s, l, v, acc), and the K children's end states (K, 4). `weights`: collision,
-    off-road, then the 5 `node_cost_terms` weights. The discount is applied in the tree's backup."""
-    k = options.shape[0]
-    starts = np.empty((k, 4))
-    for i in range(k):
-        starts[i] = state
-    return option_rewards(table, interior, starts, options, steps, dt, start, obstacles, ego, weights)
-
-
-@jit
-def option_rewards(
-    table: F,
-    interior: F,
     starts: F,
     options: F,
     steps: int,
@@ -181,7 +158,10 @@ def option_rewards(
     ego: tuple[F, float, bool],
     weights: F,
 ) -> tuple[F, F]:
-    """`node_rewards` of option k from its own start state `starts[k]` (K, 4)."""
+    """One node's term of the paper's Eq. (6), -sum_i w_i c_i(n), for K options, option k from
+    start state `starts[k]` (s, l, v, acc), and the K children's end states (K, 4). `weights`:
+    collision, off-road, then the 5 `node_cost_terms` weights. The discount is applied in the
+    tree's backup."""
     k = options.shape[0]
     states = rollout_states(
         table, interior, starts[:, 0].copy(), starts[:, 1].copy(), starts[:, 2].copy(), options, steps, dt
@@ -243,7 +223,7 @@ def continuation(expansion: Expansion, state: F, level: int, depth: int, discoun
         at[i] = state
     total, scale = np.zeros(k), 1.0
     for d in range(level, depth):
-        r, at = option_rewards(
+        r, at = node_rewards(
             path[0], path[1], at, DEFAULT_OPTIONS, option_length, dt, d * option_length, obstacles, ego, weights
         )
         total += scale * r
@@ -334,7 +314,10 @@ def expand(tree: Tree, n: int, node: int, expansion: Expansion) -> int:
     if n + k > reward.shape[0]:
         raise RuntimeError("tree capacity exceeded")
     start = node_depth[node] * option_length
-    r, last = node_rewards(path[0], path[1], state[node], options, option_length, dt, start, obstacles, ego, weights)
+    starts = np.empty((k, 4))
+    for c in range(k):  # every child starts where its parent's option ends
+        starts[c] = state[node]
+    r, last = node_rewards(path[0], path[1], starts, options, option_length, dt, start, obstacles, ego, weights)
     for c in range(k):
         i = n + c
         state[i] = last[c]
