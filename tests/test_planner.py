@@ -333,11 +333,13 @@ def test_a_vehicle_in_a_lane_that_ends_is_kept_on_the_road() -> None:
 
 
 def test_a_vehicle_beside_the_ego_may_cut_in_and_one_behind_or_far_does_not() -> None:
-    pose = np.array([[5.0, 4.0, 0.0], [-20.0, 4.0, 0.0], [5.0, 12.0, 0.0]])  # beside; behind; two lanes over
-    traj = np.stack([_moving(x, y, 8.0, 0.0)[0] for x, y, _ in pose])
-    probs = np.ones((3, 1))
-    out, p = with_cut_ins(STRAIGHT, 0.0, 0.0, traj, probs, pose, np.full(3, 8.0), np.tile([5.0, 2.0], (3, 1)), 0.2, DT)
-    assert out.shape == (3, 2, 80, 2)
-    np.testing.assert_array_equal(p[:, 1], [0.2, 0.0, 0.0])
+    # beside; behind; two lanes over; beside but stopped (a lane change needs forward motion)
+    pose = np.array([[5.0, 4.0, 0.0], [-20.0, 4.0, 0.0], [5.0, 12.0, 0.0], [5.0, -4.0, 0.0]])
+    speed = np.array([8.0, 8.0, 8.0, 0.0])
+    traj = np.stack([_moving(x, y, v, 0.0)[0] for (x, y, _), v in zip(pose, speed, strict=True)])
+    out, p = with_cut_ins(STRAIGHT, 0.0, 0.0, traj, np.ones((4, 1)), pose, speed, np.tile([5.0, 2.0], (4, 1)), 0.2, DT)
+    assert out.shape == (4, 2, 80, 2)
+    np.testing.assert_array_equal(p[:, 1], [0.2, 0.0, 0.0, 0.2])
+    np.testing.assert_allclose(out[3, 1], traj[3, 0])  # the stopped one stays where it is
     np.testing.assert_allclose(out[0, 1, 29:, 1], 0.0, atol=1e-9)  # in the ego's lane after 3 s
     np.testing.assert_allclose(out[0, 1, :, 0], 5.0 + 8.0 * DT * np.arange(1, 81))  # at its speed

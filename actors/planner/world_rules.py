@@ -28,6 +28,8 @@ LANE_WIDTH = 4.0
 """highway-env's lane width: how far beside the ego a vehicle is in the next lane."""
 CUT_IN_S = 3.0
 """How long a lane change into the ego's lane takes (highway-env's lateral controller: about 3 s)."""
+LANE_CHANGE_SIN = np.sin(np.pi / 4)
+"""The sine of the largest heading off the lane a lane change takes (highway-env: 45 degrees)."""
 
 
 def assumed(scene: Scene, pred: Prediction, cfg: PlannerConfig) -> tuple[F, F, NDArray[np.bool_] | None]:
@@ -111,9 +113,12 @@ def with_cut_ins(
         along = np.abs(wrap_angle(pose[:, 2] - path.heading(s_a))) < ALONG_RAD
         gap = np.abs(l_a - l) - 0.5 * (size[:, 1] + EGO_SIZE[1])
         beside = along & (gap > 0) & (gap < LANE_WIDTH) & (s_a > s - 0.5 * (size[:, 0] + EGO_SIZE[0]))
+        time = dt * np.arange(1, t + 1)
         for a in np.flatnonzero(beside):
-            time = dt * np.arange(1, t + 1)
-            frac = np.minimum(time / CUT_IN_S, 1.0)
-            extra[a, 0] = path.position(s_a[a] + speed[a] * time, l_a[a] + (l - l_a[a]) * frac)
+            offset = l - l_a[a]
+            # a lane change needs forward motion: its lateral speed is at most v sin(45 degrees)
+            rate = min(abs(offset) / CUT_IN_S, LANE_CHANGE_SIN * speed[a])
+            moved = np.sign(offset) * np.minimum(rate * time, abs(offset))
+            extra[a, 0] = path.position(s_a[a] + speed[a] * time, l_a[a] + moved)
             weight[a, 0] = p_cut
     return np.concatenate([traj, extra], axis=1), np.concatenate([probs, weight], axis=1)
