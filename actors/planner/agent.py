@@ -93,6 +93,7 @@ class MCTSPolicy:
         self.last = None
         self.prior_entropy = None
         self.risk = None
+        self.braking = False
 
     def plan(self, scene: Scene, pred: Prediction) -> PlanResult:
         horizon_s = self.cfg.horizon * self.dt
