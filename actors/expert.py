@@ -8,7 +8,7 @@ log-divergence metric, and the static-scenario filter (expert must finish and tr
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -118,13 +118,34 @@ class ExpertCache(ScenarioCache[ExpertLog]):
         return e.success and e.travelled_m >= self.cfg.min_expert_travel_m
 
 
-def admitted_scenarios(suite: Suite, n: int, cache: ExpertCache, start: int = 0) -> list[Scenario]:
-    """The first n scenarios of a suite, from candidate `start` on, that pass the static-scenario filter."""
+class Admission(Protocol):
+    def admits(self, scenario: Scenario) -> bool: ...
+
+
+MAX_REJECTED_IN_A_ROW = 100
+"""Candidates in a row the filter may reject before a suite is taken to have no more to admit."""
+
+
+def admitted_scenarios(suite: Suite, n: int, cache: Admission, start: int = 0) -> list[Scenario]:
+    """The first n scenarios of a suite, from candidate `start` on, that pass the static-scenario
+    filter; an error when the suite runs out, or after `MAX_REJECTED_IN_A_ROW` rejections in a row
+    (a filter nothing passes would otherwise run the expert over the whole seed range)."""
     out: list[Scenario] = []
+    rejected = 0
     for k in range(start, suite.size):
         if len(out) == n:
-            return out
+            break
         candidate = suite.candidate(k)
         if cache.admits(candidate):
             out.append(candidate)
-    raise ValueError(f"suite '{suite.name}' has only {len(out)} admissible scenarios, {n} requested")
+            rejected = 0
+            continue
+        rejected += 1
+        if rejected == MAX_REJECTED_IN_A_ROW:
+            raise ValueError(
+                f"suite '{suite.name}': {rejected} candidates in a row (up to seed {candidate.seed}) fail the "
+                f"static-scenario filter, after {len(out)} of {n} admitted"
+            )
+    if len(out) < n:
+        raise ValueError(f"suite '{suite.name}' has only {len(out)} admissible scenarios, {n} requested")
+    return out

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from actors.expert import ExpertCache, admitted_scenarios
-from actors.scenarios import SUITES_DIR, TEMPLATES, Scenario, load_suite
+from actors.expert import MAX_REJECTED_IN_A_ROW, ExpertCache, admitted_scenarios
+from actors.scenarios import SUITES_DIR, TEMPLATES, Scenario, Suite, load_suite
 from common.config import Config, ConfigError
 
 
@@ -99,3 +99,29 @@ def test_a_corrupt_cache_entry_is_recomputed(
     recomputed = ExpertCache(cfg).get(scenario)
     np.testing.assert_array_equal(recomputed.pose, good.pose)
     assert "unreadable" in caplog.text
+
+
+class FakeFilter:
+    """Admits exactly the given seeds; counts what it was asked."""
+
+    def __init__(self, seeds: set[int]) -> None:
+        self.seeds, self.asked = seeds, 0
+
+    def admits(self, scenario: Scenario) -> bool:
+        self.asked += 1
+        return scenario.seed in self.seeds
+
+
+def test_a_suite_whose_last_candidate_completes_the_count_is_admitted() -> None:
+    suite = Suite("one", 5, 6, {"merge": 1.0})
+    assert [s.seed for s in admitted_scenarios(suite, 1, FakeFilter({5}))] == [5]
+    with pytest.raises(ValueError, match="has only 0 admissible scenarios, 1 requested"):
+        admitted_scenarios(suite, 1, FakeFilter(set()))
+
+
+def test_a_filter_nothing_passes_stops_after_a_bounded_number_of_rejections() -> None:
+    suite = Suite("wide", 0, 1_000_000, {"merge": 1.0})
+    impossible = FakeFilter({3})
+    with pytest.raises(ValueError, match=f"{MAX_REJECTED_IN_A_ROW} candidates in a row.*after 1 of 2 admitted"):
+        admitted_scenarios(suite, 2, impossible)
+    assert impossible.asked == 4 + MAX_REJECTED_IN_A_ROW
