@@ -18,7 +18,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from actors.expert import ExpertCache, ExpertLog
-from actors.failures import LOOKBACK_STEPS, Failure, collision_class, timeout_class
+from actors.failures import BLOCKED_STEPS, LOOKBACK_STEPS, Failure, collision_class, timeout_class
 from actors.geometry import ReferencePath, values_equal
 from actors.observation import AGENT_FEATURES, MAP_FEATURES, LaneMap, ObservationBuilder, TrajectoryLog
 from actors.scenarios import Scenario, Suite, load_suite
@@ -190,7 +190,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         if reason == "offroad":
             return Failure("offroad_lane_end" if self.sim.past_lane_end() else "offroad")
         if reason == "timeout":
-            return Failure(timeout_class(self.log.recent(EGO_ID, self.cfg.scenario.max_steps)[1]))
+            return Failure(timeout_class(self.log.recent(EGO_ID, BLOCKED_STEPS)[1]))
         partner = self.sim.collision_partner()
         if partner is None:
             return Failure("unclassified")
@@ -200,7 +200,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         # a track shorter than the ego's (a road object is not logged) is held at its first pose
         other = np.concatenate([np.repeat(other[:1], max(0, len(ego) - len(other)), axis=0), other])[-len(ego) :]
         kind = collision_class(self.sim.path, ego, other, (float(self.sim.ego.WIDTH), width))
-        return Failure(kind, other_id, influenced if other_id is not None else None)
+        return Failure(kind, other_id, influenced)
 
     def hindsight_futures(self) -> dict[str, NDArray[Any]]:
         """Ground truth for every step so far: tracked ids and their futures in their own frames."""

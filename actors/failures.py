@@ -73,7 +73,7 @@ def timeout_class(speeds: F) -> str:
     return "timeout_blocked" if float(np.mean(speeds[-BLOCKED_STEPS:])) < BLOCKED_SPEED else "timeout_slow"
 
 
-def count(failures: list[Failure | None]) -> dict[str, int]:
-    """Failures by class, in `CLASSES` order, classes that did not occur left out."""
-    kinds = [f.kind for f in failures if f is not None]
+def count(kinds: list[str | None]) -> dict[str, int]:
+    """Failure classes (None for a success) counted, in `CLASSES` order, those that did not occur
+    left out."""
     return {k: kinds.count(k) for k in CLASSES if k in kinds}

@@ -184,8 +184,7 @@ class LearnedAgent:
         this observation), else MCTS (or argmax Q)."""
         scene: Scene = info["scene"]
         pred: Prediction = info["prediction"]
-        self.planner.prior_entropy = self.planner.risk = None
-        self.planner.braking = False
+        self.planner.clear_decision()
         if self._explore:
             option = int(self.rng.integers(NUM_OPTIONS))
         elif not self.variant.search:

@@ -247,16 +247,16 @@ class Simulator:
         far this episode, those that have since left the road included."""
         return set(self._influenced)
 
-    def collision_partner(self) -> tuple[int | None, bool, float, NDArray[np.float64]] | None:
-        """The crashed vehicle or road object nearest the ego: its id (None for an object), whether
-        it was ego-influenced before this step (a collision with the ego marks it), its width and
-        its pose now; None if nothing crashed."""
+    def collision_partner(self) -> tuple[int | None, bool | None, float, NDArray[np.float64]] | None:
+        """The crashed vehicle or road object nearest the ego: its id and whether it was
+        ego-influenced before this step (a collision with the ego marks it; both None for an
+        object), its width and its pose now; None if nothing crashed."""
         crashed = [v for v in [*self.others, *self.env.road.objects] if v.crashed]
         if not crashed:
             return None
         v = min(crashed, key=lambda u: float(np.linalg.norm(u.position - self.ego.position)))
         agent_id = getattr(v, "agent_id", None)
-        influenced = agent_id in self._influenced_before
+        influenced = None if agent_id is None else agent_id in self._influenced_before
         return agent_id, influenced, float(v.WIDTH), np.array([*v.position, v.heading])
 
     def past_lane_end(self, reach_m: float = 20.0) -> bool:

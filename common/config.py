@@ -167,15 +167,15 @@ class PlannerConfig:
     lane_ends_merge: bool = True
     """Keep a predicted agent that drives along the ego's route on the road where it narrows
     (beyond the paper: a lane that ends forces its vehicles into the lanes that go on, whatever
-    a prediction says; `costs.merged_at_lane_ends`)."""
+    a prediction says; `world_rules.merged_at_lane_ends`)."""
     cut_in_probability: float = bounded(0.2, 0.0, 1.0)
     """Weight of an extra mode for each vehicle beside the ego, ahead or alongside in the next lane,
     that changes into the ego's lane (beyond the paper: `replay` vehicles change lanes without
-    checking for the ego; `costs.with_cut_ins`); 0 adds none."""
+    checking for the ego; `world_rules.with_cut_ins`); 0 adds none."""
     followers_keep_distance: bool = True
-    """Leave out of the collision risk a contact from behind by an agent that follows the ego in its
-    lane (beyond the paper: such a vehicle has the ego as its leader and keeps its distance, in
-    both traffic modes, so a prediction that drives it into the ego is not one to flee)."""
+    """Leave out of the collision risk every mode of an agent that follows the ego in its lane
+    (beyond the paper: such a vehicle has the ego as its leader and keeps its distance, in both
+    traffic modes, so a prediction that drives it into the ego is not one to flee)."""
     emergency_brake: float = bounded(6.0, 0.0, 8.0)
     """Deceleration (m/s^2) executed instead of the searched option when every option predicts a
     contact within its first T_o steps and braking this hard predicts less (beyond the paper: a

@@ -23,7 +23,7 @@ from tqdm import tqdm
 from actors.env import DrivingEnv
 from actors.episode import EpisodeResult, run_episode
 from actors.expert import ExpertCache, admitted_scenarios
-from actors.failures import CLASSES, Failure
+from actors.failures import CLASSES
 from actors.failures import count as count_failures
 from actors.learned_agent import LearnedAgent
 from actors.policies import POLICIES, Policy, make_policy
@@ -219,7 +219,7 @@ def evaluate(
 
 def failure_counts(results: list[EpisodeResult]) -> dict[str, int]:
     """Failed episodes by class (`actors.failures`)."""
-    return count_failures([Failure(r.failure) if r.failure else None for r in results])
+    return count_failures([r.failure for r in results])
 
 
 def pooled(results: list[EpisodeResult], offline: bool) -> dict[str, float | None]:

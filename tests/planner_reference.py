@@ -12,9 +12,9 @@ from typing import Any
 import numpy as np
 
 from actors.geometry import ReferencePath
-from actors.planner.costs import Obstacles, circle_geometry
+from actors.planner.costs import EGO_SIZE, Obstacles, circle_geometry
 from actors.planner.macro_actions import OPTIONS
-from actors.planner.mcts import EGO_SIZE, EgoState
+from actors.planner.mcts import EgoState
 from common.config import PlannerConfig
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actors.failures import CLASSES, Failure, collision_class, count, timeout_class
+from actors.failures import CLASSES, collision_class, count, timeout_class
 from actors.geometry import ReferencePath
 
 STRAIGHT = ReferencePath(np.array([[0.0, 0.0], [500.0, 0.0]]))
@@ -53,6 +53,6 @@ def test_a_time_out_is_blocked_only_when_the_ego_stood_still() -> None:
 
 
 def test_counts_follow_the_class_order_and_skip_successes() -> None:
-    found = count([Failure("follower"), None, Failure("rear_end"), Failure("follower")])
+    found = count(["follower", None, "rear_end", "follower"])
     assert list(found) == ["rear_end", "follower"] and found == {"rear_end": 1, "follower": 2}
     assert set(found) <= set(CLASSES)

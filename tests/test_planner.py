@@ -21,7 +21,7 @@ from actors.planner.costs import (
 )
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
 from actors.planner.mcts import MCTS, EgoState
-from actors.planner.world_rules import followers, merged_at_lane_ends, with_cut_ins
+from actors.planner.world_rules import OnRoute, followers, merged_at_lane_ends, with_cut_ins
 from actors.vehicles import frenet_step
 from common.config import PlannerConfig
 from tests.planner_reference import fanned_trajectories, reference_plan
@@ -277,7 +277,9 @@ def test_only_agents_behind_in_the_egos_lane_and_heading_along_it_follow() -> No
             [-12.0, 0.0, np.pi],  # behind, oncoming
         ]
     )
-    np.testing.assert_array_equal(followers(STRAIGHT, 0.0, 0.0, pose, np.full(4, 2.0)), [True, False, False, False])
+    np.testing.assert_array_equal(
+        followers(0.0, 0.0, OnRoute.of(STRAIGHT, pose), np.full(4, 2.0)), [True, False, False, False]
+    )
 
 
 def test_a_cut_in_ahead_is_not_driven_into() -> None:
@@ -322,13 +324,14 @@ def test_a_vehicle_in_a_lane_that_ends_is_kept_on_the_road() -> None:
     # an agent in the ending lane at l = 4, predicted straight on past the end: moved into the
     # lane that goes on from where the road narrows; one ahead of the narrowing is left alone
     traj = _moving(60.0, 4.0, 10.0, 0.0)
-    moved = merged_at_lane_ends(NARROWING, traj, np.array([[60.0, 4.0, 0.0]]), np.array([2.0]))
+    moved = merged_at_lane_ends(NARROWING, traj, OnRoute.of(NARROWING, np.array([[60.0, 4.0, 0.0]])), np.array([2.0]))
     x, y = moved[0, 0, :, 0], moved[0, 0, :, 1]
     assert np.all(y[x < 100.0] == 4.0) and np.allclose(y[x > 100.5], 1.0)
     # on a road that keeps its width (an exit), a prediction that leaves it is not moved
     leaving = _moving(60.0, 4.0, 10.0, 1.0)
     np.testing.assert_array_equal(
-        merged_at_lane_ends(STRAIGHT, leaving, np.array([[60.0, 4.0, 0.0]]), np.array([2.0])), leaving
+        merged_at_lane_ends(STRAIGHT, leaving, OnRoute.of(STRAIGHT, np.array([[60.0, 4.0, 0.0]])), np.array([2.0])),
+        leaving,
     )
 
 
@@ -337,7 +340,18 @@ def test_a_vehicle_beside_the_ego_may_cut_in_and_one_behind_or_far_does_not() ->
     pose = np.array([[5.0, 4.0, 0.0], [-20.0, 4.0, 0.0], [5.0, 12.0, 0.0], [5.0, -4.0, 0.0]])
     speed = np.array([8.0, 8.0, 8.0, 0.0])
     traj = np.stack([_moving(x, y, v, 0.0)[0] for (x, y, _), v in zip(pose, speed, strict=True)])
-    out, p = with_cut_ins(STRAIGHT, 0.0, 0.0, traj, np.ones((4, 1)), pose, speed, np.tile([5.0, 2.0], (4, 1)), 0.2, DT)
+    out, p = with_cut_ins(
+        STRAIGHT,
+        0.0,
+        0.0,
+        traj,
+        np.ones((4, 1)),
+        OnRoute.of(STRAIGHT, pose),
+        speed,
+        np.tile([5.0, 2.0], (4, 1)),
+        0.2,
+        DT,
+    )
     assert out.shape == (4, 2, 80, 2)
     np.testing.assert_array_equal(p[:, 1], [0.2, 0.0, 0.0, 0.2])
     np.testing.assert_allclose(out[3, 1], traj[3, 0])  # the stopped one stays where it is

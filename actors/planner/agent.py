@@ -91,6 +91,11 @@ class MCTSPolicy:
 
     def reset(self, env: DrivingEnv) -> None:
         self.last = None
+        self.clear_decision()
+
+    def clear_decision(self) -> None:
+        """Forget what the last decision reported (its prior entropy, risk, fallback), for a
+        decision that does not search."""
         self.prior_entropy = None
         self.risk = None
         self.braking = False

@@ -27,7 +27,6 @@ from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
 from common.config import PlannerConfig
 
 F = NDArray[np.float64]
-__all__ = ["EGO_SIZE", "MCTS", "EgoState", "PlanResult"]
 
 
 @dataclass

@@ -7,10 +7,13 @@ whatever a predictor says (DESIGN.md, "Planner"):
 - a lane that ends forces its vehicles into the lanes that go on (`merged_at_lane_ends`);
 - a vehicle beside the ego may change lanes into it (`with_cut_ins`): `replay` vehicles change
   lanes without checking for the ego.
-Each is a `planner.*` key; `assumed` applies them for one decision.
+Each is a `planner.*` key; `assumed` applies them for one decision, on the agents projected
+onto the route once (`OnRoute`).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,51 +35,59 @@ LANE_CHANGE_SIN = np.sin(np.pi / 4)
 """The sine of the largest heading off the lane a lane change takes (highway-env: 45 degrees)."""
 
 
+@dataclass(frozen=True)
+class OnRoute:
+    """Agents in the Frenet frame of the ego's route, projected once per decision for every rule."""
+
+    s: F
+    l: F
+    along: NDArray[np.bool_]
+    """Heading along the route (within `ALONG_RAD`)."""
+
+    @classmethod
+    def of(cls, path: ReferencePath, pose: F) -> OnRoute:
+        """Agents at poses (A, 3)."""
+        if len(pose) == 0:
+            return cls(np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool))
+        s, l = path.project(pose[:, :2])
+        return cls(s, l, np.abs(wrap_angle(pose[:, 2] - path.heading(s))) < ALONG_RAD)
+
+
 def assumed(scene: Scene, pred: Prediction, cfg: PlannerConfig) -> tuple[F, F, NDArray[np.bool_] | None]:
     """The predictions (A, M', T, 2), their probabilities (A, M') and which agents follow the ego,
     with the rules `cfg` enables applied, over the planner's horizon."""
     traj, probs = pred.traj[:, :, : cfg.horizon], pred.probs
+    agents = OnRoute.of(scene.path, pred.pose)
     if cfg.lane_ends_merge:
-        traj = merged_at_lane_ends(scene.path, traj, pred.pose, pred.sizes[:, 1])
+        traj = merged_at_lane_ends(scene.path, traj, agents, pred.sizes[:, 1])
     if cfg.cut_in_probability > 0:
         speed_of = dict(zip(scene.agents.ids.tolist(), scene.agents.speed.tolist(), strict=True))
         speed = np.array([speed_of[int(i)] for i in pred.ids], dtype=np.float64)
         traj, probs = with_cut_ins(
-            scene.path, scene.s, scene.l, traj, probs, pred.pose, speed, pred.sizes, cfg.cut_in_probability, scene.dt
+            scene.path, scene.s, scene.l, traj, probs, agents, speed, pred.sizes, cfg.cut_in_probability, scene.dt
         )
-    follows = (
-        followers(scene.path, scene.s, scene.l, pred.pose, pred.sizes[:, 1]) if cfg.followers_keep_distance else None
-    )
+    follows = followers(scene.s, scene.l, agents, pred.sizes[:, 1]) if cfg.followers_keep_distance else None
     return traj, probs, follows
 
 
-def followers(
-    path: ReferencePath, s: float, l: float, pose: F, width: F, heading_rad: float = ALONG_RAD
-) -> NDArray[np.bool_]:
-    """Which agents (poses (A, 3), widths (A,)) follow the ego at Frenet (s, l) of its route: behind
-    it, overlapping its lateral extent, heading along the route. In both traffic modes such a
-    vehicle has the ego as its leader and keeps its distance (IDM), so the planner does not
-    flee a prediction that drives it into the ego (responsibility-sensitive safety says the same)."""
-    if len(pose) == 0:
-        return np.zeros(0, dtype=bool)
-    s_a, l_a = path.project(pose[:, :2])
-    aligned = np.abs(wrap_angle(pose[:, 2] - path.heading(s_a))) < heading_rad
-    beside = np.abs(l_a - l) < 0.5 * (width + EGO_SIZE[1])
-    return (s_a < s) & aligned & beside
+def followers(s: float, l: float, agents: OnRoute, width: F) -> NDArray[np.bool_]:
+    """Which agents (widths (A,)) follow the ego at Frenet (s, l) of its route: behind it,
+    overlapping its lateral extent, heading along the route. In both traffic modes such a vehicle
+    has the ego as its leader and keeps its distance (IDM), so the planner does not flee a
+    prediction that drives it into the ego (responsibility-sensitive safety says the same)."""
+    beside = np.abs(agents.l - l) < 0.5 * (width + EGO_SIZE[1])
+    return (agents.s < s) & agents.along & beside
 
 
-def merged_at_lane_ends(path: ReferencePath, traj: F, pose: F, width: F, heading_rad: float = ALONG_RAD) -> F:
-    """Predictions (A, M, T, 2) with every agent that drives along the ego's route (poses (A, 3),
-    widths (A,)) kept on the road where it narrows: a lane that ends forces its vehicles into the
-    lanes that go on, so a predicted point beyond a lateral bound that is narrower than the bound
-    beside the agent now is moved onto it. Where the road keeps its width (an exit, a turn) a
-    prediction that leaves the route's bounds is left as it is."""
-    if len(pose) == 0:
-        return traj
-    s0, l0 = path.project(pose[:, :2])
-    along = np.abs(wrap_angle(pose[:, 2] - path.heading(s0))) < heading_rad
+def merged_at_lane_ends(path: ReferencePath, traj: F, agents: OnRoute, width: F) -> F:
+    """Predictions (A, M, T, 2) with every agent that drives along the ego's route (widths (A,))
+    kept on the road where it narrows: a lane that ends forces its vehicles into the lanes that go
+    on, so a predicted point beyond a lateral bound that is narrower than the bound beside the
+    agent now is moved onto it. Where the road keeps its width (an exit, a turn) a prediction that
+    leaves the route's bounds is left as it is."""
+    s0, l0 = agents.s, agents.l
     row0 = np.searchsorted(path.interior, s0, side="right")
-    inside = along & (l0 >= path.l_min[row0]) & (l0 <= path.l_max[row0])
+    inside = agents.along & (l0 >= path.l_min[row0]) & (l0 <= path.l_max[row0])
     if not inside.any():
         return traj
     out = traj.copy()
@@ -98,21 +109,30 @@ def merged_at_lane_ends(path: ReferencePath, traj: F, pose: F, width: F, heading
 
 
 def with_cut_ins(
-    path: ReferencePath, s: float, l: float, traj: F, probs: F, pose: F, speed: F, size: F, p_cut: float, dt: float
+    path: ReferencePath,
+    s: float,
+    l: float,
+    traj: F,
+    probs: F,
+    agents: OnRoute,
+    speed: F,
+    size: F,
+    p_cut: float,
+    dt: float,
 ) -> tuple[F, F]:
-    """Predictions (A, M, T, 2), (A, M) with one more mode for each agent beside the ego (poses
-    (A, 3), speeds (A,), sizes (A, 2)): in an adjacent lane, heading along the route, not behind
-    the ego. The mode keeps its speed along the route and moves into the ego's lateral offset
-    over `CUT_IN_S`, at probability `p_cut`; where it does not apply it is a copy at probability 0.
-    A vehicle beside the ego may change lanes into it (replay traffic does not check for the ego)."""
+    """Predictions (A, M, T, 2), (A, M) with one more mode for each agent beside the ego (speeds
+    (A,), sizes (A, 2)): in an adjacent lane, heading along the route, not behind the ego. The
+    mode keeps its speed along the route and moves into the ego's lateral offset over `CUT_IN_S`,
+    no faster sideways than its speed allows (a stopped vehicle does not cut in), at probability
+    `p_cut`; where it does not apply it is a copy at probability 0. A vehicle beside the ego may
+    change lanes into it (replay traffic does not check for the ego)."""
     a_n, _, t, _ = traj.shape
     extra = traj[:, :1].copy()
     weight = np.zeros((a_n, 1))
     if a_n and p_cut > 0:
-        s_a, l_a = path.project(pose[:, :2])
-        along = np.abs(wrap_angle(pose[:, 2] - path.heading(s_a))) < ALONG_RAD
+        s_a, l_a = agents.s, agents.l
         gap = np.abs(l_a - l) - 0.5 * (size[:, 1] + EGO_SIZE[1])
-        beside = along & (gap > 0) & (gap < LANE_WIDTH) & (s_a > s - 0.5 * (size[:, 0] + EGO_SIZE[0]))
+        beside = agents.along & (gap > 0) & (gap < LANE_WIDTH) & (s_a > s - 0.5 * (size[:, 0] + EGO_SIZE[0]))
         time = dt * np.arange(1, t + 1)
         for a in np.flatnonzero(beside):
             offset = l - l_a[a]
