@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from actors.expert import ExpertCache, ExpertLog
 from actors.failures import BLOCKED_STEPS, LOOKBACK_STEPS, Failure, collision_class, timeout_class
 from actors.geometry import ReferencePath, values_equal
+from actors.manoeuvres import LaneLog, Manoeuvre
 from actors.observation import AGENT_FEATURES, MAP_FEATURES, LaneMap, ObservationBuilder, TrajectoryLog
 from actors.scenarios import Scenario, Suite, load_suite
 from actors.simulator import EGO_ID, AgentStates, Simulator
@@ -70,6 +71,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         self.experts = expert_cache or ExpertCache(cfg.scenario)
         self.builder = ObservationBuilder(cfg.observation)
         self.log = TrajectoryLog()
+        self.lane_log = LaneLog()
         self.render_mode = render_mode
         self._lane_maps: dict[tuple[str, tuple[Any, ...]], LaneMap] = {}
         o = cfg.observation
@@ -108,6 +110,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
             self._lane_maps[key] = LaneMap(self.sim.lanes(), self.cfg.observation)
         self.builder.reset(self._lane_maps[key])
         self.log.reset()
+        self.lane_log.reset()
         self._tracked_ids = []
         self._t = 0
         obs = self._observe()
@@ -168,6 +171,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
     def _observe(self) -> dict[str, NDArray[Any]]:
         states = self.sim.states()
         self.log.record(states)
+        self.lane_log.record(self.sim.others)
         self.builder.record(states)
         obs = self.builder.build()
         ids = obs["agent_ids"][obs["tracked"][obs["tracked"] >= 0]]
@@ -201,6 +205,10 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         other = np.concatenate([np.repeat(other[:1], max(0, len(ego) - len(other)), axis=0), other])[-len(ego) :]
         kind = collision_class(self.sim.path, ego, other, (float(self.sim.ego.WIDTH), width))
         return Failure(kind, other_id, influenced)
+
+    def manoeuvres(self) -> list[Manoeuvre]:
+        """The lane changes and junction choices the other vehicles started so far (`actors.manoeuvres`)."""
+        return self.lane_log.manoeuvres(self.sim.env.road.network)
 
     def hindsight_futures(self) -> dict[str, NDArray[Any]]:
         """Ground truth for every step so far: tracked ids and their futures in their own frames."""

@@ -17,10 +17,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.env import DrivingEnv
+from actors.manoeuvres import Reaction, reactions
 from actors.policies import Policy
 from actors.predictors import Prediction, Predictor
 from actors.scenarios import Scenario
 
+PER_STEP = ("predictions", "offline_predictions", "hindsight", "influenced", "reactions", "offline_reactions")
+"""Fields an episode's report row leaves out."""
 RISK_DECISIONS = 5
 """Decisions before a failure whose planner risk an episode's row reports."""
 
@@ -55,13 +58,13 @@ class EpisodeResult:
     """Whether that vehicle had read the ego."""
     risk: list[float] = field(default_factory=list, repr=False)
     """Per searched decision, the planner's collision risk of the option it chose."""
+    reactions: list[Reaction] = field(default_factory=list, repr=False)
+    """When a predictor ran: how fast it predicted each manoeuvre the others started (`actors.manoeuvres`)."""
+    offline_reactions: list[Reaction] = field(default_factory=list, repr=False)
+    """The same for the compared offline model's predictions."""
 
     def row(self) -> dict[str, Any]:
-        d = {
-            k: v
-            for k, v in asdict(self).items()
-            if k not in ("predictions", "offline_predictions", "hindsight", "influenced")
-        }
+        d = {k: v for k, v in asdict(self).items() if k not in PER_STEP}
         ms = d.pop("decision_ms")
         d["decision_ms_median"] = float(np.median(ms)) if ms else None
         entropies = d.pop("prior_entropy")
@@ -183,6 +186,7 @@ def run_episode(
     info = last.next_info
     reason = info["reason"]
     failure = env.failure(reason)
+    found = env.manoeuvres() if predictor is not None else []
     return EpisodeResult(
         scenario=str(scenario),
         template=scenario.template,
@@ -202,4 +206,6 @@ def run_episode(
         failure_other=failure.other if failure else None,
         failure_other_influenced=failure.other_influenced if failure else None,
         risk=risks,
+        reactions=reactions(found, records),
+        offline_reactions=reactions(found, offline) if offline else [],
     )

@@ -26,6 +26,7 @@ from actors.expert import ExpertCache, admitted_scenarios
 from actors.failures import CLASSES
 from actors.failures import count as count_failures
 from actors.learned_agent import LearnedAgent
+from actors.manoeuvres import REACTION_KEYS, latency_summary
 from actors.policies import POLICIES, Policy, make_policy
 from actors.predictors import ConstantVelocityPredictor, LogPredictor, ModelPredictor, Predictor, RoutePredictor
 from actors.scenario_log import LogCache
@@ -197,7 +198,7 @@ def evaluate(
         name: failure_counts([r for r in results if r.template == name])
         for name in sorted({r.template for r in results})
     }
-    report.update({k: None for k in PREDICTION_KEYS})
+    report.update({k: None for k in (*PREDICTION_KEYS, *REACTION_KEYS)})
     if reported is not None:
         report["predictor"] = reported
         report.update(pooled(results, offline=False))
@@ -222,16 +223,18 @@ def failure_counts(results: list[EpisodeResult]) -> dict[str, int]:
     return count_failures([r.failure for r in results])
 
 
-def pooled(results: list[EpisodeResult], offline: bool) -> dict[str, float | None]:
-    """The prediction metrics pooled over the episodes: the evaluated predictor's, or (`offline`,
-    keys `offline_*`) the compared offline model's on the same steps; None where nothing was
-    predicted."""
+def pooled(results: list[EpisodeResult], offline: bool) -> dict[str, float | int | None]:
+    """The prediction metrics and reaction latency (`actors.manoeuvres`) pooled over the episodes:
+    the evaluated predictor's, or (`offline`, keys `offline_*`) the compared offline model's on the
+    same steps; None where nothing was predicted."""
     prefix = "offline_" if offline else ""
     pairs = [
         (r.offline_predictions if offline else r.predictions, r.hindsight) for r in results if r.hindsight is not None
     ]
     found = prediction_metrics(pairs) if any(p for p, _ in pairs) else {}
-    return {prefix + k: (None if np.isnan(found.get(k, np.nan)) else found[k]) for k in PREDICTION_KEYS}
+    out = {prefix + k: (None if np.isnan(found.get(k, np.nan)) else found[k]) for k in PREDICTION_KEYS}
+    latency = latency_summary([x for r in results for x in (r.offline_reactions if offline else r.reactions)])
+    return out | {prefix + k: v for k, v in latency.items()}
 
 
 def by_template(results: list[EpisodeResult]) -> dict[str, dict[str, float | int | None]]:
@@ -423,7 +426,8 @@ def main(argv: list[str] | None = None) -> int:
     if "warning" in report:
         print(f"warning: {report['warning']}", file=sys.stderr)
     write_report(report, args.out)
-    keys = ("success_rate", "task_time", "log_divergence", "episode_reward", "decision_ms_median", *PREDICTION_KEYS)
+    keys: tuple[str, ...] = ("success_rate", "task_time", "log_divergence", "episode_reward", "decision_ms_median")
+    keys += (*PREDICTION_KEYS, "reaction_steps")
     print(json.dumps({k: report[k] for k in ("policy", "suite", "episodes", *keys)}))
     return 0
 

@@ -26,6 +26,9 @@ REPORT_KEYS = {
     "minADE",
     "consistency",
     "score_accuracy",
+    "reaction_events",
+    "reaction_steps",
+    "reaction_missed",
     "decision_ms_median",
     "decision_ms_p95",
     "prior_entropy",
@@ -221,6 +224,8 @@ def test_a_belief_model_is_compared_with_the_offline_model_on_the_same_steps(
     for k in ("minADE", "consistency", "score_accuracy"):
         assert report[f"offline_{k}"] is not None
     same = [report[k] == pytest.approx(report[f"offline_{k}"], abs=1e-6) for k in ("minADE", "consistency")]
+    if keep_bias < 0:  # the same predictions react to the same manoeuvres at the same steps
+        assert report["reaction_steps"] == report["offline_reaction_steps"]
     assert all(same) == (keep_bias < 0)
     # one episode, so its template's pooled metrics are the report's, for both models
     ((template, row),) = report["prediction_by_template"].items()
