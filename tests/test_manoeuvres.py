@@ -105,9 +105,10 @@ def test_in_real_traffic_the_exact_log_reacts_sooner_than_constant_velocity(smok
 
     env = DrivingEnv(smoke_cfg, "test")
     idm = make_policy("idm", smoke_cfg)
-    latency = {}
+    latency, events = {}, {}
     for name in ("log", "cv"):
-        found = [run_episode(env, idm, Scenario("highway", 900003), make_predictor(name, smoke_cfg, None))]
-        latency[name] = latency_summary([x for r in found for x in r.reactions])
-    assert latency["log"]["reaction_events"] == latency["cv"]["reaction_events"] > 0
-    assert latency["log"]["reaction_steps"] < latency["cv"]["reaction_steps"]
+        found = run_episode(env, idm, Scenario("highway", 900003), make_predictor(name, smoke_cfg, None))
+        summary = latency_summary(found.reactions)
+        latency[name], events[name] = float(summary["reaction_steps"] or 0), summary["reaction_events"]
+    assert events["log"] == events["cv"] != 0  # the same traffic, whatever is predicted of it
+    assert latency["log"] < latency["cv"]
