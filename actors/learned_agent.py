@@ -98,7 +98,8 @@ class LearnedAgent:
         self.cfg, self.variant = cfg, variant
         self.offline = ModelPredictor(offline) if offline is not None and variant.belief != "offline" else None
         self.net = networks.eval().requires_grad_(False)
-        self.planner = MCTSPolicy(dataclasses.replace(cfg.planner, prior=variant.prior), cfg.scenario.dt)
+        planner = dataclasses.replace(cfg.planner, prior=variant.prior)
+        self.planner = MCTSPolicy(planner, cfg.scenario.dt, cfg.model.prior_temperature)
         self.tracker = BeliefTracker()
         self.lanes = LaneMemory(self.net)
         self.rng = np.random.default_rng(seed)

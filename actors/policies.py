@@ -90,7 +90,7 @@ class ConstantPolicy:
 def _mcts(cfg: Config) -> Policy:
     from actors.planner.agent import MCTSPolicy  # the planner imports the env; keep this module light
 
-    return MCTSPolicy(cfg.planner, cfg.scenario.dt)
+    return MCTSPolicy(cfg.planner, cfg.scenario.dt, cfg.model.prior_temperature)
 
 
 def _dipp(cfg: Config) -> Policy:

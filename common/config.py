@@ -124,6 +124,10 @@ class ModelConfig:
     likelihood on the mode probabilities wherever predictions are used (actors, validation), not in
     training, so any checkpoint takes any value (`learner.drivable.map_prior`); 0: none.
     `configs/default.yaml` and the shipped refined checkpoints use 1."""
+    prior_temperature: float = bounded(1.0, 1e-3, 1e6)
+    """tau of the root's DQN prior softmax(Q / tau) (paper Eq. 9 has tau = 1): chosen after training
+    on held-out `online` scenarios (`python -m distributed.tune_prior`) and stored with the model,
+    since Q's scale, and so the prior's sharpness, is the reward's; nothing learns it."""
     inference: InferenceRuntime = "onnx"
     """What runs the frozen networks on one observation without gradients (actors, evaluation):
     ONNX Runtime, the weights refilled per version (`learner.models.frozen_graph`: f_theta, f_rho's

@@ -183,7 +183,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
 
 SIZED = ("model", "observation")
 """The sections a trained model fixes: its architecture and the observation it reads."""
-UNTRAINED = ("model.offroad_prior", "model.inference")
+UNTRAINED = ("model.offroad_prior", "model.inference", "model.prior_temperature")
 """Keys of those sections that nothing learns, so a stored model runs under any value of them."""
 
 

@@ -37,6 +37,18 @@ VARIANTS: dict[str, Variant] = {
 }
 
 
+def refuse_overridden(variant: Variant, overrides: list[str] | tuple[str, ...]) -> None:
+    """A `--set planner.prior=...` the variant would override is an error naming the variant's
+    value, not a setting ignored without a word."""
+    for item in overrides:
+        key, _, value = item.partition("=")
+        if key.strip() == "planner.prior" and value.strip() != variant.prior:
+            raise ConfigError(
+                f"--set {item.strip()}: the variant {variant.name} plans with planner.prior={variant.prior}; "
+                "drop the --set, or pick the variant with that prior"
+            )
+
+
 def get_variant(name: str) -> Variant:
     if name not in VARIANTS:
         raise ConfigError(f"unknown variant '{name}' (known: {', '.join(VARIANTS)})")

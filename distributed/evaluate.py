@@ -33,7 +33,7 @@ from actors.scenario_log import LogCache
 from actors.scenarios import Scenario, load_suite
 from common.config import ATTENTION_PREDICTORS, Config, ConfigError
 from common.loading import load_config, load_config_for
-from common.variants import VARIANTS, get_variant
+from common.variants import VARIANTS, get_variant, refuse_overridden
 from learner.checkpoint import CheckpointError, load_checkpoint
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
 from learner.models.networks import InferenceSettings, Networks
@@ -169,13 +169,15 @@ def evaluate(
     render: Path | None = None,
     render_episodes: int = 1,
     compare_offline: Path | None = None,
+    start: int = 0,
 ) -> dict[str, Any]:
-    """The report of `episodes` admitted scenarios of a suite; `num_actors` > 0 fans out over Ray actors.
+    """The report of `episodes` admitted scenarios of a suite from its candidate `start` on;
+    `num_actors` > 0 fans out over Ray actors.
     `render` (this process only) draws the first `render_episodes` episodes into that folder.
     `compare_offline` (an offline checkpoint): a belief variant's report adds that model's
     prediction metrics on the same steps (`offline_minADE`, `offline_consistency`, `offline_score_accuracy`)."""
     suite = load_suite(suite_name)
-    scenarios = admitted_scenarios(suite, episodes, ExpertCache(cfg.scenario))
+    scenarios = admitted_scenarios(suite, episodes, ExpertCache(cfg.scenario), start)
     if num_actors > 0:
         results, reported = _evaluate_on_ray(
             cfg, policy_name, suite_name, scenarios, predictor_name, checkpoint, num_actors, progress, compare_offline
@@ -382,6 +384,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
     try:
+        if args.policy in VARIANTS:
+            refuse_overridden(get_variant(args.policy), args.set)
         if args.checkpoint is not None:
             # the checkpoint fixes the model and observation sizes; a config need not repeat them
             stored = load_checkpoint(args.checkpoint).config

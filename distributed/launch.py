@@ -19,7 +19,7 @@ from pathlib import Path
 
 from common.config import Config, ConfigError, ObservationConfig
 from common.loading import UNTRAINED, apply_overrides, config_from_dict, load_config, load_config_for
-from common.variants import VARIANTS, Variant, get_variant
+from common.variants import VARIANTS, Variant, get_variant, refuse_overridden
 
 CHECKPOINTS = Path(__file__).resolve().parent.parent / "checkpoints"
 
@@ -123,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 cfg, init = start_config(args.config, args.set)
             variant, out = get_variant(args.variant), args.out
+        refuse_overridden(variant, args.set)
         if init is not None and not args.resume:
             trained = load_checkpoint(init).config.scenario.traffic
             if trained != cfg.scenario.traffic:

@@ -74,6 +74,10 @@ def test_expert_scores_perfectly_on_its_own_suite(smoke_args: list[str], tmp_pat
         (["--policy", "idm", "--suite", "nosuch"], "no such suite"),
         (["--policy", "idm", "--set", "planner.gamma=2"], "'planner.gamma' = 2.0 is outside"),
         (
+            ["--policy", "mcts-dqn-online-ego", "--set", "planner.prior=uniform"],
+            "--set planner.prior=uniform: the variant mcts-dqn-online-ego plans with planner.prior=q",
+        ),
+        (
             ["--policy", "idm", "--set", "scenario.traffic=nonsense"],
             "'scenario.traffic' must be one of ['replay', 'reactive'], got 'nonsense'",
         ),

@@ -26,6 +26,9 @@ def test_launch_resume_and_refusals(smoke_args: list[str], tmp_path: Path, capsy
     out = tmp_path / "run"
     ray_args = ["--num-cpus", "2", "--no-progress"]
     base = [*smoke_args, "--set", "training.online_steps=120", "--num-actors", "2", *ray_args]
+    refused = [*base, "--variant", "mcts-online", "--set", "planner.prior=q", "--out", str(out)]
+    assert launch_main(refused) == 2
+    assert "the variant mcts-online plans with planner.prior=uniform" in capsys.readouterr().err
     assert launch_main([*base, "--out", str(out)]) == 0
     first = _last_json(capsys.readouterr().out)
     assert first["env_steps"] >= 120 and first["version"] > 1 and first["rejected"] == 0

@@ -190,6 +190,17 @@ def test_a_free_road_approaches_the_speed_limit() -> None:
     assert abs(l) < 1.0
 
 
+def test_the_dqn_prior_is_eq_9_at_temperature_one_and_flattens_above() -> None:
+    from actors.planner.agent import entropy, q_prior
+
+    q = np.array([3.0, 1.0, -2.0, 0.5])
+    assert q_prior(q) == pytest.approx(np.exp(q) / np.exp(q).sum())
+    assert q_prior(q, 2.0) == pytest.approx(np.exp(q / 2) / np.exp(q / 2).sum())
+    h = [entropy(q_prior(q, t)) for t in (0.1, 1.0, 10.0, 1e6)]
+    assert h == sorted(h) and h[-1] == pytest.approx(np.log(4)) and h[0] < 1e-6
+    assert q_prior(np.array([1e4, 0.0]), 1e-3)[0] == 1.0  # no overflow however sharp
+
+
 def test_the_prior_shifts_visit_counts() -> None:
     obs = prepare_obstacles(*_no_agents(80), CFG, np.zeros(2), 100.0, np.zeros(0))
     ego = EgoState(0.0, 0.0, 10.0, 0.0)

@@ -27,9 +27,10 @@ IL_SIGMA_M = 2.0
 MAX_ACC = 3.0  # the largest option acceleration, for the reach filter
 
 
-def q_prior(q_values: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Paper Eq. (9): Pr(a_i) = exp Q(z^e, a_i) / sum_j exp Q(z^e, a_j), the root's DQN prior."""
-    e = np.exp(q_values - q_values.max())
+def q_prior(q_values: NDArray[np.float64], temperature: float = 1.0) -> NDArray[np.float64]:
+    """Paper Eq. (9) with a temperature: Pr(a_i) = exp(Q(z^e, a_i) / tau) / sum_j exp(Q(z^e, a_j) / tau),
+    the root's DQN prior (the paper's tau = 1)."""
+    e = np.exp((q_values - q_values.max()) / temperature)
     return e / e.sum()
 
 
@@ -51,13 +52,16 @@ def il_prior(scene: Scene, pred: Prediction, cfg: PlannerConfig, dt: float) -> N
     return score / score.sum() if score.sum() > 0 else np.full(k, 1.0 / k)
 
 
-def root_prior(scene: Scene, pred: Prediction, cfg: PlannerConfig, dt: float) -> NDArray[np.float64] | None:
+def root_prior(
+    scene: Scene, pred: Prediction, cfg: PlannerConfig, dt: float, temperature: float = 1.0
+) -> NDArray[np.float64] | None:
+    """The root's prior (None: uniform); `temperature`: tau of the DQN prior."""
     if cfg.prior == "uniform":
         return None
     if cfg.prior == "q":
         if pred.q_values is None:
             raise ValueError("planner.prior 'q' needs a predictor with a Q network (a checkpoint)")
-        return q_prior(pred.q_values)
+        return q_prior(pred.q_values, temperature)
     return il_prior(scene, pred, cfg, dt)
 
 
@@ -78,8 +82,8 @@ def brakes(risk: F, cfg: PlannerConfig) -> bool:
 class MCTSPolicy:
     name = "mcts"
 
-    def __init__(self, cfg: PlannerConfig, dt: float) -> None:
-        self.cfg, self.dt = cfg, dt
+    def __init__(self, cfg: PlannerConfig, dt: float, prior_temperature: float = 1.0) -> None:
+        self.cfg, self.dt, self.prior_temperature = cfg, dt, prior_temperature
         self.planner = MCTS(cfg, dt)
         self.last: PlanResult | None = None
         self.prior_entropy: float | None = None
@@ -115,7 +119,9 @@ class MCTSPolicy:
             follows,
         )
         ego = EgoState(scene.s, scene.l, scene.speed, scene.acceleration)
-        result = self.planner.plan(scene.path, ego, obstacles, root_prior(scene, pred, self.cfg, self.dt))
+        result = self.planner.plan(
+            scene.path, ego, obstacles, root_prior(scene, pred, self.cfg, self.dt, self.prior_temperature)
+        )
         self.prior_entropy = entropy(result.prior)
         risk = first_node_risk(scene.path, ego, obstacles, self.cfg, self.dt)
         self.braking = brakes(risk, self.cfg)
