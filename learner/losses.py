@@ -66,25 +66,6 @@ def consistency_loss(mean: Tensor, pose: Tensor, pairs: Tensor) -> Tensor:
     return consistency(mean[cur], change_frame(mean[prev], pose[prev], pose[cur]))
 
 
-def hindsight_consistency_loss(mean: Tensor, pose: Tensor, pairs: Tensor, futures: Tensor, valid: Tensor) -> Tensor:
-    """The consistency term the belief trains on (beyond the paper): `consistency_loss`, with each
-    mode pulled toward the previous step's prediction of it, held fixed, only where that prediction
-    was at least as close to what the agent then did (its future, known in hindsight). Where the
-    new prediction is closer, the agent started what the old one did not foresee, and nothing holds
-    the belief back; the paper's term pulls both steps together whichever was right, so it taught
-    the belief to lag a manoeuvre's onset. A pair whose future is unknown holds as the paper's.
-    futures (R, T_f, 2) in each row's agent frame, valid (R, T_f); the rest as `consistency_loss`."""
-    cur, prev = pairs[:, 0], pairs[:, 1]
-    c = mean[cur][..., :-1, :]
-    p = change_frame(mean[prev].detach(), pose[prev], pose[cur])[..., 1:, :]
-    y, v = futures[cur][:, None, :-1, :], valid[cur][:, None, :-1].to(mean.dtype)
-    err_c = ((c.detach() - y).norm(dim=-1) * v).sum(-1)  # (P, M)
-    err_p = ((p - y).norm(dim=-1) * v).sum(-1)
-    hold = ((err_p <= err_c) | (v.sum(-1) == 0)).to(mean.dtype)
-    # the paper's scale: per (pair, mode), the mean over steps of the squared distance
-    return ((c - p) ** 2).sum(-1).mean(-1).mul(hold).mean()
-
-
 def mode_excess(
     mean: Tensor, target: Tensor, valid: Tensor, batch: dict[str, Tensor], first: int
 ) -> tuple[Tensor, Tensor]:

@@ -22,7 +22,7 @@ from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
 from learner.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from learner.losses import gmm_loss, hindsight_consistency_loss
+from learner.losses import consistency_loss, gmm_loss
 from learner.models.belief import BeliefTable, held_prediction, step_beliefs
 from learner.models.decoder import GMMOutput
 from learner.models.lane_refine import Lanes
@@ -277,13 +277,12 @@ def hindsight_belief_loss(
 ) -> tuple[Tensor, dict[str, float]]:
     """Algorithm 2's hindsight loss, the GMM loss of the re-run beliefs' predictions averaged over
     every supervised (step, agent) of the episodes, plus `consistency_weight` times their
-    consistency where it agrees with the future (`learner.losses.hindsight_consistency_loss`);
-    returns (loss, its parts)."""
+    consistency (`learner.losses.consistency_loss`); returns (loss, its parts)."""
     h = hindsight_predictions(net, episodes, use_ego, bptt_steps)
     pred, target, valid = h.supervised()
     zero = torch.zeros(())  # no gradient: nothing to learn from
     gmm = gmm_loss(pred, target, valid)[0] if len(target) else zero
-    cons = hindsight_consistency_loss(h.pred.mean, h.pose, h.pairs, h.futures, h.valid) if len(h.pairs) else zero
+    cons = consistency_loss(h.pred.mean, h.pose, h.pairs) if len(h.pairs) else zero
     loss = gmm + consistency_weight * cons if consistency_weight else gmm
     return loss, {"gmm_loss": float(gmm.detach()), "consistency_loss": float(cons.detach())}
 

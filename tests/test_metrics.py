@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from learner.losses import change_frame, consistency_loss, hindsight_consistency_loss
+from learner.losses import change_frame, consistency_loss
 from learner.metrics import consistency, min_ade, prediction_metrics, score_accuracy, task_metrics
 
 
@@ -74,35 +74,6 @@ def test_the_consistency_loss_is_the_metric_between_moving_frames() -> None:
     # a frame change and its inverse are the identity
     back = change_frame(change_frame(noisy, pose[[0, 1]], pose[[1, 0]]), pose[[1, 0]], pose[[0, 1]])
     torch.testing.assert_close(back, noisy, atol=1e-4, rtol=0)
-
-
-def test_the_trained_consistency_holds_a_mode_only_toward_a_previous_prediction_that_was_right() -> None:
-    # an agent at the origin both steps (no motion, one frame), two modes, 10 future steps: the
-    # truth moves 4 m left (a lane change); "keep" stays at y = 0, "left" goes to y = 4
-    steps = np.arange(1, 11, dtype=np.float32)
-    keep = np.stack([steps, np.zeros(10, np.float32)], -1)
-    left = np.stack([steps, np.full(10, 4.0, np.float32)], -1)
-    pose, pairs = torch.zeros(2, 3), torch.tensor([[1, 0]])
-    futures, valid = torch.tensor(np.stack([left, left])), torch.ones(2, 10, dtype=torch.bool)
-
-    def loss(prev: np.ndarray, cur: np.ndarray, known: bool = True) -> tuple[float, torch.Tensor]:
-        mean = torch.tensor(np.stack([prev, cur])[:, None], requires_grad=True)
-        out = hindsight_consistency_loss(mean, pose, pairs, futures, valid & known)
-        out.backward()
-        assert mean.grad is not None
-        return float(out.detach()), mean.grad
-
-    # the new prediction foresaw the manoeuvre the old one missed: nothing holds it back
-    value, _ = loss(keep, left)
-    assert value == 0.0
-    # the old prediction was right and the new one lets go: the new one alone is pulled back
-    value, grad = loss(left, keep)
-    paper = consistency_loss(torch.tensor(np.stack([left, keep])[:, None]), pose, pairs)
-    assert value == pytest.approx(float(paper)) and value > 0
-    assert float(grad[0].abs().sum()) == 0.0 and float(grad[1].abs().sum()) > 0
-    # with the future unknown, it holds as the paper's term
-    value, _ = loss(keep, left, known=False)
-    assert value == pytest.approx(float(consistency_loss(torch.tensor(np.stack([keep, left])[:, None]), pose, pairs)))
 
 
 def test_prediction_metrics_pool_steps_and_match_agents_by_id() -> None:
