@@ -9,12 +9,14 @@ Ray started here is off.
 from __future__ import annotations
 
 import os
-
-import ray
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 
 def connect(address: str | None, num_cpus: int | None = None) -> None:
     """`address` None: a fresh local Ray (no dashboard) with `num_cpus` CPUs; else join that cluster."""
+    import ray  # here, so a command that runs in this process imports no Ray
+
     os.environ.setdefault("RAY_AUTH_MODE", "token")
     if address is None:
         ray.init(
@@ -26,3 +28,19 @@ def connect(address: str | None, num_cpus: int | None = None) -> None:
         )
     else:
         ray.init(address=address, log_to_driver=True, configure_logging=False)
+
+
+@contextmanager
+def connected(num_actors: int, address: str | None) -> Iterator[None]:
+    """Ray for the duration of a command that fans out over `num_actors` actors (`connect(address)`,
+    then `ray.shutdown`); nothing for 0, so a command that runs in this process never starts Ray."""
+    if num_actors <= 0:
+        yield
+        return
+    import ray
+
+    connect(address, None)
+    try:
+        yield
+    finally:
+        ray.shutdown()

@@ -34,6 +34,7 @@ from actors.scenarios import Scenario, load_suite
 from common.config import ATTENTION_PREDICTORS, Config, ConfigError
 from common.loading import load_config, load_config_for
 from common.variants import VARIANTS, get_variant, refuse_overridden
+from distributed.cluster import connected
 from learner.checkpoint import CheckpointError, load_checkpoint
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
 from learner.models.networks import InferenceSettings, Networks
@@ -402,31 +403,23 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(
                 "--render draws in this process: use it without --num-actors, with --render-episodes >= 1"
             )
-        if args.num_actors > 0:
-            from distributed.cluster import connect
-
-            connect(args.address, None)
-        report = evaluate(
-            cfg,
-            args.policy,
-            suite,
-            episodes,
-            not args.no_progress,
-            args.predictor,
-            args.checkpoint,
-            args.num_actors,
-            args.render,
-            args.render_episodes,
-            args.compare_offline,
-        )
+        with connected(args.num_actors, args.address):
+            report = evaluate(
+                cfg,
+                args.policy,
+                suite,
+                episodes,
+                not args.no_progress,
+                args.predictor,
+                args.checkpoint,
+                args.num_actors,
+                args.render,
+                args.render_episodes,
+                args.compare_offline,
+            )
     except (ConfigError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    finally:
-        if args.num_actors > 0:
-            import ray
-
-            ray.shutdown()
     if "warning" in report:
         print(f"warning: {report['warning']}", file=sys.stderr)
     write_report(report, args.out)

@@ -23,6 +23,7 @@ from typing import Any
 from common.config import Config, ConfigError
 from common.loading import load_config_for
 from common.variants import get_variant
+from distributed.cluster import connected
 from distributed.evaluate import evaluate
 from learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
@@ -71,19 +72,11 @@ def main(argv: list[str] | None = None) -> int:
         if any(t <= 0 for t in args.temperatures) or args.episodes < 1:
             raise ConfigError("--temperatures must be positive and --episodes at least 1")
         cfg = load_config_for(ck.config, str(args.checkpoint), args.config, args.set)
-        if args.num_actors > 0:
-            from distributed.cluster import connect
-
-            connect(args.address, None)
-        found = sweep(cfg, variant, args.checkpoint, tuple(args.temperatures), args.episodes, args.num_actors)
+        with connected(args.num_actors, args.address):
+            found = sweep(cfg, variant, args.checkpoint, tuple(args.temperatures), args.episodes, args.num_actors)
     except (ConfigError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    finally:
-        if args.num_actors > 0:
-            import ray
-
-            ray.shutdown()
     tau = best(found)
     tuned = dataclasses.replace(ck.config, model=dataclasses.replace(ck.config.model, prior_temperature=tau))
     tuning = {"suite": "online", "start": cfg.training.online_scenarios, "episodes": args.episodes, "found": found}
