@@ -299,8 +299,8 @@ class TrainingConfig:
     """Learner updates per environment step received."""
     reward_scale: float = bounded(1.0, 0.0, None)
     """Multiplier on the environment's reward in the transitions Q learns from (reports keep the
-    unscaled reward). The root prior is softmax(Q) with no temperature, so this sets its sharpness:
-    our episode reward is ~4x the paper's over similar task times, and 0.25 puts Q on its scale."""
+    unscaled reward): our episode reward is ~4x the paper's over similar task times, and 0.25 puts
+    Q on its scale. The root prior's sharpness is `model.prior_temperature`'s to set."""
     target_tau: float = bounded(0.005, 0.0, 1.0)
     """Polyak factor of the target Q networks."""
     probe_every_steps: int = bounded(0, 0, None)
