@@ -13,7 +13,7 @@ from actors.scenario_pool import ScenarioPool
 from actors.scenarios import load_suite
 from common.config import Config
 from common.variants import Variant
-from learner.checkpoint import load_checkpoint
+from learner.checkpoint import load_networks
 from learner.models.networks import Networks
 from learner.online import Learner
 
@@ -21,10 +21,7 @@ from learner.online import Learner
 def build_networks(cfg: Config, init: Path | None) -> Networks:
     """Fresh networks seeded by the config, loaded from an offline checkpoint when given."""
     torch.manual_seed(cfg.seed)
-    networks = Networks(cfg)
-    if init is not None:
-        networks.load_state_dict(load_checkpoint(init, expect=cfg).model)
-    return networks
+    return load_networks(init, cfg) if init is not None else Networks(cfg)
 
 
 def build_learner(cfg: Config, variant: Variant, init: Path | None) -> Learner:

@@ -35,24 +35,18 @@ from common.config import ATTENTION_PREDICTORS, Config, ConfigError
 from common.loading import load_config, load_config_for
 from common.variants import VARIANTS, get_variant, refuse_overridden
 from distributed.cluster import connected
-from learner.checkpoint import CheckpointError, load_checkpoint
+from learner.checkpoint import CheckpointError, load_checkpoint, load_networks
 from learner.metrics import PREDICTION_KEYS, prediction_metrics, task_metrics
 from learner.models.networks import InferenceSettings, Networks
 
 PREDICTORS = ("log", "route", "cv", "checkpoint", *ATTENTION_PREDICTORS)
 
 
-def load_networks(cfg: Config, checkpoint: Path | bytes) -> Networks:
-    net = Networks(cfg)
-    net.load_state_dict(load_checkpoint(checkpoint, expect=cfg).model)
-    return net
-
-
 def load_offline_model(cfg: Config, checkpoint: Path | bytes) -> Networks:
     """The offline model (f_theta + f_phi) a belief variant is compared with, under `cfg`: its
     f_rho is never run, so it may be built with or without the frame gate, as it was saved."""
     gate = load_checkpoint(checkpoint).config.model.frame_gate
-    return load_networks(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, frame_gate=gate)), checkpoint)
+    return load_networks(checkpoint, dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, frame_gate=gate)))
 
 
 def make_predictor(name: str | None, cfg: Config, checkpoint: Path | bytes | None) -> Predictor | None:
@@ -69,7 +63,7 @@ def make_predictor(name: str | None, cfg: Config, checkpoint: Path | bytes | Non
     if name == "checkpoint":
         if checkpoint is None:
             raise ConfigError("--predictor checkpoint needs --checkpoint PATH")
-        return ModelPredictor(load_networks(cfg, checkpoint))
+        return ModelPredictor(load_networks(checkpoint, cfg))
     raise ConfigError(f"unknown predictor '{name}' (known: {', '.join(PREDICTORS)})")
 
 
@@ -149,7 +143,7 @@ def build_policy(
             raise ConfigError(f"--policy {policy_name} predicts with its own networks; drop --predictor")
         variant = get_variant(policy_name)
         offline = load_offline_model(cfg, compare_offline) if compare_offline is not None else None
-        agent = LearnedAgent(cfg, variant, load_networks(cfg, checkpoint), offline=offline)
+        agent = LearnedAgent(cfg, variant, load_networks(checkpoint, cfg), offline=offline)
         return agent, agent, build_policy_label(policy_name, predictor_name)
     policy = make_policy(policy_name, cfg)
     predictor = make_predictor(predictor_name, cfg, checkpoint)

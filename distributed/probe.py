@@ -112,15 +112,12 @@ class ProbeWorker:
 
     def __init__(self, cfg: Config, variant: str, offline: bytes | None = None) -> None:
         """`offline`: the run's offline checkpoint (bytes), which a belief variant is compared with."""
-        from learner.checkpoint import load_checkpoint
+        from learner.checkpoint import load_networks
         from learner.models.networks import InferenceSettings
 
         InferenceSettings(threads=1).apply()
         self.networks = Networks(cfg)
-        reference = None
-        if offline is not None:
-            reference = Networks(cfg)
-            reference.load_state_dict(load_checkpoint(offline, expect=cfg).model)
+        reference = load_networks(offline, cfg) if offline is not None else None
         self.probe = Probe(cfg, get_variant(variant), self.networks, ExpertCache(cfg.scenario), reference)
 
     def run(self, weights_blob: bytes) -> dict[str, Any]:

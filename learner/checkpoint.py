@@ -16,7 +16,7 @@ import time
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
@@ -24,6 +24,9 @@ from torch import nn
 from common.config import Config, ConfigError
 from common.files import write_atomically
 from common.loading import config_from_dict
+
+if TYPE_CHECKING:
+    from learner.models.networks import Networks
 
 FORMAT_VERSION = 2
 OLD_FORMATS = {
@@ -110,13 +113,30 @@ def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Check
     if expect is not None:
         from learner.models.networks import Networks
 
-        check_shapes(path, ckpt.model, Networks(expect))
-        if cfg.model.anchor != expect.model.anchor:  # the same shapes, another meaning
-            raise CheckpointError(
-                f"{path}: its modes are residuals on the {cfg.model.anchor!r} anchor, the config's on "
-                f"{expect.model.anchor!r} (model.anchor)"
-            )
+        check_fits(path, ckpt, Networks(expect), expect)
     return ckpt
+
+
+def check_fits(path: Path | str, ckpt: Checkpoint, into: nn.Module, cfg: Config) -> None:
+    """That a checkpoint's networks fit those `cfg` builds (`into`): the same shapes, and modes that
+    are residuals on the same anchor (the same shapes, another meaning)."""
+    check_shapes(path, ckpt.model, into)
+    if ckpt.config.model.anchor != cfg.model.anchor:
+        raise CheckpointError(
+            f"{path}: its modes are residuals on the {ckpt.config.model.anchor!r} anchor, the config's on "
+            f"{cfg.model.anchor!r} (model.anchor)"
+        )
+
+
+def load_networks(source: Path | bytes, cfg: Config) -> Networks:
+    """The networks `cfg` builds, holding a checkpoint's weights: how a run, an evaluation or a probe
+    turns a checkpoint into networks (`check_fits` first)."""
+    from learner.models.networks import Networks
+
+    net, ckpt = Networks(cfg), load_checkpoint(source)
+    check_fits("<checkpoint bytes>" if isinstance(source, bytes) else source, ckpt, net, cfg)
+    net.load_state_dict(ckpt.model)
+    return net
 
 
 def stored_config(data: Any) -> Any:

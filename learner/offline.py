@@ -25,7 +25,7 @@ from tqdm import tqdm
 from common.config import Config, ConfigError
 from common.loading import load_config
 from learner.belief_pretrain import pretrain_belief
-from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, load_part, save_checkpoint
+from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, load_networks, load_part, save_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
 from learner.drivable import OFFROAD_M, centreline_distance, lane_waypoints, on_map
 from learner.losses import gmm_loss, offroad_losses
@@ -260,8 +260,7 @@ def validate(cfg: Config, out: Path) -> dict[str, float]:
     """The validation metrics of OUT/checkpoints/last.pt on the run's own validation split."""
     data = OfflineDataset(out / "dataset")
     _, val_idx = data.split(cfg.training.offline_val_fraction, cfg.seed)
-    net = Networks(cfg)
-    net.load_state_dict(load_checkpoint(out / "checkpoints" / "last.pt", expect=cfg).model)
+    net = load_networks(out / "checkpoints" / "last.pt", cfg)
     return evaluate_offline(net, data, val_idx, cfg.training.offline_batch_size, cfg.scenario.dt, breakdown=True)
 
 
