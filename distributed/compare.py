@@ -28,9 +28,9 @@ def paired(base: dict[str, Any], other: dict[str, Any]) -> dict[str, Any]:
     if not common:
         raise ValueError("the two reports share no scenario")
     out: dict[str, Any] = {"base": base["policy"], "other": other["policy"], "scenarios": len(common)}
-    for key, field in (("success", "success"), ("reward", "reward")):
-        x = np.array([float(a[s][field]) for s in common])
-        y = np.array([float(b[s][field]) for s in common])
+    for key in ("success", "reward"):
+        x = np.array([float(a[s][key]) for s in common])
+        y = np.array([float(b[s][key]) for s in common])
         d = y - x
         se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
         out[key] = {"base": float(x.mean()), "other": float(y.mean()), "difference": float(d.mean()), "se": se}

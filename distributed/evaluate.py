@@ -417,9 +417,8 @@ def main(argv: list[str] | None = None) -> int:
     if "warning" in report:
         print(f"warning: {report['warning']}", file=sys.stderr)
     write_report(report, args.out)
-    keys: tuple[str, ...] = ("success_rate", "task_time", "log_divergence", "episode_reward", "decision_ms_median")
-    keys += (*PREDICTION_KEYS, "reaction_steps")
-    print(json.dumps({k: report[k] for k in ("policy", "suite", "episodes", *keys)}))
+    keys = ("success_rate", "task_time", "log_divergence", "episode_reward", "decision_ms_median", *PREDICTION_KEYS)
+    print(json.dumps({k: report[k] for k in ("policy", "suite", "episodes", *keys, "reaction_steps")}))
     return 0
 
 

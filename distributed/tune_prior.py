@@ -22,7 +22,7 @@ from typing import Any
 
 from common.config import Config, ConfigError
 from common.loading import load_config_for
-from common.variants import get_variant
+from common.variants import get_variant, refuse_overridden
 from distributed.cluster import connected
 from distributed.evaluate import evaluate
 from learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -69,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         variant = str(ck.state.get("variant", "mcts-dqn-online-ego"))
         if get_variant(variant).prior != "q":
             raise ConfigError(f"{args.checkpoint} is a {variant} run, whose search has no DQN prior to tune")
+        refuse_overridden(get_variant(variant), args.set)
         if any(t <= 0 for t in args.temperatures) or args.episodes < 1:
             raise ConfigError("--temperatures must be positive and --episodes at least 1")
         cfg = load_config_for(ck.config, str(args.checkpoint), args.config, args.set)

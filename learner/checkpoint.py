@@ -83,10 +83,15 @@ def save_checkpoint(path: Path, ckpt: Checkpoint, steps: int = 0) -> None:
     write_atomically(path, lambda tmp: torch.save(payload, tmp))
 
 
+def source_name(source: Path | bytes) -> Path | str:
+    """What messages call a checkpoint: its path, or that it came as bytes."""
+    return "<checkpoint bytes>" if isinstance(source, bytes) else source
+
+
 def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Checkpoint:
     """Read a checkpoint (a file, or its bytes); with `expect`, check that its networks have the
     shapes `expect` builds."""
-    path: Path | str = "<checkpoint bytes>" if isinstance(source, bytes) else source
+    path = source_name(source)
     if not isinstance(source, bytes) and not Path(source).is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
@@ -134,7 +139,7 @@ def load_networks(source: Path | bytes, cfg: Config) -> Networks:
     from learner.models.networks import Networks
 
     net, ckpt = Networks(cfg), load_checkpoint(source)
-    check_fits("<checkpoint bytes>" if isinstance(source, bytes) else source, ckpt, net, cfg)
+    check_fits(source_name(source), ckpt, net, cfg)
     net.load_state_dict(ckpt.model)
     return net
 

@@ -55,10 +55,17 @@ def test_a_tuned_checkpoint_plans_with_its_tau(
     assert report["prior_entropy"] != pytest.approx(entropy[1.0 if tau != 1.0 else 1000.0])
 
 
-def test_a_variant_without_the_dqn_prior_is_refused(
+def test_a_variant_without_the_dqn_prior_and_a_prior_the_variant_overrides_are_refused(
     smoke_cfg: Config, smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     ckpt = tmp_path / "online.pt"
     save_checkpoint(ckpt, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict(), state={"variant": "mcts-online"}))
     assert tune_main([*smoke_args, "--checkpoint", str(ckpt), "--out", str(tmp_path / "t.pt")]) == 2
     assert "no DQN prior to tune" in capsys.readouterr().err and not (tmp_path / "t.pt").exists()
+    # a --set the tuned variant would override is refused, as in evaluation and training
+    q = tmp_path / "q.pt"
+    save_checkpoint(q, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict(), state={"variant": "mcts-dqn-online"}))
+    args = ["--checkpoint", str(q), "--out", str(tmp_path / "t.pt"), "--set", "planner.prior=uniform"]
+    assert tune_main([*smoke_args, *args]) == 2
+    assert "the variant mcts-dqn-online plans with planner.prior=q" in capsys.readouterr().err
+    assert not (tmp_path / "t.pt").exists()
