@@ -43,17 +43,7 @@ def dataset_digest(cfg: Config) -> str:
 
 def log_episode(env: DrivingEnv, scenario: Scenario, stride: int) -> dict[str, NDArray[Any]]:
     """Drive the expert through one scenario; return its samples stacked per key."""
-    policy = ExpertPolicy()
-    obs, info = env.reset(options={"scenario": scenario})
-    policy.reset(env)
-    kept: list[tuple[int, dict[str, NDArray[Any]]]] = []
-    t, done = 0, False
-    while not done:
-        if t % stride == 0:
-            kept.append((t, obs))
-        obs, _, term, trunc, info = env.step(policy.select_action(obs, info))
-        t += 1
-        done = term or trunc
+    kept = [(t, rec.obs) for t, rec in enumerate(play(env, ExpertPolicy(), scenario)) if t % stride == 0]
     tf = env.cfg.observation.future_steps
     out: dict[str, list[NDArray[Any]]] = {k: [] for k in SAMPLE_KEYS}
     for step, o in kept:

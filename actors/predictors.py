@@ -24,7 +24,7 @@ from learner.drivable import headings_of, waypoints_of
 from learner.models.anchor import ANCHORS
 from learner.models.belief import held_prediction
 from learner.models.context import SceneContext
-from learner.models.decoder import GMMOutput
+from learner.models.gmm import GMMOutput
 from learner.models.networks import Networks, obs_to_batch
 
 F = NDArray[np.float64]

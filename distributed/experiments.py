@@ -1,7 +1,7 @@
 """The paper's experiments: train every row that learns, with each seed, then evaluate every row.
 
     python -m distributed.experiments configs/experiments/table1.yaml --out runs/results [--address auto]
-    python -m distributed.experiments configs/experiments/*.yaml --out runs/results --dry-run
+    python -m distributed.experiments configs/experiments/table*.yaml --out runs/results --dry-run
 
 A spec names a base config, the seeds and the rows of one table; a row is a policy (a variant name,
 `idm` or `dipp`), optionally an attention predictor whose offline model replaces ours (`predictor:

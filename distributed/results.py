@@ -19,7 +19,6 @@ import argparse
 import json
 import re
 import sys
-from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -28,18 +27,12 @@ import numpy as np
 
 from common.config import ConfigError
 from distributed.experiments import Row, Spec, eval_dir, load_spec, row_seeds, trained_policies
+from distributed.findings import VERDICTS, check_findings, load_raw
 from learner.metrics import PREDICTION_KEYS, TASK_KEYS
 
 OFFLINE_KEYS = tuple(f"offline_{k}" for k in PREDICTION_KEYS)
 """A belief row's offline model measured on the same steps (`distributed.evaluate --compare-offline`)."""
 METRICS = (*TASK_KEYS, *PREDICTION_KEYS, *OFFLINE_KEYS, "decision_ms_median", "decision_ms_p95", "prior_entropy")
-EPISODE_FIELDS = {
-    "success_rate": "success",
-    "task_time": "steps",
-    "log_divergence": "log_divergence",
-    "episode_reward": "reward",
-}
-"""Report metrics that are means of a per-episode field (`scenarios` rows), and that field."""
 
 
 def raw_name(row: Row, seed: int) -> str:
@@ -91,223 +84,6 @@ def collect(spec: Spec, runs: Path, out: Path, allow_missing: bool = False, raw:
             raise FileNotFoundError(f"{spec.name} '{row.name}': no evaluation in {runs / 'eval'}")
         table[row.name] = row_entry(spec, row, reports, names, seeds)
     return table
-
-
-def load_raw(results: Path, entry: dict[str, Any]) -> list[dict[str, Any]]:
-    return [json.loads((results / name).read_text()) for name in entry["reports"]]
-
-
-# ---- findings -------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Finding:
-    claim: str
-    table: str
-    better: str
-    worse: str
-    metric: str
-    higher_is_better: bool = True
-    alike: bool = False
-    """The claim is that the two rows perform alike: it holds when they differ by no more than
-    2 s.e. (which only says no difference was detected at this sample size)."""
-    against: str | None = None
-    """Compare `metric` with this metric of the same evaluations instead of another row's
-    (`better` and `worse` name one row): its offline model on the same steps."""
-
-
-BASELINES = ("MTR", "GameFormer")
-"""The established predictors Table I plans with in MCTS + DQN (rows "MCTS + DQN + NAME")."""
-
-FINDINGS = (
-    Finding("(1) the DQN agent is weaker than the IDM agent", "table1", "IDM Agent", "DQN Agent", "success_rate"),
-    Finding("(1) the DQN agent is weaker than DIPP", "table1", "DIPP", "DQN Agent", "success_rate"),
-    Finding(
-        "(1) the DQN agent is weaker than MCTS + DQN",
-        "table1",
-        "MCTS + DQN + Offline model",
-        "DQN Agent",
-        "success_rate",
-    ),
-    *(
-        Finding(
-            f"(1) MCTS + DQN with {name} performs like ours offline",
-            "table1",
-            f"MCTS + DQN + {name}",
-            "MCTS + DQN + Offline model",
-            metric,
-            alike=True,
-        )
-        for name in BASELINES
-        for metric in ("success_rate", "episode_reward")
-    ),
-    *(
-        Finding(
-            f"(1) the online model plans better than {name}",
-            "table1",
-            "MCTS + DQN + Online update",
-            f"MCTS + DQN + {name}",
-            metric,
-        )
-        for name in BASELINES
-        for metric in ("success_rate", "episode_reward")
-    ),
-    *(
-        Finding(f"(2) DQN prior beats {name} prior ({model} model)", "table1", f"MCTS + DQN + {m}", other, metric)
-        for model, m in (("offline", "Offline model"), ("online", "Online update"))
-        for name, other in (
-            ("uniform", f"MCTS + {m}"),
-            ("IL", f"MCTS + IL + {m}"),
-        )
-        for metric in ("success_rate", "episode_reward")
-    ),
-    *(
-        Finding(f"(3) online belief is more consistent than offline ({p})", "table1", on, off, "consistency", False)
-        for p, on, off in (
-            ("uniform prior", "MCTS + Online update", "MCTS + Offline model"),
-            ("DQN prior", "MCTS + DQN + Online update", "MCTS + DQN + Offline model"),
-            *((f"{name} model", "MCTS + DQN + Online update", f"MCTS + DQN + {name}") for name in BASELINES),
-        )
-    ),
-    *(
-        Finding(f"(2) with the reward at the paper's scale, DQN prior beats {name} prior", "table1", scaled, other, m)
-        for name, other in (("uniform", "MCTS + Offline model"), ("IL", "MCTS + IL + Offline model"))
-        for scaled in ("MCTS + DQN + Offline model (reward x 0.25)",)
-        for m in ("success_rate", "episode_reward")
-    ),
-    *(
-        Finding(
-            f"(3) on the same scenes, the belief is more {what} than its offline model ({p})",
-            "table1",
-            row,
-            row,
-            metric,
-            higher,
-            against=f"offline_{metric}",
-        )
-        for p, row in (
-            ("uniform prior", "MCTS + Online update"),
-            ("DQN prior", "MCTS + DQN + Online update"),
-            ("full method", "MCTS + DQN + Online update (w/ ego)"),
-        )
-        for what, metric, higher in (
-            ("consistent", "consistency", False),
-            ("accurate in its scores", "score_accuracy", True),
-        )
-    ),
-    Finding(
-        "(3) online belief estimates intention probabilities better (DQN prior)",
-        "table1",
-        "MCTS + DQN + Online update",
-        "MCTS + DQN + Offline model",
-        "score_accuracy",
-    ),
-    Finding(
-        "(4) the ego's plan in the belief update raises episode reward",
-        "table1",
-        "MCTS + DQN + Online update (w/ ego)",
-        "MCTS + DQN + Online update",
-        "episode_reward",
-    ),
-    Finding("option length 20 beats 1 (success)", "table2", "20", "1", "success_rate"),
-    Finding("option length 20 beats 1 (reward)", "table2", "20", "1", "episode_reward"),
-    Finding("option length 20 decides faster than 1", "table2", "20", "1", "decision_ms_median", False),
-    Finding("p_th 0.15 beats p_th 0 (reward)", "table3", "0.15", "0", "episode_reward"),
-    Finding("p_th 0.15 beats the most likely mode only (success)", "table3", "0.15", "p_max", "success_rate"),
-    Finding("p_th 0.15 beats the most likely mode only (reward)", "table3", "0.15", "p_max", "episode_reward"),
-)
-
-
-def same_steps_difference(reports: list[dict[str, Any]], metric: str, against: str) -> tuple[float, float, str]:
-    """metric − against within each evaluation (two models measured on the same steps), and the
-    standard error of its mean over the evaluations (seeds)."""
-    d = np.array([r[metric] - r[against] for r in reports if r.get(metric) is not None and r.get(against) is not None])
-    if not len(d):
-        raise ValueError(f"{metric} and {against} are not both reported")
-    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
-    return float(d.mean()), se, f"paired within {len(d)} evaluations"
-
-
-def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]], metric: str) -> tuple[float, float, str]:
-    """a − b and its standard error. Task metrics: per scenario (both rows play the same scenarios;
-    each scenario's value averaged over a row's seeds), so scenario difficulty cancels. Prediction
-    metrics exist per evaluation only: the difference of the seed means, with Welch's standard error."""
-    if metric in EPISODE_FIELDS:
-        field = EPISODE_FIELDS[metric]
-
-        def per_scenario(reports: list[dict[str, Any]]) -> dict[str, float]:
-            rows: dict[str, list[float]] = {}
-            for r in reports:
-                for s in r["scenarios"]:
-                    rows.setdefault(s["scenario"], []).append(float(s[field]))
-            return {k: float(np.mean(v)) for k, v in rows.items()}
-
-        pa, pb = per_scenario(a), per_scenario(b)
-        common = sorted(set(pa) & set(pb))
-        d = np.array([pa[k] - pb[k] for k in common])
-        return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))), f"paired over {len(d)} scenarios"
-    va = np.array([r[metric] for r in a if r.get(metric) is not None], dtype=float)
-    vb = np.array([r[metric] for r in b if r.get(metric) is not None], dtype=float)
-    if not len(va) or not len(vb):
-        raise ValueError(f"{metric} is not reported by both rows")
-
-    def var_of_mean(v: np.ndarray) -> float:
-        return float(v.var(ddof=1) / len(v)) if len(v) > 1 else 0.0
-
-    se = float(np.sqrt(var_of_mean(va) + var_of_mean(vb)))
-    return float(va.mean() - vb.mean()), se, f"seed means ({len(va)} vs {len(vb)} evaluations)"
-
-
-VERDICTS = ("holds", "within noise", "reversed", "differs", "no spread")
-
-
-def verdict(diff: float, se: float, higher_is_better: bool, alike: bool = False) -> str:
-    """'holds' / 'reversed' when the difference exceeds two standard errors, else 'within noise';
-    for a claim that two rows are alike, 'holds' within two standard errors, else 'differs'.
-    'no spread' when a difference has no standard error to be judged by (one evaluation a side)."""
-    signed = diff if higher_is_better else -diff
-    if se == 0 and diff != 0:
-        return "no spread"
-    if abs(diff) <= 2 * se:
-        return "holds" if alike else "within noise"
-    if alike:
-        return "differs"
-    return "holds" if signed > 0 else "reversed"
-
-
-def check_findings(tables: dict[str, dict[str, Any]], results: Path) -> list[dict[str, Any]]:
-    found = []
-    for f in FINDINGS:
-        t = tables.get(f.table, {})
-        if f.better not in t or f.worse not in t:
-            print(f"note: not tested (rows not in {f.table}): {f.claim}", file=sys.stderr)
-            continue
-        if f.against is not None:
-            if t[f.better].get(f.against) is None:
-                print(f"note: not tested ({f.against} not reported): {f.claim}", file=sys.stderr)
-                continue
-            diff, se, how = same_steps_difference(load_raw(results, t[f.better]), f.metric, f.against)
-            ours = [t[f.better][f.metric], t[f.better][f.against]]
-            paper_a, paper_b = t[f.better]["paper"].get(f.metric), None
-        else:
-            diff, se, how = paired_difference(load_raw(results, t[f.better]), load_raw(results, t[f.worse]), f.metric)
-            ours = [t[f.better][f.metric], t[f.worse][f.metric]]
-            paper_a, paper_b = t[f.better]["paper"].get(f.metric), t[f.worse]["paper"].get(f.metric)
-        found.append(
-            {
-                "claim": f.claim,
-                "metric": f.metric,
-                "better": f.better,
-                "worse": f.worse,
-                "ours": ours,
-                "difference": diff,
-                "standard_error": se,
-                "test": how,
-                "verdict": verdict(diff, se, f.higher_is_better, f.alike),
-                "paper": [paper_a, paper_b],
-            }
-        )
-    return found
 
 
 # ---- markdown -------------------------------------------------------------------------------

@@ -16,16 +16,16 @@ from tqdm import tqdm
 
 from common.config import Config
 from common.experience import EpisodeBuffer
-from learner.losses import consistency_loss, gmm_loss
-from learner.metrics import min_ade, score_accuracy
-from learner.models.networks import Networks
-from learner.online import (
+from learner.hindsight import (
     consecutive_pairs,
     episodes_beliefs,
     filled_rows,
     hindsight_belief_loss,
     hindsight_predictions,
 )
+from learner.losses import consistency_loss, gmm_loss
+from learner.metrics import min_ade, score_accuracy
+from learner.models.networks import Networks
 
 
 @torch.no_grad()

@@ -8,7 +8,7 @@ from torch import Tensor
 
 from learner.drivable import LANE_HALF_WIDTH_M, OFFROAD_EVERY, centreline_distance, lane_waypoints, on_map
 from learner.metrics import consistency
-from learner.models.decoder import GMMOutput
+from learner.models.gmm import GMMOutput
 
 
 def positive_mode(mean: Tensor, target: Tensor, valid: Tensor) -> Tensor:

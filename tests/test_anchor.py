@@ -19,10 +19,10 @@ from actors.scenarios import Scenario
 from common.config import AnchorName, Config
 from common.layout import AGENT_FEATURES, MAP_FEATURES
 from common.variants import get_variant
+from learner.hindsight import hindsight_predictions
 from learner.models.anchor import ANCHORS, anchor_times, constant_velocity_anchor, interpolation, lane_anchor
 from learner.models.decoder import TrajectoryBasis
 from learner.models.networks import Networks
-from learner.online import hindsight_predictions
 
 RADIUS, WAYPOINTS, POLYLINES, SPEED = 30.0, 20, 6, 10.0
 NA = 3  # the ego, an agent on the lane, an agent on the same spot facing the other way

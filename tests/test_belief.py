@@ -16,10 +16,11 @@ from actors.scenarios import Scenario
 from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
 from common.variants import get_variant
+from learner.hindsight import episode_beliefs, episodes_beliefs
 from learner.models.belief import KEEP_BIAS_INIT, BeliefUpdate, held_prediction
-from learner.models.decoder import GMMOutput
+from learner.models.gmm import GMMOutput
 from learner.models.networks import Networks
-from learner.online import Learner, episode_beliefs, episodes_beliefs
+from learner.online import Learner
 
 
 def scrambled(net: Networks, seed: int = 0, scale: float = 0.3) -> Networks:

@@ -19,7 +19,7 @@ from learner.drivable import (
     on_map,
 )
 from learner.losses import offroad_losses
-from learner.models.decoder import GMMOutput
+from learner.models.gmm import GMMOutput
 from learner.offline import trajectory_quality
 
 NA, T, M = 3, 2 * OFFROAD_EVERY, 2  # ego + 2 other agents, 20 future steps, 2 modes

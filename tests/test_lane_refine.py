@@ -17,11 +17,11 @@ from actors.scenarios import Scenario
 from common.config import Config
 from common.variants import get_variant
 from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
-from learner.models.decoder import GMMOutput
+from learner.hindsight import hindsight_predictions
+from learner.models.gmm import GMMOutput
 from learner.models.lane_refine import FAR_M, FEATURES, POLYLINES, SIGMA_M, LaneRefinement, Lanes, lane_features
 from learner.models.networks import Networks
 from learner.offline import offline_losses
-from learner.online import hindsight_predictions
 from tests.test_models import make_batch as model_batch
 
 N_W = 20

@@ -14,8 +14,9 @@ from learner import checkpoint
 from learner.checkpoint import FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, load_part, save_checkpoint
 from learner.losses import gmm_loss, positive_mode
 from learner.models.anchor import anchor_times, constant_velocity_anchor
-from learner.models.decoder import RESIDUAL_SCALE, GMMOutput, TrajectoryBasis
+from learner.models.decoder import RESIDUAL_SCALE, TrajectoryBasis
 from learner.models.encoder import QueryCentricAttention, naive_attention
+from learner.models.gmm import GMMOutput
 from learner.models.networks import Networks, relative_poses_torch
 from tests.conftest import ROOT
 

@@ -12,12 +12,12 @@ import torch
 
 from actors.dataset import log_offline_dataset
 from common.config import AnchorName, Config
+from distributed.offline import main as offline_main
 from learner.checkpoint import load_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
 from learner.models.decoder import GMMDecoder
 from learner.models.networks import Networks
 from learner.offline import evaluate_offline, offline_losses
-from learner.offline import main as offline_main
 
 
 @pytest.fixture(scope="module")

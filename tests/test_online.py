@@ -22,18 +22,11 @@ from common.variants import VARIANTS, get_variant
 from distributed.launch import main as launch_main
 from distributed.local import LocalRunner
 from distributed.probe import Probe
-from learner.models.decoder import GMMOutput
+from learner.hindsight import consecutive_pairs
+from learner.models.gmm import GMMOutput
 from learner.models.networks import Networks
-from learner.online import (
-    EPISODE_FIELDS_ADDED,
-    Learner,
-    ReplayBuffer,
-    clipped_double_q_target,
-    consecutive_pairs,
-    episode_from_state,
-    episode_state,
-    epsilon_at,
-)
+from learner.online import Learner, clipped_double_q_target, epsilon_at
+from learner.replay import EPISODE_FIELDS_ADDED, ReplayBuffer, episode_from_state, episode_state
 from tests.conftest import ROOT
 
 

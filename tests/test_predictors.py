@@ -153,8 +153,8 @@ def test_offline_training_and_evaluation_in_mcts_dqn(
 ) -> None:
     from distributed.evaluate import main as evaluate
     from distributed.launch import main as launch
+    from distributed.offline import main as offline_main
     from learner.checkpoint import load_checkpoint
-    from learner.offline import main as offline_main
 
     args = [*smoke_args, "--set", f"model.predictor={name}"]
     assert offline_main([*args, "--out", str(tmp_path), "--no-progress"]) == 0

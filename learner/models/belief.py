@@ -34,8 +34,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from learner.models.decoder import GMMOutput
 from learner.models.encoder import POSE_SCALE, mlp
+from learner.models.gmm import GMMOutput
 
 KEEP_BIAS_INIT = -4.0
 """Keep gate at initialisation: sigmoid(-4) = 0.018, so an untrained f_rho follows z_t."""

@@ -7,8 +7,9 @@ from dataclasses import dataclass
 
 from torch import Tensor, nn
 
-from learner.models.decoder import GMMOutput, TrajectoryBasis
+from learner.models.decoder import TrajectoryBasis
 from learner.models.encoder import mlp, pose_features
+from learner.models.gmm import GMMOutput
 
 
 @dataclass

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from learner.losses import gmm_loss
 from learner.models.anchor import interpolation
 from learner.models.encoder import mlp
+from learner.models.gmm import GMMOutput
 
 MIN_SIGMA = 0.05  # metres; keeps the Gaussian log-likelihood finite
 RESIDUAL_SCALE = 5.0  # metres per unit of network output
@@ -18,17 +19,6 @@ SIGMA_SCALE = 2.0  # metres per unit of the softplus output
 BASIS_DEGREE = 7
 """Degree of the Bernstein polynomials trajectories are decoded in. 7 bends enough for a 90-degree
 turn followed by a straight within 8 s; a step-to-step zig-zag is not expressible at all."""
-
-
-@dataclass
-class GMMOutput:
-    mean: Tensor  # (..., M, T_f, 2) positions in the agent's frame
-    sigma: Tensor  # (..., M, T_f, 2)
-    logits: Tensor  # (..., M) mode scores; softmax gives probabilities
-
-    @property
-    def probs(self) -> Tensor:
-        return torch.softmax(self.logits, dim=-1)
 
 
 def bernstein(degree: int, steps: int) -> Tensor:
@@ -99,7 +89,5 @@ class GMMDecoder(nn.Module):
     def loss(
         self, latent: Tensor, anchor: Tensor, target: Tensor, valid: Tensor, ctx: object, tokens: Tensor
     ) -> tuple[Tensor, GMMOutput]:
-        from learner.losses import gmm_loss  # losses imports this module
-
         out = self(latent, anchor)
         return gmm_loss(out, target, valid)[0], out

@@ -15,8 +15,8 @@ from torch import Tensor, nn
 from common.config import Config
 from learner.losses import gmm_loss
 from learner.models.context import AttentionDecoder, QueryBlock, SceneContext, TrajectoryHead
-from learner.models.decoder import GMMOutput
 from learner.models.encoder import POSE_SCALE, mlp, pose_features
+from learner.models.gmm import GMMOutput
 
 
 class GameFormerDecoder(AttentionDecoder):

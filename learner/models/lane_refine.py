@@ -27,8 +27,9 @@ from torch import Tensor, nn
 
 from learner.drivable import headings_of, waypoints_of
 from learner.losses import change_frame
-from learner.models.decoder import RESIDUAL_SCALE, GMMOutput, TrajectoryBasis
+from learner.models.decoder import RESIDUAL_SCALE, TrajectoryBasis
 from learner.models.encoder import POSE_SCALE, mlp
+from learner.models.gmm import GMMOutput
 
 POINT_EVERY = 10
 """Steps between the points a stage looks up lanes for (1 s at 0.1 s steps)."""

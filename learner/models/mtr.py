@@ -18,8 +18,8 @@ from torch import Tensor, nn
 from common.config import Config
 from learner.losses import gmm_loss
 from learner.models.context import AttentionDecoder, QueryBlock, SceneContext, TrajectoryHead
-from learner.models.decoder import GMMOutput
 from learner.models.encoder import POSE_SCALE, mlp
+from learner.models.gmm import GMMOutput
 
 
 def kmeans(points: np.ndarray, k: int, iterations: int = 25, seed: int = 0) -> np.ndarray:

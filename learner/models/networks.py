@@ -18,9 +18,10 @@ from learner.drivable import map_prior, waypoints_of
 from learner.models.anchor import agent_anchors, anchor_times
 from learner.models.belief import BeliefUpdate
 from learner.models.context import SceneContext
-from learner.models.decoder import GMMDecoder, GMMOutput
+from learner.models.decoder import GMMDecoder
 from learner.models.encoder import SceneEncoder
 from learner.models.gameformer import GameFormerDecoder
+from learner.models.gmm import GMMOutput
 from learner.models.lane_refine import LaneRefinement, Lanes
 from learner.models.mtr import MTRDecoder
 from learner.models.qnet import TwinQ
