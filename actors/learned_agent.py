@@ -20,7 +20,6 @@ from actors.geometry import to_local, wrap_angle
 from actors.planner.agent import MCTSPolicy
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
 from actors.predictors import (
-    LaneMemory,
     ModelPredictor,
     Prediction,
     decode_prediction,
@@ -101,7 +100,6 @@ class LearnedAgent:
         planner = dataclasses.replace(cfg.planner, prior=variant.prior)
         self.planner = MCTSPolicy(planner, cfg.scenario.dt, cfg.model.prior_temperature)
         self.tracker = BeliefTracker()
-        self.lanes = LaneMemory(self.net)
         self.rng = np.random.default_rng(seed)
         self.epsilon = 0.0
         self.version = 0
@@ -130,7 +128,6 @@ class LearnedAgent:
 
     def reset(self, env: DrivingEnv) -> None:
         self.tracker.reset()
-        self.lanes.reset()
         if self.offline is not None:
             self.offline.reset(env)
         self._prev_plan = None
@@ -138,7 +135,7 @@ class LearnedAgent:
 
     @torch.inference_mode()
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
-        rows, ctx, anchor = encode_observation(self.net, obs, scene, self.lanes)
+        rows, ctx, anchor = encode_observation(self.net, obs)
         z = ctx.z
         poses = scene.agents.pose[rows]
         ids = scene.agents.ids[rows]

@@ -21,7 +21,6 @@ from actors.expert import privileged_futures
 from actors.geometry import to_global, to_local, wrap_angle
 from actors.scenario_log import LogCache, ScenarioLog
 from learner.drivable import headings_of, waypoints_of
-from learner.models.anchor import ANCHORS
 from learner.models.belief import held_prediction
 from learner.models.context import SceneContext
 from learner.models.gmm import GMMOutput
@@ -173,62 +172,13 @@ class LogPredictor:
         return out
 
 
-class LaneMemory:
-    """Each agent's lane anchor of its last step, by id, in the world frame, for one episode: what
-    the next step's rollout holds to (`lane_anchor`'s `prior`) so a lane mode stays on the branch
-    it took. Holds nothing for a model without a lane anchor."""
-
-    def __init__(self, net: Networks) -> None:
-        self.lane = ANCHORS[net.anchor].index("lane") if "lane" in ANCHORS[net.anchor] else None
-        self.knots = np.concatenate([[0.0], net.anchor_times.numpy().astype(np.float64)])
-        self.last: dict[int, tuple[float, F]] = {}  # id -> (time, (K + 1, 2) world points, its start first)
-
-    def reset(self) -> None:
-        self.last.clear()
-
-    def prior(self, ids: NDArray[np.int64], poses: F, now: float, tokens: int) -> torch.Tensor | None:
-        """(1, tokens, K, 2): where the last lane anchor of each agent (ids and current poses of
-        tokens 0.., ego first) is at this step's anchor times (`now` + the anchor's, in seconds), in
-        its current frame; NaN for an agent without one and for padding tokens."""
-        if self.lane is None or not self.last:
-            return None
-        out = np.full((tokens, len(self.knots) - 1, 2), np.nan)
-        for row, agent_id in enumerate(ids[:tokens]):
-            seen = self.last.get(int(agent_id))
-            if seen is None:
-                continue
-            then, points = seen
-            t = self.knots[1:] + (now - then)  # this step's times on that anchor's clock
-            # linear between its points, and on along its last segment past its horizon
-            hi = np.clip(np.searchsorted(self.knots, t), 1, len(self.knots) - 1)
-            frac = ((t - self.knots[hi - 1]) / (self.knots[hi] - self.knots[hi - 1]))[:, None]
-            out[row] = to_local(points[hi - 1] + frac * (points[hi] - points[hi - 1]), poses[row])
-        return torch.from_numpy(out.astype(np.float32))[None]
-
-    def remember(self, ids: NDArray[np.int64], poses: F, now: float, anchor: torch.Tensor) -> None:
-        """Keep the lane anchors (anchor (T_a, R, K, 2), agent frames) of the agents `ids` at `poses`."""
-        if self.lane is None:
-            return
-        n = min(len(ids), anchor.shape[0])
-        world = to_global(anchor[:n, self.lane].double().numpy(), poses[:n, None, :])
-        for row in range(n):
-            self.last[int(ids[row])] = (now, np.concatenate([poses[row, None, :2], world[row]]))
-
-
 def encode_observation(
-    net: Networks, obs: dict[str, NDArray[Any]], scene: Scene | None = None, lanes: LaneMemory | None = None
+    net: Networks, obs: dict[str, NDArray[Any]]
 ) -> tuple[NDArray[np.intp], SceneContext, torch.Tensor]:
     """f_theta on one observation: the tracked agents' token rows, the scene context (its tokens
-    z, (1, T, D)) and every agent token's anchors (T_a, R, K, 2), held to `lanes`' and kept there
-    (with the scene the observation is of)."""
+    z, (1, T, D)) and every agent token's anchors (T_a, R, K, 2)."""
     batch = obs_to_batch([obs])
-    if lanes is not None and scene is not None:
-        ids, poses, now = scene.agents.ids, scene.agents.pose, scene.step * scene.dt
-        anchor = net.anchors(batch, lanes.prior(ids, poses, now, batch["agents"].shape[1]))[0]
-        lanes.remember(ids, poses, now, anchor)
-    else:
-        anchor = net.anchors(batch)[0]
-    return tracked_rows(obs), net.context(batch), anchor
+    return tracked_rows(obs), net.context(batch), net.anchors(batch)[0]
 
 
 def observed_lanes(
@@ -297,13 +247,12 @@ class ModelPredictor:
 
     def __init__(self, networks: Networks) -> None:
         self.net = networks.eval().requires_grad_(False)
-        self.lanes = LaneMemory(self.net)
 
     def reset(self, env: DrivingEnv) -> None:
-        self.lanes.reset()
+        pass
 
     @torch.inference_mode()
     def predict(self, obs: dict[str, NDArray[Any]], scene: Scene) -> Prediction:
-        rows, ctx, anchor = encode_observation(self.net, obs, scene, self.lanes)
+        rows, ctx, anchor = encode_observation(self.net, obs)
         z = ctx.z
         return decode_prediction(self.net, z[0], z[0, rows], anchor, rows, scene, ctx)

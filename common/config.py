@@ -81,7 +81,6 @@ class ObservationConfig:
 
 
 PredictorName = Literal["gmm", "mtr", "gameformer"]
-AnchorName = Literal["constant_velocity", "lane", "mixed"]
 InferenceRuntime = Literal["onnx", "torch"]
 ATTENTION_PREDICTORS = ("mtr", "gameformer")
 """model.predictor values whose f_phi is an attention decoder (the MTR- and GameFormer-style baselines)."""
@@ -108,9 +107,6 @@ class ModelConfig:
     """f_phi: the paper's MLP GMM decoder, or an MTR-style / GameFormer-style attention decoder."""
     decoder_layers: int = bounded(3, 1, 12)
     """MTR-style refinement layers, or GameFormer-style levels (level 0 to decoder_layers - 1)."""
-    anchor: AnchorName = "constant_velocity"
-    """What decoded modes are residuals on: the agent at its current speed straight ahead, along the
-    observed lane centrelines, or half the modes each way (`learner.models.anchor`)."""
     frame_gate: bool = True
     """f_rho also holds each agent's frame: a learned gate keeps part of the heading its
     predictions were made in, so they stop turning with every change of the agent's heading
@@ -221,14 +217,6 @@ class TrainingConfig:
     """Epochs between halvings of the offline learning rate."""
     offline_batch_size: int = bounded(256, 1, 65_536)
     """Offline batch size."""
-    offline_offroad_weight: float = bounded(0.0, 0.0, None)
-    """Weight of the decoder's off-road term (metres beyond a lane's half-width, every mode) in
-    offline training. 0, the default, trains on the paper's GMM loss alone: at 1 the term cost more
-    accuracy than it bought (docs/MEASUREMENTS.md)."""
-    offline_offroad_score_weight: float = bounded(0.0, 0.0, None)
-    """Weight of the decoder's off-road score term (the expected metres beyond a lane's half-width
-    under the mode probabilities, distances fixed: it scores off-road modes down, moves none) in
-    offline training. 0, the default, keeps the paper's loss (docs/MEASUREMENTS.md)."""
     online_scenarios: int = bounded(2_000, 1, 10_000_000)
     """Online training draws from the first this-many `online` suite candidates that the expert filter
     admits (the paper: 2,000 scenarios)."""
@@ -327,9 +315,6 @@ class DistributedConfig:
     """Ray restarts of a rollout actor before the run gives up on it."""
     publish_every_episodes: int = bounded(1, 1, None)
     """The learner publishes a new weight version after this many committed episodes (from any actor)."""
-    weight_sync: Literal["episode", "step"] = "step"
-    """When a rollout actor asks for newer weights: at every step (without waiting for the
-    answer), or only between episodes."""
     learner_num_cpus: float = bounded(0.0, 0.0, 256.0)
     """CPUs the learner reserves (0 lets it share with the actors on a small machine)."""
     learner_threads: int = bounded(1, 1, 256)

@@ -176,7 +176,7 @@ def require_offline(row: Row) -> Path:
     path = offline_checkpoint(row.predictor)
     if not path.is_file():
         raise ConfigError(
-            f"{path.name} not found: train it with `python -m learner.offline --config configs/default.yaml "
+            f"{path.name} not found: train it with `python -m distributed.offline --config configs/default.yaml "
             f"--set model.predictor={row.predictor} --out runs/offline_{row.predictor}` and export "
             f"checkpoints/last.pt with `python -m learner.export ... checkpoints/{path.name} --half`"
         )

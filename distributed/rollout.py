@@ -5,7 +5,7 @@ a dead predecessor staged is discarded), and pulls the latest weights. It then p
 until the learner says the run is done: transitions go out in chunks of `chunk_size`, then the
 episode's prediction buffer (the learner's commit point), then the episode's statistics. At most
 `max_in_flight` sends are unacknowledged; past that the actor waits, and counts that it did.
-Weights are pulled only when newer, at episode or step boundaries (`distributed.weight_sync`).
+Weights are pulled only when newer: asked for at every step without waiting for the answer.
 """
 
 from __future__ import annotations
@@ -127,12 +127,10 @@ class RolloutWorker:
         return self.report()
 
     def play_episode(self) -> None:
-        step_sync = self.cfg.distributed.weight_sync == "step"
         stream = EpisodeStream(self.cfg.distributed.chunk_size, self._send)
         t0 = time.perf_counter()
         scenario = self.pool.draw(self.rng)
-        sync = self.sync_nowait if step_sync else None
-        stats, buffer = self.actor.run_episode(scenario, self._epsilon, stream.transition, sync)
+        stats, buffer = self.actor.run_episode(scenario, self._epsilon, stream.transition, self.sync_nowait)
         elapsed = time.perf_counter() - t0
         self.counters["env_steps"] += stats.steps
         stream.finish(

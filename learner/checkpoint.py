@@ -36,14 +36,22 @@ OLD_FORMATS = {
 """What changed in the networks since each older format, for the message that refuses one."""
 
 MEANT_BEFORE = {
-    ("model", "anchor"): "constant_velocity",
     ("model", "offroad_prior"): 0.0,
     ("model", "frame_gate"): False,
     ("model", "lane_refinement"): 0,
 }
 """Config keys added within this format version, with what a stored config that predates each one
 meant: such a checkpoint is read with that value, not with whatever the key's default is today
-(checkpoints from before `model.anchor` decode on the straight anchor, whatever the default)."""
+(checkpoints from before `model.lane_refinement` decode without it, whatever the default)."""
+
+REMOVED = {
+    ("model", "anchor"): "constant_velocity",
+    ("training", "offline_offroad_weight"): 0.0,
+    ("training", "offline_offroad_score_weight"): 0.0,
+    ("distributed", "weight_sync"): "step",
+}
+"""Config keys a later release removed, with the one value the code still implements: a stored
+config holding that value is read without the key, one holding another is refused by name."""
 
 
 class CheckpointError(RuntimeError):
@@ -108,47 +116,44 @@ def load_checkpoint(source: Path | bytes, expect: Config | None = None) -> Check
         why = OLD_FORMATS.get(raw["format_version"])
         raise CheckpointError(
             f"{path}: checkpoint format version {raw['format_version']}, this code reads version {FORMAT_VERSION}"
-            + (f" ({why}); retrain it, e.g. python -m learner.offline" if why else "")
+            + (f" ({why}); retrain it, e.g. python -m distributed.offline" if why else "")
         )
     try:
-        cfg = config_from_dict(stored_config(raw["config"]), f"{path} (stored config)")
+        cfg = config_from_dict(stored_config(raw["config"], path), f"{path} (stored config)")
     except ConfigError as exc:
         raise CheckpointError(str(exc)) from exc
     ckpt = Checkpoint(cfg, raw["model"], raw.get("optimizer"), raw.get("state") or {}, raw.get("metadata") or {})
     if expect is not None:
         from learner.models.networks import Networks
 
-        check_fits(path, ckpt, Networks(expect), expect)
+        check_shapes(path, ckpt.model, Networks(expect))
     return ckpt
-
-
-def check_fits(path: Path | str, ckpt: Checkpoint, into: nn.Module, cfg: Config) -> None:
-    """That a checkpoint's networks fit those `cfg` builds (`into`): the same shapes, and modes that
-    are residuals on the same anchor (the same shapes, another meaning)."""
-    check_shapes(path, ckpt.model, into)
-    if ckpt.config.model.anchor != cfg.model.anchor:
-        raise CheckpointError(
-            f"{path}: its modes are residuals on the {ckpt.config.model.anchor!r} anchor, the config's on "
-            f"{cfg.model.anchor!r} (model.anchor)"
-        )
 
 
 def load_networks(source: Path | bytes, cfg: Config) -> Networks:
     """The networks `cfg` builds, holding a checkpoint's weights: how a run, an evaluation or a probe
-    turns a checkpoint into networks (`check_fits` first)."""
+    turns a checkpoint into networks (`check_shapes` first)."""
     from learner.models.networks import Networks
 
     net, ckpt = Networks(cfg), load_checkpoint(source)
-    check_fits(source_name(source), ckpt, net, cfg)
+    check_shapes(source_name(source), ckpt.model, net)
     net.load_state_dict(ckpt.model)
     return net
 
 
-def stored_config(data: Any) -> Any:
-    """A checkpoint's stored config dict with every key of `MEANT_BEFORE` it lacks filled in."""
+def stored_config(data: Any, name: object = "a checkpoint") -> Any:
+    """A checkpoint's stored config dict with every key of `MEANT_BEFORE` it lacks filled in and
+    every key of `REMOVED` taken out (a ConfigError where it holds a value no longer implemented)."""
     if not isinstance(data, dict):
         return data  # config_from_dict's error to report
     out = {sec: dict(v) if isinstance(v, dict) else v for sec, v in data.items()}
+    for (sec, key), kept in REMOVED.items():
+        section = out.get(sec)
+        if isinstance(section, dict) and key in section and section.pop(key) != kept:
+            raise ConfigError(
+                f"{name}: its stored config has {sec}.{key}={data[sec][key]!r}, an option this release removed (only "
+                f"{kept!r} remains, docs/MEASUREMENTS.md says why); use the release that trained it, or retrain"
+            )
     for (sec, key), value in MEANT_BEFORE.items():
         if isinstance(out.setdefault(sec, {}), dict):
             out[sec].setdefault(key, value)

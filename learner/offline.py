@@ -46,13 +46,11 @@ def scored_futures(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.
     return batch["futures"], batch["futures_valid"].bool() & present[..., None]
 
 
-def offline_losses(
-    net: Networks, batch: dict[str, torch.Tensor], offroad_weight: float = 0.0, offroad_score_weight: float = 0.0
-) -> tuple[dict[str, torch.Tensor], GMMOutput]:
-    """f_phi's own loss on every other agent (the GMM loss, or the MTR / GameFormer variants of
-    it) plus its two off-road terms (`offroad_losses`: on the modes' positions, and on their
-    probabilities) at the given weights, the GMM loss of the IL ego head, and minADE;
-    with the other agents' predictions."""
+def offline_losses(net: Networks, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], GMMOutput]:
+    """The loss, f_phi's own on every other agent (the GMM loss, or the MTR / GameFormer variants
+    of it) plus the GMM loss of the IL ego head; beside it, untrained, minADE and the two off-road
+    measures (`offroad_losses`: the modes' distance off the lanes, and its expectation under the
+    mode probabilities); with the other agents' predictions."""
     ctx = net.context(batch)
     z, na = ctx.z, batch["agents"].shape[1]
     anchor = net.anchors(batch)
@@ -64,10 +62,10 @@ def offline_losses(
         refined = [gmm_loss(stage, fut[:, 1:], valid[:, 1:])[0] for stage in stages]
         agent_loss, others = torch.stack([agent_loss, *refined]).mean(), stages[-1]
     ego_loss, _ = gmm_loss(net.ego_head(z[:, :1], anchor[:, :1]), fut[:, :1], valid[:, :1])
-    offroad, offroad_score = offroad_losses(others, fut[:, 1:], valid[:, 1:], batch, 1)
     with torch.no_grad():
+        offroad, offroad_score = offroad_losses(others, fut[:, 1:], valid[:, 1:], batch, 1)
         ade = min_ade(others.mean, fut[:, 1:], valid[:, 1:])
-    total = agent_loss + ego_loss + offroad_weight * offroad + offroad_score_weight * offroad_score
+    total = agent_loss + ego_loss
     losses = {
         "loss": total,
         "agent_gmm": agent_loss,
@@ -114,7 +112,7 @@ def train_offline(
             disable=not progress,
         )
         for batch in bar:
-            losses, _ = offline_losses(net, batch, t.offline_offroad_weight, t.offline_offroad_score_weight)
+            losses, _ = offline_losses(net, batch)
             opt.zero_grad()
             losses["loss"].backward()
             torch.nn.utils.clip_grad_norm_(offline_parameters(net), 5.0)

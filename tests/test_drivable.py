@@ -77,33 +77,21 @@ def futures(offset: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 @pytest.mark.parametrize("offset, excess", [(1.5, 0.0), (3.0, 1.0), (4.5, 2.5)])
-def test_the_position_term_is_the_metres_beyond_the_lane_edge_and_moves_the_modes(offset: float, excess: float) -> None:
+def test_the_position_measure_is_the_metres_beyond_the_lane_edge(offset: float, excess: float) -> None:
     pred = predictions(offset)
     target, valid = futures()
     loss, _ = offroad_losses(pred, target, valid, scene(), 1)
     assert float(loss.detach()) == pytest.approx(excess / M, abs=1e-5)  # averaged over the two modes
-    if excess > 0:
-        loss.backward()
-        grad = pred.mean.grad
-        assert grad is not None and grad[:, :, 0].abs().sum() == 0 and grad[:, :, 1].abs().sum() > 0
 
 
-def test_the_score_term_moves_no_mode_and_scores_the_off_road_one_down() -> None:
-    logits = torch.zeros(1, 2, M, requires_grad=True)
-    target, valid = futures()
-    batch = scene()
-    values = []
-    for _ in range(50):
-        mean = predictions(3.0).mean
-        _, loss = offroad_losses(GMMOutput(mean, torch.ones_like(mean), logits), target, valid, batch, 1)
-        values.append(float(loss.detach()))
-        logits.grad = None
-        loss.backward()
-        assert mean.grad is None and logits.grad is not None
-        with torch.no_grad():
-            logits -= 5.0 * logits.grad
-    assert values[0] == pytest.approx(0.5, abs=1e-5)  # half the probability on a mode 1 m beyond the edge
-    assert float(torch.softmax(logits.detach(), -1)[..., 1].max()) < 0.1 and values[-1] < 0.1
+@pytest.mark.parametrize("likely, expected", [((0.0, 0.0), 0.5), ((3.0, -3.0), 0.0025), ((-3.0, 3.0), 0.9975)])
+def test_the_score_measure_is_the_expected_excess_under_the_mode_probabilities(
+    likely: tuple[float, float], expected: float
+) -> None:
+    mean = predictions(3.0).mean  # mode 0 on the lane, mode 1 1 m beyond its edge
+    logits = torch.tensor([[likely, likely]])
+    _, score = offroad_losses(GMMOutput(mean, torch.ones_like(mean), logits), *futures(), scene(), 1)
+    assert float(score.detach()) == pytest.approx(expected, abs=1e-4)
 
 
 def test_steps_whose_ground_truth_is_off_the_map_are_not_judged() -> None:

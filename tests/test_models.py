@@ -196,29 +196,43 @@ def test_a_checkpoint_for_another_model_size_says_which_tensor(cfg: Config, tmp_
 def test_a_stored_config_older_than_a_key_reads_what_it_meant_not_todays_default(
     cfg: Config, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # the shipped checkpoints predate `model.anchor`: were its default changed, they must still
-    # decode on the straight anchor they were trained on
+    # a checkpoint from before `model.lane_refinement` decodes without it, whatever the default
     path = tmp_path / "c.pt"
     save_checkpoint(path, Checkpoint(cfg, {}))
     raw = torch.load(path, weights_only=True)
-    del raw["config"]["model"]["anchor"]
+    del raw["config"]["model"]["lane_refinement"]
     torch.save(raw, path)
-    assert load_checkpoint(path).config.model.anchor == "constant_velocity"
-    monkeypatch.setattr(checkpoint, "MEANT_BEFORE", {("model", "anchor"): "lane"})
-    assert load_checkpoint(path).config.model.anchor == "lane"
-    mixed = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, anchor="mixed"))
-    save_checkpoint(path, Checkpoint(mixed, {}))
-    assert load_checkpoint(path).config.model.anchor == "mixed"  # a stored key is kept
+    assert load_checkpoint(path).config.model.lane_refinement == 0
+    monkeypatch.setattr(checkpoint, "MEANT_BEFORE", {("model", "lane_refinement"): 2})
+    assert load_checkpoint(path).config.model.lane_refinement == 2
+    refined = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, lane_refinement=1))
+    save_checkpoint(path, Checkpoint(refined, {}))
+    assert load_checkpoint(path).config.model.lane_refinement == 1  # a stored key is kept
 
 
-def test_a_checkpoint_on_another_anchor_is_refused(cfg: Config, tmp_path: Path) -> None:
-    # the same shapes, so only the stored config can tell: residuals on the wrong anchor are garbage
+@pytest.mark.parametrize(
+    ("section", "key", "value", "refused"),
+    [
+        ("model", "anchor", "constant_velocity", False),
+        ("model", "anchor", "mixed", True),
+        ("training", "offline_offroad_weight", 0.0, False),
+        ("training", "offline_offroad_weight", 1.0, True),
+        ("distributed", "weight_sync", "episode", True),
+    ],
+)
+def test_a_stored_config_with_a_removed_key_reads_only_the_value_that_remains(
+    cfg: Config, tmp_path: Path, section: str, key: str, value: object, refused: bool
+) -> None:
     path = tmp_path / "c.pt"
-    straight = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, anchor="constant_velocity"))
-    save_checkpoint(path, Checkpoint(straight, Networks(straight).state_dict()))
-    other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, anchor="mixed"))
-    with pytest.raises(CheckpointError, match=r"residuals on the 'constant_velocity' anchor, .* 'mixed'"):
-        load_checkpoint(path, expect=other)
+    save_checkpoint(path, Checkpoint(cfg, {}))
+    raw = torch.load(path, weights_only=True)
+    raw["config"][section][key] = value
+    torch.save(raw, path)
+    if refused:
+        with pytest.raises(CheckpointError, match=rf"c\.pt: its stored config has {section}\.{key}=.*removed"):
+            load_checkpoint(path)
+    else:
+        assert load_checkpoint(path).config == cfg
 
 
 @pytest.mark.parametrize(

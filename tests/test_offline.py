@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from actors.dataset import log_offline_dataset
-from common.config import AnchorName, Config
+from common.config import Config
 from distributed.offline import main as offline_main
 from learner.checkpoint import load_checkpoint
 from learner.dataset import DatasetError, OfflineDataset
@@ -70,27 +70,19 @@ def test_validation_metrics_pool_over_the_split_not_over_batches(dataset: Path, 
         assert one[key] == pytest.approx(whole[key], rel=1e-5), key
 
 
-@pytest.mark.parametrize("kind", ["mixed"])  # both anchors, the lane's first
-def test_modes_on_lane_anchors_train(dataset: Path, smoke_cfg: Config, kind: AnchorName) -> None:
-    # on real episodes: with no residual every mode is its anchor, so the most likely mode (mode 0,
-    # on the lane with either kind) is the lane anchor itself, and the losses reach the decoder
+def test_modes_on_their_anchors_train(dataset: Path, smoke_cfg: Config) -> None:
+    # on real episodes: with no residual every mode is its anchor, and the losses reach the decoder
     data = OfflineDataset(dataset)
     batch = data.batch(np.arange(min(len(data), 64)))
-    net = Networks(dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, anchor=kind)))
+    net = Networks(smoke_cfg)
     assert isinstance(net.decoder, GMMDecoder) and isinstance(last := net.decoder.traj[-1], torch.nn.Linear)
     torch.nn.init.zeros_(last.weight)
     torch.nn.init.zeros_(last.bias)
     losses, others = offline_losses(net, batch)
     losses["loss"].backward()
     assert torch.isfinite(losses["loss"]) and last.weight.grad is not None and last.weight.grad.abs().sum() > 0
-    lane = net.anchors(batch)[:, 1:, 0]
-    path = torch.einsum("tk,bakc->batc", net.decoder.basis.anchor_weights, lane)
+    path = torch.einsum("tk,bakc->batc", net.decoder.basis.anchor_weights, net.anchors(batch)[:, 1:, 0])
     torch.testing.assert_close(others.mean[:, :, 0], path)
-    straight_cfg = dataclasses.replace(
-        smoke_cfg, model=dataclasses.replace(smoke_cfg.model, anchor="constant_velocity")
-    )
-    straight = Networks(straight_cfg).anchors(batch)[:, 1:, 0]
-    assert float((lane - straight).abs().max()) > 1.0  # some agent's lane bends or is beside it
 
 
 def test_a_corrupt_shard_is_named(dataset: Path, tmp_path: Path) -> None:
@@ -112,7 +104,6 @@ def test_a_corrupt_shard_is_named(dataset: Path, tmp_path: Path) -> None:
 
 
 def test_a_dataset_of_another_config_is_not_mixed_in(dataset: Path, smoke_cfg: Config) -> None:
-    import dataclasses
 
     other = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, offline_stride=2))
     with pytest.raises(ValueError, match="another config"):

@@ -54,22 +54,20 @@ class TrajectoryBasis(nn.Module):
         return 2 * self.degree + 2 * (self.degree + 1)
 
     def forward(self, coef: Tensor, anchor: Tensor, logits: Tensor) -> GMMOutput:
-        """coef (..., M, outputs), anchor (..., R, K, 2) the points of the agent's R anchors (mode m
-        on anchor m * R // M), logits (..., M)."""
-        n, m, r = self.degree, coef.shape[-2], anchor.shape[-3]
+        """coef (..., M, outputs), anchor (..., R, K, 2) the points of the agent's anchor (R = 1:
+        every mode a residual on it), logits (..., M)."""
+        n = self.degree
         pos = coef[..., : 2 * n].unflatten(-1, (n, 2))
         sig = coef[..., 2 * n :].unflatten(-1, (n + 1, 2))
         path = torch.einsum("tk,...rkc->...rtc", self.anchor_weights, anchor)
-        if r > 1:
-            path = path[..., torch.arange(m, device=coef.device) * r // m, :, :]
         mean = path + RESIDUAL_SCALE * torch.einsum("tk,...kc->...tc", self.position, pos)
         sigma = SIGMA_SCALE * F.softplus(torch.einsum("tk,...kc->...tc", self.scale, sig)) + MIN_SIGMA
         return GMMOutput(mean, sigma, logits)
 
 
 class GMMDecoder(nn.Module):
-    """Modes are residuals on an anchor: the agent keeping its current speed, straight ahead or
-    along its lane (`model.anchor`), in its own frame. Without one an 8 s horizon means regressing
+    """Modes are residuals on an anchor: the agent keeping its current speed straight ahead, in its
+    own frame (`learner.models.anchor`). Without one an 8 s horizon means regressing
     positions of up to ~200 m from scratch; with it the network learns turns, braking and yielding.
     A mode is 30 polynomial coefficients, so the capacity sits in two hidden layers 4 D wide."""
 

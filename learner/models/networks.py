@@ -58,7 +58,6 @@ class Networks(nn.Module):
         self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
         self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps, m.frame_gate)
         self.q = TwinQ(m.hidden_dim, m.num_actions)
-        self.anchor = m.anchor
         self.offroad_prior = m.offroad_prior
         self.inference, self.cache_dir = m.inference, Path(cfg.scenario.cache_dir)
         self._onnx: OnnxEncoder | None = None
@@ -150,10 +149,9 @@ class Networks(nn.Module):
         z, mask = self.encode(batch)
         return SceneContext(z, mask, batch["rel_pose"], batch)
 
-    def anchors(self, batch: dict[str, Tensor], prior: Tensor | None = None) -> Tensor:
-        """(B, N_a, R, K, 2) every agent token's anchors (`model.anchor`), in its own frame;
-        `prior` (B, N_a, K, 2): where each agent's previous lane anchor is now (`lane_anchor`)."""
-        return agent_anchors(batch, current_speed(batch["agents"]), self.anchor_times, self.anchor, prior)
+    def anchors(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, N_a, R, K, 2) every agent token's anchors (`learner.models.anchor`), in its own frame."""
+        return agent_anchors(current_speed(batch["agents"]), self.anchor_times)
 
     def refine_stages(
         self, pred: GMMOutput, latent: Tensor, batch: dict[str, Tensor], tokens: Tensor
