@@ -111,15 +111,14 @@ class ModelConfig:
     """f_rho also holds each agent's frame: a learned gate keeps part of the heading its
     predictions were made in, so they stop turning with every change of the agent's heading
     (`learner.models.belief`); off: predictions in the agent's current frame."""
-    lane_refinement: int = bounded(0, 0, 4)
+    lane_refinement: int = bounded(2, 0, 4)
     """Stages that move and rescore every decoded mode by the observed lanes near its own points
     (`learner.models.lane_refine`), trained with f_phi offline and frozen online; 0: the decoder's
-    modes as they are (the straight model); `configs/default.yaml` and its shipped model use 2."""
-    offroad_prior: float = bounded(0.0, 0.0, None)
+    modes as they are (the straight model, `checkpoints/offline_straight.pt`)."""
+    offroad_prior: float = bounded(1.0, 0.0, None)
     """Nats a mode's score loses per unit of the share of its points off the observed lanes: a map
     likelihood on the mode probabilities wherever predictions are used (actors, validation), not in
-    training, so any checkpoint takes any value (`learner.drivable.map_prior`); 0: none.
-    `configs/default.yaml` and the shipped refined checkpoints use 1."""
+    training, so any checkpoint takes any value (`learner.drivable.map_prior`); 0: none."""
     prior_temperature: float = bounded(1.0, 1e-3, 1e6)
     """tau of the root's DQN prior softmax(Q / tau) (paper Eq. 9 has tau = 1): chosen after training
     on held-out `online` scenarios (`python -m distributed.tune_prior`) and stored with the model,
@@ -211,11 +210,11 @@ class TrainingConfig:
     """Fraction of offline episodes held out for validation."""
     offline_epochs: int = bounded(10, 1, 10_000)
     """Offline training epochs (the paper: 40)."""
-    offline_lr: float = bounded(2e-4, 0.0, 1.0)
+    offline_lr: float = bounded(5e-4, 0.0, 1.0)
     """AdamW learning rate of offline training, halved every `offline_lr_halving_epochs`."""
     offline_lr_halving_epochs: int = bounded(5, 1, 10_000)
     """Epochs between halvings of the offline learning rate."""
-    offline_batch_size: int = bounded(256, 1, 65_536)
+    offline_batch_size: int = bounded(64, 1, 65_536)
     """Offline batch size."""
     online_scenarios: int = bounded(2_000, 1, 10_000_000)
     """Online training draws from the first this-many `online` suite candidates that the expert filter
@@ -237,36 +236,25 @@ class TrainingConfig:
     belief_consistency_weight: float = bounded(0.3, 0.0, None)
     """Weight of the paper's consistency metric (squared metres between consecutive steps' predictions
     of an agent, every mode) added to the belief's hindsight GMM loss online (0: the GMM loss
-    alone). After 30,000 steps from the shipped offline model, three seeds, the belief against the
-    offline model on the same 50 `test` scenarios: 0.3 gave 0.29x its consistency at 0.98x its
-    minADE, 1 gave 0.23x at 1.07x (docs/MEASUREMENTS.md, "The online consistency weight")."""
-    belief_pretrain_consistency_weight: float = bounded(1.0, 0.0, None)
-    """The same weight in f_rho's offline pre-training: 1 gave 0.25x the offline model's consistency
-    at 0.96x its minADE on held-out expert episodes, 0.5 gave 0.30x at 0.93x (docs/MEASUREMENTS.md,
-    "The belief's frame"). The lane-refined model's belief needs 0.3 (see `belief_pretrain_driver`)."""
+    alone)."""
+    belief_pretrain_consistency_weight: float = bounded(0.3, 0.0, None)
+    """The same weight in f_rho's offline pre-training."""
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
     """Offline pre-training of f_rho: episodes of the `offline` suite (driven as
     `belief_pretrain_driver` says) whose consecutive frames it learns from before any online step
     (0: off, f_rho starts untrained)."""
-    belief_pretrain_driver: Literal["expert", "planner"] = "expert"
-    """Who drives those episodes: the expert, with its own poses from the current step on as the
-    ego's plan input (the shipped straight model's f_rho saw that input a step further ahead, since
-    fixed), or MCTS on the frozen offline model's predictions (uniform prior), with its previous
-    plan as the input, as the online actors drive (`configs/default.yaml`). On the lane-refined
-    model, 3 seeds of 10,000 steps: the planner's episodes gave the belief 0.27x the offline
-    model's consistency at 1.13x its minADE, and 0.32x at 1.04x with
-    `belief_pretrain_consistency_weight` 0.3; the expert's, one seed, 0.29x at 1.18x
-    (docs/MEASUREMENTS.md, "Lane refinement")."""
+    belief_pretrain_driver: Literal["expert", "planner"] = "planner"
+    """Who drives those episodes: MCTS on the frozen offline model's predictions (uniform prior),
+    with its previous plan as the ego's plan input, as the online actors drive; or the expert, with
+    its own poses from the current step on as that input (the straight model's f_rho)."""
     belief_pretrain_epochs: int = bounded(30, 1, 10_000)
     """Passes of f_rho's offline pre-training over those episodes."""
     belief_pretrain_lr: float = bounded(1e-3, 0.0, 1.0)
     """Adam learning rate of f_rho's offline pre-training (a few hundred updates must open the keep
     gate from its shut initialisation)."""
     finetune_decoder: bool = False
-    """Fine-tune f_phi online along with f_rho (the paper's Algorithm 2); false, the default, trains
-    f_rho alone, as its offline pre-training does: with f_phi free, the consistency term collapses
-    the modes (minADE 1.33-1.38x the offline model's after 10,000 steps, against 1.13x with f_phi
-    kept; docs/MEASUREMENTS.md)."""
+    """Fine-tune f_phi online along with f_rho (the paper's Algorithm 2); false trains f_rho alone,
+    as its offline pre-training does (with f_phi free the consistency term collapses the modes)."""
     lr_decay: float = bounded(0.7, 0.0, 1.0)
     """Multiplier applied to the online learning rate every `lr_decay_steps` (the paper: cut 30%)."""
     lr_decay_steps: int = bounded(50_000, 1, None)
@@ -318,7 +306,7 @@ class DistributedConfig:
     learner_num_cpus: float = bounded(0.0, 0.0, 256.0)
     """CPUs the learner reserves (0 lets it share with the actors on a small machine)."""
     learner_threads: int = bounded(1, 1, 256)
-    """Intra-op threads of the learner's updates (on 2 cores with 2 actors, 1: measured in the README)."""
+    """Intra-op threads of the learner's updates (1 suits 2 cores shared with 2 actors)."""
     stats_every_s: float = bounded(2.0, 0.1, None)
     """Seconds between the launcher's progress / TensorBoard updates."""
     max_message_mb: float = bounded(64.0, 0.001, 4096.0)

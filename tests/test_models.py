@@ -293,7 +293,7 @@ def test_export_keeps_the_weights_and_halves_the_size(cfg: Config, tmp_path: Pat
 
 @pytest.mark.parametrize(
     ("override", "error"),
-    [("model.offroad_prior=1.0", None), ("model.modes=4", "may set only"), ("model.offroad_prior=-1", "offroad_prior")],
+    [("model.offroad_prior=2.5", None), ("model.modes=4", "may set only"), ("model.offroad_prior=-1", "offroad_prior")],
 )
 def test_an_export_sets_only_what_no_network_learns(
     cfg: Config, tmp_path: Path, override: str, error: str | None
@@ -313,9 +313,10 @@ def test_an_export_sets_only_what_no_network_learns(
         return
     export(src, dst, half=False, overrides=[override])
     stored = load_checkpoint(dst, expect=cfg).config
-    assert stored.model.offroad_prior == 1.0 and stored.training == cfg.training
+    assert cfg.model.offroad_prior != 2.5
+    assert stored.model.offroad_prior == 2.5 and stored.training == cfg.training
     smoke = ROOT / "configs" / "smoke.yaml"
-    assert load_config_for(stored, "small.pt", smoke).model.offroad_prior == 1.0  # a run that leaves it unset
+    assert load_config_for(stored, "small.pt", smoke).model.offroad_prior == 2.5  # a run that leaves it unset
     assert load_config_for(stored, "small.pt", smoke, ["model.offroad_prior=0"]).model.offroad_prior == 0.0
 
 

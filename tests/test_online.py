@@ -313,7 +313,7 @@ def test_learner_hands_out_weights_only_when_newer(smoke_cfg: Config) -> None:
 @pytest.mark.parametrize(
     ("config", "overrides", "starts"),
     [
-        ("default.yaml", [], True),  # sets the shipped model's keys, refinement included
+        ("default.yaml", [], True),  # its defaults are the shipped model's method, refinement included
         ("experiments/results.yaml", [], True),  # leaves the refinement and the map prior to the model
         ("default.yaml", ["model.offroad_prior=0"], True),  # no network learns it
         ("default.yaml", ["model.lane_refinement=0"], False),  # another decoder than the shipped one
