@@ -24,6 +24,13 @@ def wrap_angle(a: NDArray[np.floating]) -> NDArray[np.floating]:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def rotate(points: Array, angle: Array) -> Array:
+    """Points or vectors (..., 2) rotated by `angle` (...) about the origin."""
+    c, s = np.cos(angle), np.sin(angle)
+    x, y = points[..., 0], points[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
+
+
 def to_local(points: Array, origin: Array) -> Array:
     """Express world points (..., 2) in frames given by origin poses (..., 3) = (x, y, heading)."""
     c, s = np.cos(origin[..., 2]), np.sin(origin[..., 2])

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from actors.geometry import relative_poses, to_local, wrap_angle
+from actors.geometry import relative_poses, rotate, to_local, wrap_angle
 from actors.simulator import AgentStates
 from common.config import ObservationConfig
 from common.layout import AGENT_FEATURES, MAP_FEATURES
@@ -141,10 +141,8 @@ class ObservationBuilder:
         origin = states.pose[picked]  # current poses (k, 3)
         xy = to_local(hist_pose[..., :2], origin[:, None, :])
         dh = wrap_angle(hist_pose[..., 2] - origin[:, None, 2])
-        rot = np.r_[origin[:, 2]][:, None]
-        c, s = np.cos(rot), np.sin(rot)
-        vx = c * hist_vel[..., 0] + s * hist_vel[..., 1]
-        vy = -s * hist_vel[..., 0] + c * hist_vel[..., 1]
+        vel = rotate(hist_vel, -origin[:, None, 2])
+        vx, vy = vel[..., 0], vel[..., 1]
         size = np.broadcast_to(self._size[rows][:, None, :], (len(rows), th, 2))
         feats = np.concatenate(
             [xy, np.cos(dh)[..., None], np.sin(dh)[..., None], vx[..., None], vy[..., None], size], axis=-1

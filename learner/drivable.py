@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from common.layout import MAP_FEATURES
+from learner.geometry import to_global
 
 MAP_COS_H, MAP_SIN_H = MAP_FEATURES.index("cos_h"), MAP_FEATURES.index("sin_h")
 
@@ -32,9 +33,7 @@ def waypoints_of(batch: dict[str, Tensor], tokens: Tensor) -> tuple[Tensor, Tens
     na = batch["agents"].shape[1]
     pose = batch["rel_pose"][:, tokens, na:]  # (B, A, N_m, 3): polyline origins in agent frames
     local = batch["polylines"][..., :2]  # (B, N_m, N_w, 2) in each polyline's own frame
-    c, s = torch.cos(pose[..., 2:3]), torch.sin(pose[..., 2:3])  # (B, A, N_m, 1)
-    lx, ly = local[:, None, ..., 0], local[:, None, ..., 1]  # (B, 1, N_m, N_w)
-    points = torch.stack([pose[..., 0:1] + c * lx - s * ly, pose[..., 1:2] + s * lx + c * ly], -1)
+    points = to_global(local[:, None], pose[..., None, :])
     return points, batch["polylines_mask"][:, None].expand(-1, len(tokens), -1, -1)
 
 

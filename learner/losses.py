@@ -7,6 +7,7 @@ import torch
 from torch import Tensor
 
 from learner.drivable import LANE_HALF_WIDTH_M, OFFROAD_EVERY, centreline_distance, lane_waypoints, on_map
+from learner.geometry import to_global, to_local
 from learner.metrics import consistency
 from learner.models.gmm import GMMOutput
 
@@ -44,14 +45,9 @@ def gmm_loss(pred: GMMOutput, target: Tensor, valid: Tensor, best: Tensor | None
 
 def change_frame(points: Tensor, src: Tensor, dst: Tensor) -> Tensor:
     """Points (n, ..., 2) given in frames src (n, 3: world x, y, heading), expressed in frames dst."""
-    d = src - dst
-    c, s = torch.cos(dst[:, 2]), torch.sin(dst[:, 2])
     # the source frame's origin and heading seen from the destination frame
-    ox, oy = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-    shape = (-1,) + (1,) * (points.dim() - 2)
-    cr, sr = torch.cos(d[:, 2]).view(shape), torch.sin(d[:, 2]).view(shape)
-    x, y = points[..., 0], points[..., 1]
-    return torch.stack([cr * x - sr * y + ox.view(shape), sr * x + cr * y + oy.view(shape)], -1)
+    origin = torch.cat([to_local(src[:, :2], dst), (src[:, 2:] - dst[:, 2:])], -1)
+    return to_global(points, origin.view(-1, *(1,) * (points.dim() - 2), 3))
 
 
 def consistency_loss(mean: Tensor, pose: Tensor, pairs: Tensor) -> Tensor:

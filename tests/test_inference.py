@@ -134,7 +134,6 @@ def test_the_actors_decision_is_the_same_on_both_runtimes(smoke_cfg: Config, rec
         assert onnx_agent.update(weights, version) and torch_agent.update(weights, version)
         for agent in (onnx_agent, torch_agent):
             agent.tracker.reset()
-            agent.lanes.reset()
             agent._prev_plan = None
         with torch.inference_mode():
             for r in recorded:
@@ -274,7 +273,7 @@ def test_the_actors_map_prior_is_the_one_validation_applies(smoke_cfg: Config, r
     from learner.drivable import lane_waypoints, offroad_share
 
     weight, moved = 3.0, 0
-    plain = Networks(smoke_cfg)
+    plain = Networks(dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, offroad_prior=0.0)))
     with torch.no_grad():  # modes 5 m apart sideways, so some leave the lanes and some do not
         decoder = plain.decoder
         assert isinstance(decoder, GMMDecoder)

@@ -179,8 +179,9 @@ def test_a_checkpoint_saved_before_the_refinement_loads_without_it(smoke_cfg: Co
 
 def refined_actor(cfg: Config, seed: int = 0) -> OnlineActor:
     """An online actor whose model has two refinement stages that move every mode (random output
-    layers) and a random f_rho, acting greedily on Q so it decodes at every step."""
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, lane_refinement=2))
+    layers) and a random f_rho, acting greedily on Q so it decodes at every step; without the map
+    prior, which only the actors apply (the learner never trains through it)."""
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, lane_refinement=2, offroad_prior=0.0))
     net = Networks(cfg)
     assert net.refine is not None
     gen = torch.Generator().manual_seed(seed)

@@ -28,6 +28,7 @@ from actors.planner.costs import EGO_SIZE
 from actors.planner.macro_actions import OPTIONS
 from actors.predictors import Prediction
 from common.config import PlannerConfig
+from learner.geometry import to_local
 
 MARGIN_M = (1.0, 0.5)
 """Longitudinal and lateral clearance added to the half-sizes of the safety ellipse."""
@@ -113,9 +114,9 @@ class DIPPProblem:
             return r["x"].new_zeros(r["x"].shape)
         t = r["x"].shape[0]
         other = self.agents_xy[:, :t]  # (A, T, 2)
-        dx, dy = other[..., 0] - r["x"], other[..., 1] - r["y"]
-        c, s = torch.cos(r["heading"]), torch.sin(r["heading"])
-        lon, lat = c * dx + s * dy, -s * dx + c * dy  # agent in the ego's frame
+        ego = torch.stack([r["x"], r["y"], r["heading"]], -1)
+        local = to_local(other, ego)  # each agent in the ego's frame
+        lon, lat = local[..., 0], local[..., 1]
         d2 = (lon / self.ellipse[:, :1]) ** 2 + (lat / self.ellipse[:, 1:]) ** 2
         # scaled so that a step at the vehicles' touching distance costs about 1, like one colliding
         # step of the MCTS planner's overlap indicator, and more further in

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from learner.geometry import rotate, wrap_angle
 from learner.models.encoder import POSE_SCALE, mlp
 from learner.models.gmm import GMMOutput
 
@@ -148,8 +149,7 @@ def step_beliefs(
     if hold is None:
         phi = z.new_zeros(len(rows))
     else:
-        turn = heading - table.heading[rows]
-        turn = torch.atan2(torch.sin(turn), torch.cos(turn))
+        turn = wrap_angle(heading - table.heading[rows])
         phi = torch.where(seen, hold * (table.frame[rows] - turn), torch.zeros_like(hold))
     ones = torch.ones_like(rows, dtype=torch.bool)
     return (
@@ -167,9 +167,7 @@ def step_beliefs(
 def in_held_frame(modes: Tensor, frame: Tensor) -> Tensor:
     """Modes (..., M, T_f, 2) decoded in each agent's held frame, expressed in its current frame:
     rotated by phi = frame (...) about the agent, where every decoded mode starts."""
-    c, s = torch.cos(frame)[..., None, None], torch.sin(frame)[..., None, None]
-    x, y = modes[..., 0], modes[..., 1]
-    return torch.stack([c * x - s * y, s * x + c * y], -1)
+    return rotate(modes, frame[..., None, None])
 
 
 def held_prediction(out: GMMOutput, frame: Tensor) -> GMMOutput:

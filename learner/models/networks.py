@@ -15,6 +15,7 @@ from torch import Tensor, nn
 from common.config import Config
 from common.layout import AGENT_FEATURES
 from learner.drivable import map_prior, waypoints_of
+from learner.geometry import to_local, wrap_angle
 from learner.models.anchor import agent_anchors, anchor_times
 from learner.models.belief import BeliefUpdate
 from learner.models.context import SceneContext
@@ -209,13 +210,9 @@ class InferenceSettings:
 
 def relative_poses_torch(poses: Tensor) -> Tensor:
     """(B, T, 3) token poses in any common frame -> (B, T, T, 3) pose of j in the frame of i."""
-    d = poses[:, None, :, :2] - poses[:, :, None, :2]
-    h = poses[:, :, None, 2]
-    c, s = torch.cos(h), torch.sin(h)
-    x = c * d[..., 0] + s * d[..., 1]
-    y = -s * d[..., 0] + c * d[..., 1]
-    dh = torch.remainder(poses[:, None, :, 2] - poses[:, :, None, 2] + np.pi, 2 * np.pi) - np.pi
-    return torch.stack([x, y, dh], dim=-1)
+    xy = to_local(poses[:, None, :, :2], poses[:, :, None, :])
+    dh = wrap_angle(poses[:, None, :, 2] - poses[:, :, None, 2])
+    return torch.cat([xy, dh[..., None]], dim=-1)
 
 
 def obs_to_batch(observations: list[dict[str, NDArray[np.generic]]]) -> dict[str, Tensor]:
