@@ -42,7 +42,7 @@ from common.variants import get_variant  # noqa: E402
 from distributed.builder import build_learner  # noqa: E402
 from distributed.cluster import connect  # noqa: E402
 from distributed.codec import Source, encode  # noqa: E402
-from distributed.launch import start_config  # noqa: E402
+from distributed.launch import new_run_config  # noqa: E402
 from distributed.learner_service import LearnerService  # noqa: E402
 from distributed.ray_runner import RayRunner  # noqa: E402
 from learner.models.anchor import anchor_shape  # noqa: E402
@@ -195,7 +195,7 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     p.add_argument("--training-only", action="store_true", help="only the 1- and 2-actor runs with training")
     args = p.parse_args()
-    cfg, init = start_config(
+    cfg, init = new_run_config(
         args.config, ["training.probe_every_steps=0", "training.online_steps=100000000", *args.set]
     )
     connect(None, args.cpus)

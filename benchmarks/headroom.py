@@ -28,11 +28,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from actors.failures import CLASSES  # noqa: E402
 from common.files import sha256  # noqa: E402
-from common.loading import load_config, load_config_for  # noqa: E402
+from common.loading import load_config  # noqa: E402
 from distributed.evaluate import evaluate  # noqa: E402
 from distributed.launch import offline_checkpoint  # noqa: E402
 from distributed.results import fill_markers  # noqa: E402
-from learner.checkpoint import load_checkpoint  # noqa: E402
+from learner.checkpoint import run_config  # noqa: E402
 from learner.models.networks import InferenceSettings  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -54,10 +54,7 @@ def run_row(args: argparse.Namespace, traffic: str, predictor: str | None, itera
     if iterations is not None:
         overrides.append(f"planner.iterations={iterations}")
     checkpoint = args.checkpoint if predictor == "checkpoint" else None
-    if checkpoint is None:
-        cfg = load_config(args.config, overrides)
-    else:  # the model keys the config leaves unset are the checkpoint's, as in distributed.evaluate
-        cfg = load_config_for(load_checkpoint(checkpoint).config, str(checkpoint), args.config, overrides)
+    cfg = run_config(args.config, overrides, checkpoint)  # the checkpoint's model keys, as in distributed.evaluate
     policy = "idm" if predictor is None else "mcts"
     report = evaluate(cfg, policy, "test", args.episodes, False, predictor, checkpoint, args.num_actors)
     return {

@@ -202,6 +202,10 @@ class PlannerConfig:
 
 @dataclass(frozen=True)
 class TrainingConfig:
+    init: str | None = "checkpoints/offline_default.pt"
+    """The offline checkpoint a new online run starts from (relative to the working directory, or
+    else to the project root), whose model and observation keys the run takes where its config
+    leaves them unset; null: random weights (`--init F` on the launcher sets it)."""
     offline_episodes: int = bounded(400, 1, 10_000_000)
     """Episodes of the offline suite logged for offline training (the paper: 20,000 scenarios)."""
     offline_stride: int = bounded(5, 1, 1000)

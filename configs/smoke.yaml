@@ -25,6 +25,7 @@ planner:
   horizon: 20
   iterations: 20
 training:
+  init: null   # the shipped models are of other sizes
   offline_episodes: 4
   offline_epochs: 1
   offline_batch_size: 16

@@ -28,11 +28,10 @@ from actors.predictors import ConstantVelocityPredictor, LogPredictor, ModelPred
 from actors.scenario_log import LogCache
 from actors.scenarios import Scenario, load_suite
 from common.config import ATTENTION_PREDICTORS, Config, ConfigError
-from common.loading import load_config, load_config_for
 from common.variants import VARIANTS, get_variant, refuse_overridden
 from distributed.cluster import connected
 from distributed.report import summary, write_report
-from learner.checkpoint import CheckpointError, load_checkpoint, load_networks
+from learner.checkpoint import CheckpointError, load_checkpoint, load_networks, run_config
 from learner.metrics import PREDICTION_KEYS
 from learner.models.networks import InferenceSettings, Networks
 
@@ -283,12 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.policy in VARIANTS:
             refuse_overridden(get_variant(args.policy), args.set)
-        if args.checkpoint is not None:
-            # the checkpoint fixes the model and observation sizes; a config need not repeat them
-            stored = load_checkpoint(args.checkpoint).config
-            cfg = load_config_for(stored, str(args.checkpoint), args.config, args.set, free=("model.predictor",))
-        else:
-            cfg = load_config(args.config, args.set)
+        # the checkpoint fixes the model and observation sizes; a config need not repeat them
+        cfg = run_config(args.config, args.set, args.checkpoint, free=("model.predictor",))
         suite = args.suite or cfg.evaluation.suite
         episodes = args.episodes or cfg.evaluation.episodes
         if episodes < 1:

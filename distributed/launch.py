@@ -4,22 +4,22 @@ Without `--address` it starts a private Ray on this machine; `--address auto` (o
 a cluster started with `ray start`; `--num-actors N` sets the rollout actors. `--local` runs actor
 and learner in this process without importing Ray (tests, debugging, and the reference for the
 distributed run). `--resume runs/NAME` continues a run exactly where its last
-checkpoint stopped, with the config and variant stored in it. `--init` names the offline model the
-networks start from (default: checkpoints/offline_default.pt when present and the config fits it);
-either way the model keys the config leaves unset are that model's.
+checkpoint stopped, with the config and variant stored in it. A new run starts from the checkpoint
+`training.init` names (the shipped offline model unless the config says otherwise; `--init F` sets
+it) and takes the model keys its config leaves unset from it.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
 
-from common.config import Config, ConfigError, ObservationConfig
-from common.loading import UNTRAINED, apply_overrides, config_from_dict, load_config, load_config_for
+from common.config import Config, ConfigError
+from common.loading import apply_overrides, config_from_dict, load_config
 from common.variants import VARIANTS, Variant, get_variant, refuse_overridden
+from learner.checkpoint import CheckpointError, load_checkpoint, run_config, start_model
 
 CHECKPOINTS = Path(__file__).resolve().parent.parent / "checkpoints"
 
@@ -29,43 +29,15 @@ def offline_checkpoint(predictor: str | None = None) -> Path:
     return CHECKPOINTS / f"offline_{predictor or 'default'}.pt"
 
 
-DEFAULT_INIT = offline_checkpoint()
-
-
-def start_config(path: Path | None, overrides: list[str]) -> tuple[Config, Path | None]:
-    """A new run's config and the offline model it starts from when `--init` names none: the
-    shipped model, with every model and observation key the config leaves unset taken from it, as
-    `--init` takes them; or no model (random weights, with a note) where the config sets one of
-    those keys to another value than the shipped model was trained with."""
-    from learner.checkpoint import load_checkpoint
-
-    cfg = load_config(path, overrides)  # a config that is wrong on its own is an error, not a note
-    if not DEFAULT_INIT.is_file():
-        return cfg, None
+def new_run_config(path: Path | None, overrides: list[str]) -> tuple[Config, Path | None]:
+    """A new run's config and the checkpoint it starts from: `training.init` (the shipped offline
+    model unless the config or `--set` names another, or null), whose model and observation keys
+    the run takes where its config leaves them unset (`run_config`)."""
+    init = start_model(load_config(path, overrides).training.init)
     try:
-        return load_config_for(load_checkpoint(DEFAULT_INIT).config, DEFAULT_INIT.name, path, overrides), DEFAULT_INIT
+        return run_config(path, overrides, init), init
     except ConfigError as exc:
-        print(
-            f"note: starting from random weights, not the shipped model ({exc}; pass --init to start "
-            "from a checkpoint of your own)",
-            file=sys.stderr,
-        )
-        return cfg, None
-
-
-def shipped_if_fits(cfg: Config) -> Path | None:
-    """The shipped model where `cfg`'s model and observation are the ones it was trained with, keys
-    no network learns aside (a resumed run's probes compare with it, as they did from the start)."""
-    from learner.checkpoint import load_checkpoint
-
-    if not DEFAULT_INIT.is_file():
-        return None
-    shipped = load_checkpoint(DEFAULT_INIT).config
-
-    def trained(c: Config) -> tuple[dict[str, object], ObservationConfig]:
-        return {k: v for k, v in dataclasses.asdict(c.model).items() if f"model.{k}" not in UNTRAINED}, c.observation
-
-    return DEFAULT_INIT if trained(shipped) == trained(cfg) else None
+        raise ConfigError(f"{exc}; name another start (--init F) or none (--set training.init=null)") from None
 
 
 RESUMABLE = ("training.", "distributed.", "evaluation.")
@@ -91,12 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the Ray started without --address")
     p.add_argument("--out", type=Path, default=None, help="run directory (checkpoints, tb)")
     p.add_argument("--resume", type=Path, default=None, help="continue the run in this directory")
-    p.add_argument("--init", type=Path, default=None, help="offline checkpoint to start from")
+    p.add_argument("--init", type=Path, default=None, help="the checkpoint a new run starts from (sets training.init)")
     p.add_argument("--episodes", type=int, default=None, help="--local only: stop after this many more episodes")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
-    from learner.checkpoint import CheckpointError, load_checkpoint
-
     try:
         if args.local and args.address is not None:
             raise ConfigError("--local runs without Ray; drop --address (or --local)")
@@ -104,24 +74,22 @@ def main(argv: list[str] | None = None) -> int:
             last = args.resume / "checkpoints" / "last.pt"
             if not last.is_file():
                 raise ConfigError(f"{args.resume} is not a run directory (no checkpoints/last.pt)")
+            if args.init is not None:
+                raise ConfigError("--init names a new run's start; a resumed run keeps its own")
             ck = load_checkpoint(last)
             cfg, variant, out = (
                 resumed_config(ck.config, args.set),
                 get_variant(str(ck.state.get("variant"))),
                 args.resume,
             )
-            init = args.init if args.init is not None else shipped_if_fits(cfg)
+            init = start_model(cfg.training.init)  # what its probes compare a belief with
         else:
             if args.out is None:
                 raise ConfigError("--out is required for a new run")
             if (args.out / "checkpoints" / "last.pt").exists():
                 raise ConfigError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
-            if args.init is not None:
-                # the offline model fixes the model and observation sizes; a config need not repeat them
-                cfg = load_config_for(load_checkpoint(args.init).config, str(args.init), args.config, args.set)
-                init = args.init
-            else:
-                cfg, init = start_config(args.config, args.set)
+            start = [f"training.init={args.init}"] if args.init is not None else []
+            cfg, init = new_run_config(args.config, [*args.set, *start])
             variant, out = get_variant(args.variant), args.out
         refuse_overridden(variant, args.set)
         if init is not None and not args.resume:

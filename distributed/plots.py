@@ -206,8 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     from actors.scenarios import TEMPLATES
     from common.config import ConfigError
-    from common.loading import load_config_for
-    from learner.checkpoint import CheckpointError, load_checkpoint
+    from learner.checkpoint import CheckpointError, run_config
 
     try:
         if args.select_from is not None:
@@ -220,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         models = [(name, Path(ckpt)) for name, ckpt in args.policy]
         # the model keys the config leaves unset are the first model's, as in distributed.evaluate;
         # a second model trained with others stops with an error naming them
-        cfg = load_config_for(load_checkpoint(models[0][1]).config, str(models[0][1]), args.config, args.set)
+        cfg = run_config(args.config, args.set, models[0][1])
         outcomes = figure5(cfg, models, scenario, steps, args.out)
     except (ConfigError, CheckpointError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)

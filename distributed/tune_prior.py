@@ -21,11 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from common.config import Config, ConfigError
-from common.loading import load_config_for
 from common.variants import get_variant, refuse_overridden
 from distributed.cluster import connected
 from distributed.evaluate import evaluate
-from learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from learner.checkpoint import CheckpointError, load_checkpoint, run_config, save_checkpoint
 
 TEMPERATURES = (1.0, 3.0, 10.0, 30.0, 100.0)
 
@@ -72,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         refuse_overridden(get_variant(variant), args.set)
         if any(t <= 0 for t in args.temperatures) or args.episodes < 1:
             raise ConfigError("--temperatures must be positive and --episodes at least 1")
-        cfg = load_config_for(ck.config, str(args.checkpoint), args.config, args.set)
+        cfg = run_config(args.config, args.set, args.checkpoint)
         with connected(args.num_actors, args.address):
             found = sweep(cfg, variant, args.checkpoint, tuple(args.temperatures), args.episodes, args.num_actors)
     except (ConfigError, CheckpointError, ValueError) as exc:

@@ -23,7 +23,7 @@ from torch import nn
 
 from common.config import Config, ConfigError
 from common.files import write_atomically
-from common.loading import config_from_dict
+from common.loading import config_from_dict, load_config, load_config_for
 
 if TYPE_CHECKING:
     from learner.models.networks import Networks
@@ -36,6 +36,7 @@ OLD_FORMATS = {
 """What changed in the networks since each older format, for the message that refuses one."""
 
 MEANT_BEFORE = {
+    ("training", "init"): None,
     ("model", "offroad_prior"): 0.0,
     ("model", "frame_gate"): False,
     ("model", "lane_refinement"): 0,
@@ -56,6 +57,38 @@ config holding that value is read without the key, one holding another is refuse
 
 class CheckpointError(RuntimeError):
     """A checkpoint is unreadable, of another format version, or does not fit the config."""
+
+
+PROJECT = Path(__file__).resolve().parent.parent
+
+
+def run_config(
+    config: str | Path | None,
+    overrides: list[str] | tuple[str, ...] = (),
+    model: Path | bytes | None = None,
+    free: tuple[str, ...] = (),
+) -> Config:
+    """A run's config, the one way every command makes it: the defaults, then the stored model and
+    observation keys of `model` (the checkpoint a run starts from, or an evaluation runs), then the
+    YAML file, then `--set`. A model or observation key the file or `--set` sets to another value
+    than `model` was trained with is an error naming the key and both values (keys in `free` and
+    those no network learns aside)."""
+    if model is None:
+        return load_config(config, overrides)
+    return load_config_for(load_checkpoint(model).config, str(source_name(model)), config, overrides, free)
+
+
+def start_model(name: str | None) -> Path | None:
+    """The checkpoint `training.init` names (relative to the working directory, or else to the
+    project root); None for a run from random weights."""
+    if name is None:
+        return None
+    path = Path(name)
+    if not path.is_absolute() and not path.exists():
+        path = PROJECT / path
+    if not path.is_file():
+        raise CheckpointError(f"training.init: {name}: no such checkpoint (set training.init=null for random weights)")
+    return path.resolve()
 
 
 @dataclass
