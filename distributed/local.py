@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -30,35 +27,11 @@ from common.experience import EpisodeBuffer, Transitions
 from common.variants import Variant
 from distributed.builder import build_actor, build_learner, build_networks, build_pool
 from distributed.codec import Source, encode
+from distributed.driver import ProbeSchedule, Progress, log_learner
 from distributed.learner_service import LearnerService
 from distributed.probe import Probe, record_probe
 from distributed.stream import EpisodeStream
 from learner.models.networks import InferenceSettings
-
-RECENT = 20  # episodes in the running success / reward averages
-
-
-@dataclass
-class Progress:
-    """The runner's own counters (the env-step clock is the learner service's)."""
-
-    episodes: int = 0
-    recent_success: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
-    recent_reward: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
-
-    def state(self) -> dict[str, Any]:
-        return {
-            "episodes": self.episodes,
-            "recent_success": list(self.recent_success),
-            "recent_reward": list(self.recent_reward),
-        }
-
-    @classmethod
-    def from_state(cls, s: dict[str, Any]) -> Progress:
-        p = cls(s["episodes"])
-        p.recent_success.extend(s["recent_success"])
-        p.recent_reward.extend(s["recent_reward"])
-        return p
 
 
 class LocalRunner:
@@ -87,6 +60,7 @@ class LocalRunner:
         cache = ExpertCache(cfg.scenario)
         self.pool = build_pool(cfg, cache)
         self.probe = None
+        self.schedule = ProbeSchedule(out, cfg.training.probe_every_steps, 0)
         if cfg.training.probe_every_steps:
             reference = offline or init
             ref_net = build_networks(cfg, reference) if reference is not None else None
@@ -113,8 +87,9 @@ class LocalRunner:
 
     def save(self) -> Path:
         extra = {
+            "driver": self.progress.state(),
             "actor": {"rng": self.actor.agent.rng.bit_generator.state, "version": self.actor.version},
-            "runner": {"rng": self.rng.bit_generator.state, "progress": self.progress.state()},
+            "runner": {"rng": self.rng.bit_generator.state},
         }
         return self.service.save(self.last_path, extra)
 
@@ -125,12 +100,14 @@ class LocalRunner:
         self.actor.agent.version = 0
         self._pull()
         torch.set_rng_state(state["torch_rng"])
+        # an earlier release kept a local run's counters beside its RNG state
+        self.progress = Progress.from_state(state.get("driver") or state.get("runner", {}).get("progress"))
+        self.schedule = ProbeSchedule(self.out, self.cfg.training.probe_every_steps, self.env_steps)
         if "runner" not in state:
             print(f"note: {path} was written by a Ray run; this run's scenario order starts afresh", file=sys.stderr)
             return
         self.actor.agent.rng.bit_generator.state = state["actor"]["rng"]
         self.rng.bit_generator.state = state["runner"]["rng"]
-        self.progress = Progress.from_state(state["runner"]["progress"])
 
     # ---- the loop ----------------------------------------------------------------------------
     def _send(self, payload: Transitions | EpisodeBuffer | dict[str, float]) -> None:
@@ -138,31 +115,29 @@ class LocalRunner:
         if not self.service.ingest(blob):
             raise RuntimeError(f"the learner refused a message of its own actor: {self.service.status()}")
 
-    def run_episode(self) -> tuple[EpisodeStats, dict[str, float]]:
+    def run_episode(self) -> EpisodeStats:
+        """One episode through the learner; its statistics counted and logged."""
+        assert self.writer is not None
         scenario = self.pool.draw(self.rng)
         eps = self.service.epsilon()
         stream = EpisodeStream(self.cfg.distributed.chunk_size, self._send)
         stats, buffer = self.actor.run_episode(scenario, eps, stream.transition)
-        stream.finish(
-            buffer,
-            lambda: {"episode_reward": stats.reward, "success": float(stats.success), "steps": float(stats.steps)},
-        )
+        episode = {"episode_reward": stats.reward, "success": float(stats.success), "steps": float(stats.steps)}
+        stream.finish(buffer, lambda: episode)
         self.service.drain_episodes()
         self._pull()
-        p = self.progress
-        p.episodes += 1
-        p.recent_success.append(float(stats.success))
-        p.recent_reward.append(stats.reward)
-        metrics = dict(self.service.last_metrics)
-        metrics.update(epsilon=eps, reward=stats.reward, success=float(stats.success), steps=stats.steps)
-        return stats, metrics
+        self.progress.add({**episode, "epsilon": eps}, self.writer, self.env_steps)
+        log_learner(self.writer, self.service.last_metrics, self.env_steps)
+        return stats
 
-    def run_probe(self) -> dict[str, float]:
-        """Probe the actor's current weights; TensorBoard `probe/*` and one line of probes.jsonl."""
-        assert self.probe is not None and self.writer is not None
-        found = self.probe.run()
-        record_probe(self.writer, self.out, self.env_steps, self.progress.episodes, found)
-        return found
+    def probe_if_due(self) -> None:
+        """Probe the actor's current weights where the schedule says; TensorBoard `probe/*` and one
+        line of probes.jsonl."""
+        if self.probe is None or not self.schedule.due(self.env_steps):
+            return
+        assert self.writer is not None
+        self.schedule.started(self.env_steps)
+        record_probe(self.writer, self.out, self.env_steps, self.progress.episodes, self.probe.run())
 
     def run(self, max_episodes: int | None = None) -> Path:
         """Train until training.online_steps (or max_episodes more episodes); checkpoint periodically."""
@@ -171,24 +146,14 @@ class LocalRunner:
         bar = tqdm(total=total, initial=min(self.env_steps, total), unit="step", disable=not self.show)
         last_save = time.monotonic()
         done_here = 0
-        if self.probe is not None and self.env_steps == 0:
-            self.run_probe()
+        self.probe_if_due()  # at step 0, or one a resumed run lost
         while self.env_steps < total and (max_episodes is None or done_here < max_episodes):
             before = self.env_steps
-            stats, metrics = self.run_episode()
+            self.run_episode()
             done_here += 1
-            for k, v in metrics.items():
-                self.writer.add_scalar(f"train/{k}", v, self.env_steps)
-            p = self.progress
             bar.update(min(self.env_steps, total) - min(before, total))
-            bar.set_postfix(
-                episodes=p.episodes,
-                success=f"{np.mean(p.recent_success):.2f}",
-                reward=f"{np.mean(p.recent_reward):.1f}",
-                eps=f"{metrics['epsilon']:.2f}",
-            )
-            if self.probe is not None and self.probe.due(before, self.env_steps):
-                self.run_probe()
+            bar.set_postfix(**self.progress.postfix(), eps=f"{self.service.epsilon():.2f}")
+            self.probe_if_due()
             if time.monotonic() - last_save > self.cfg.distributed.checkpoint_every_s:
                 self.save()
                 last_save = time.monotonic()

@@ -70,7 +70,6 @@ class Probe:
     ) -> None:
         suite = load_suite("online")
         t = cfg.training
-        self.every = t.probe_every_steps
         self.agent = LearnedAgent(cfg, variant, networks, offline=offline)
         self.env = DrivingEnv(cfg, suite, expert_cache=cache)
         self.scenarios = admitted_scenarios(suite, t.probe_episodes, cache, start=t.online_scenarios)
@@ -78,10 +77,6 @@ class Probe:
         # the same networks under the DQN agent's policy: what the Q prior knows without the search
         with_q = variant.search and variant.prior == "q"
         self.q_agent = LearnedAgent(cfg, get_variant("dqn"), networks) if with_q else None
-
-    def due(self, steps_before: int, steps_after: int) -> bool:
-        """Whether training crossed a multiple of `probe_every_steps` (the runner also probes at step 0)."""
-        return next_probe_step(steps_before, self.every) <= steps_after
 
     def run(self) -> dict[str, float]:
         results = [run_episode(self.env, self.agent, s, self.agent) for s in self.scenarios]

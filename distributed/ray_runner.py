@@ -15,13 +15,11 @@ import signal
 import sys
 import time
 import uuid
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import numpy as np
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from torch.utils.tensorboard import SummaryWriter
@@ -30,11 +28,10 @@ from tqdm import tqdm
 from common.config import Config
 from common.files import write_atomically
 from common.variants import Variant
-from distributed.probe import ProbeWorker, next_probe_step, record_probe, resume_probe_step
+from distributed.driver import ProbeSchedule, Progress, log_learner
+from distributed.probe import ProbeWorker, record_probe
 from distributed.ray_learner import LearnerActor
 from distributed.rollout import RolloutWorker
-
-RECENT = 20
 
 
 class RunStopped(RuntimeError):
@@ -80,9 +77,7 @@ class RayRunner:
         self.restored: dict[str, Any] | None = ready.get("restored")
         if self.restored is not None:
             print(f"resumed {json.dumps(self.restored)}", file=sys.stderr)
-        self.episodes = int(driver.get("episodes", 0))
-        self.recent_success: deque[float] = deque(driver.get("recent_success", []), maxlen=RECENT)
-        self.recent_reward: deque[float] = deque(driver.get("recent_reward", []), maxlen=RECENT)
+        self.progress = Progress.from_state(driver or None)
         worker = ray.remote(RolloutWorker).options(
             # Ray's own fault tolerance: a dead actor is restarted and its `run` call retried on the
             # new incarnation (the loop is idempotent: it plays until the learner says stop)
@@ -103,7 +98,7 @@ class RayRunner:
                 .remote(cfg, variant.name, reference.read_bytes() if reference is not None else None)
             )
         restored_steps = int(self.restored["env_steps"]) if self.restored else 0
-        self._probe_next = resume_probe_step(self.out, restored_steps, every) if every and restored_steps else 0
+        self.schedule = ProbeSchedule(self.out, every, restored_steps)
         self._probe_pending: tuple[Any, int, int] | None = None
         self.reports: dict[int, dict[str, Any]] = {}
         self.status: dict[str, Any] = {}
@@ -114,13 +109,12 @@ class RayRunner:
     def last_path(self) -> Path:
         return self.out / "checkpoints" / "last.pt"
 
+    @property
+    def episodes(self) -> int:
+        return self.progress.episodes
+
     def save(self) -> Path:
-        driver = {
-            "episodes": self.episodes,
-            "recent_success": list(self.recent_success),
-            "recent_reward": list(self.recent_reward),
-        }
-        path = Path(ray.get(self.learner.save.remote(str(self.last_path), {"driver": driver})))
+        path = Path(ray.get(self.learner.save.remote(str(self.last_path), {"driver": self.progress.state()})))
         self.last_checkpoint = (path, time.time(), int(self.status.get("env_steps", 0)))
         return path
 
@@ -157,12 +151,7 @@ class RayRunner:
                 self._log(writer, s, rates)
                 last_steps, last_updates, last_tick = s["env_steps"], s["updates"], now
                 bar.update(min(s["env_steps"], total) - bar.n)
-                bar.set_postfix(
-                    episodes=self.episodes,
-                    success=f"{np.mean(self.recent_success):.2f}" if self.recent_success else "-",
-                    version=s["version"],
-                    stale=s["staleness_median"],
-                )
+                bar.set_postfix(**self.progress.postfix(), version=s["version"], stale=s["staleness_median"])
                 self._write_status(s)
                 if self.probe is not None:
                     self._probe_tick(writer, s)
@@ -195,10 +184,10 @@ class RayRunner:
         one in flight when it has finished."""
         if self._probe_pending is not None:
             self._probe_collect(writer, wait=False)
-        if self._probe_pending is None and s["env_steps"] >= self._probe_next:
+        if self._probe_pending is None and self.schedule.due(s["env_steps"]):
             reply = ray.get(self.learner.poll.remote(0))
             self._probe_pending = (self.probe.run.remote(reply["weights"][0]), s["env_steps"], self.episodes)
-            self._probe_next = next_probe_step(s["env_steps"], self.cfg.training.probe_every_steps)
+            self.schedule.started(s["env_steps"])
 
     def _probe_collect(self, writer: SummaryWriter, wait: bool) -> None:
         assert self._probe_pending is not None
@@ -240,13 +229,8 @@ class RayRunner:
         """Finished episodes and the learner's counters to TensorBoard; rates (env steps/s, updates/s)."""
         step = s["env_steps"]
         for ep in s["episodes"]:
-            self.episodes += 1
-            self.recent_success.append(ep["success"])
-            self.recent_reward.append(ep["episode_reward"])
-            for k in ("episode_reward", "success", "epsilon", "steps"):
-                writer.add_scalar(f"train/{'reward' if k == 'episode_reward' else k}", ep[k], step)
-        for k, v in s["metrics"].items():
-            writer.add_scalar(f"train/{k}", v, step)
+            self.progress.add(ep, writer, step)
+        log_learner(writer, s["metrics"], step)
         if rates is not None:
             writer.add_scalar("throughput/env_steps_per_s", rates[0], step)
             writer.add_scalar("throughput/learner_updates_per_s", rates[1], step)
