@@ -183,8 +183,10 @@ def test_local_and_ray_runs_apply_the_same_learner_schedule_and_resume_each_othe
     from_ray.run(max_episodes=1)
     after = from_ray.service.status()
     assert after["accepted"]["episodes"] == before["accepted"]["episodes"] + 1
+    assert from_ray.progress.episodes == ray_run.episodes + 1  # the run's counters go on
     assert learner_schedule(after, longer) == zero
     from_local = RayRunner(longer, VARIANT, tmp_path / "local", num_actors=1, resume=local_path, progress=False)
+    assert from_local.episodes == local.progress.episodes
     from_local.run()
     assert from_local.status["env_steps"] >= 200
     assert from_local.status["accepted"]["episodes"] > local.service.status()["accepted"]["episodes"]
