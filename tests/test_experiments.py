@@ -317,3 +317,17 @@ def test_a_resumed_run_reprobes_at_once_when_its_last_due_probe_was_lost(
     if recorded is not None:
         (tmp_path / "probes.jsonl").write_text("".join(json.dumps({"env_steps": s}) + "\n" for s in recorded))
     assert resume_probe_step(tmp_path, restored, 3000) == expected
+
+
+def test_the_probe_schedule_probes_at_zero_then_at_each_multiple(tmp_path: Path) -> None:
+    from distributed.driver import ProbeSchedule
+
+    schedule, probed = ProbeSchedule(tmp_path, 3000, 0), []
+    for steps in (0, 150, 2990, 3046, 3100, 5999, 6200, 9000):
+        if schedule.due(steps):
+            schedule.started(steps)
+            probed.append(steps)
+    assert probed == [0, 3046, 6200, 9000]
+    assert not ProbeSchedule(tmp_path, 0, 0).due(0)  # probes off
+    resumed = ProbeSchedule(tmp_path, 3000, 7600)  # no probes.jsonl: the 6000 probe was lost
+    assert resumed.due(7600)
