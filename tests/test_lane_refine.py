@@ -18,6 +18,7 @@ from common.config import Config
 from common.variants import get_variant
 from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from learner.hindsight import hindsight_predictions
+from learner.models.anchor import ANCHORS_PER_AGENT, anchor_times
 from learner.models.gmm import GMMOutput
 from learner.models.lane_refine import FAR_M, FEATURES, POLYLINES, SIGMA_M, LaneRefinement, Lanes, lane_features
 from learner.models.networks import Networks
@@ -209,6 +210,8 @@ def test_the_learner_refines_the_modes_the_actor_refined(smoke_cfg: Config) -> N
     agent.predict = recording  # type: ignore[method-assign]
     _, ep = actor.run_episode(Scenario("roundabout", 900000), 0.0, lambda t: None)
     assert ep.lanes.shape[1:] == (smoke_cfg.observation.num_polylines, smoke_cfg.observation.waypoints, 3)
+    points = len(anchor_times(smoke_cfg.observation.future_steps, smoke_cfg.scenario.dt))
+    assert ep.anchor.shape[2:] == (ANCHORS_PER_AGENT, points, 2)  # the anchors the actor decoded on
     with torch.no_grad():
         h = hindsight_predictions(agent.net, [ep], use_ego=True)
     counts = (ep.ids >= 0).sum(-1).tolist()
