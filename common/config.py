@@ -107,10 +107,11 @@ class ModelConfig:
     """f_phi: the paper's MLP GMM decoder, or an MTR-style / GameFormer-style attention decoder."""
     decoder_layers: int = bounded(3, 1, 12)
     """MTR-style refinement layers, or GameFormer-style levels (level 0 to decoder_layers - 1)."""
-    frame_gate: bool = True
+    frame_gate: bool = False
     """f_rho also holds each agent's frame: a learned gate keeps part of the heading its
     predictions were made in, so they stop turning with every change of the agent's heading
-    (`learner.models.belief`); off: predictions in the agent's current frame."""
+    (`learner.models.belief`; the straight model's f_rho has it); off, as the paper's f_rho:
+    predictions in the agent's current frame."""
     lane_refinement: int = bounded(2, 0, 4)
     """Stages that move and rescore every decoded mode by the observed lanes near its own points
     (`learner.models.lane_refine`), trained with f_phi offline and frozen online; 0: the decoder's

@@ -69,7 +69,7 @@ def test_the_ego_plan_is_an_input_of_a_trained_f_rho(smoke_cfg: Config) -> None:
 def test_a_frame_gate_near_one_holds_the_predictions_heading_in_the_world(
     smoke_cfg: Config, bias: float, held: bool
 ) -> None:
-    net = Networks(smoke_cfg)
+    net = Networks(dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame_gate=True)))
     assert net.belief.frame is not None
     with torch.no_grad():
         net.belief.frame.bias.fill_(bias)  # hand-set: sigmoid(+-30) = 1 or 0 within 1e-13
@@ -121,9 +121,11 @@ class RecordingTracker(BeliefTracker):
 
 def test_the_learner_recomputes_the_beliefs_the_actor_acted_on(smoke_cfg: Config) -> None:
     variant = get_variant("mcts-dqn-online-ego")
+    # with the frame gate, so the frames are recomputed too (without it they are zeros)
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame_gate=True))
     # contracting random weights, as a trained f_rho's (its belief is a convex mix): with expanding
     # ones the recurrence amplifies the last-bit differences between batched and per-step products
-    actor = OnlineActor(smoke_cfg, variant, scrambled(Networks(smoke_cfg), scale=0.1), seed=0, suite="test")
+    actor = OnlineActor(cfg, variant, scrambled(Networks(cfg), scale=0.1), seed=0, suite="test")
     tracker = RecordingTracker()
     actor.agent.tracker = tracker
     _, ep = actor.run_episode(Scenario("roundabout", 900000), 1.0, lambda t: None)

@@ -208,18 +208,18 @@ def test_a_belief_model_is_compared_with_the_offline_model_on_the_same_steps(
     from learner.checkpoint import Checkpoint, save_checkpoint
     from learner.models.networks import Networks
 
-    net = Networks(smoke_cfg)
-    # the offline model saved without the frame gate, as the offline models of earlier releases
-    no_gate = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame_gate=False))
+    gated = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame_gate=True))
+    net = Networks(gated)
+    # the offline model saved without the frame gate: a compared model need not share f_rho's shape
     state = {k: v for k, v in net.state_dict().items() if not k.startswith("belief.frame.")}
     offline = tmp_path / "offline.pt"
-    save_checkpoint(offline, Checkpoint(no_gate, state))
+    save_checkpoint(offline, Checkpoint(smoke_cfg, state))
     assert net.belief.frame is not None
     with torch.no_grad():  # -30: both gates shut and the candidate z, so beliefs are the latents
         net.belief.keep.bias.fill_(keep_bias)
         net.belief.frame.bias.fill_(keep_bias)
     ckpt = tmp_path / "model.pt"
-    save_checkpoint(ckpt, Checkpoint(smoke_cfg, net.state_dict()))
+    save_checkpoint(ckpt, Checkpoint(gated, net.state_dict()))
     out = tmp_path / "o"
     args = ("--policy", "mcts-online", "--checkpoint", str(ckpt), "--episodes", "1", "--out", str(out))
     assert run(smoke_args, *args, "--compare-offline", str(offline)) == 0

@@ -271,26 +271,28 @@ def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> Non
 
 
 @pytest.mark.parametrize(
-    ("name", "predictor", "refined"),
+    ("name", "predictor", "refined", "gated"),
     [
-        ("offline_default.pt", "gmm", True),  # 2 lane-refinement stages, as configs/default.yaml
-        ("offline_straight.pt", "gmm", False),  # the straight decoder docs/RESULTS.md was measured on
-        ("full_method.pt", "gmm", True),
-        ("offline_mtr.pt", "mtr", False),
-        ("offline_gameformer.pt", "gameformer", False),
+        ("offline_default.pt", "gmm", True, False),  # 2 lane-refinement stages, as configs/default.yaml
+        ("offline_straight.pt", "gmm", False, True),  # the straight decoder docs/RESULTS.md was measured on
+        ("full_method.pt", "gmm", True, False),
+        ("offline_mtr.pt", "mtr", False, False),
+        ("offline_gameformer.pt", "gameformer", False, False),
     ],
 )
-def test_shipped_checkpoints_fit_the_results_config(name: str, predictor: PredictorName, refined: bool) -> None:
+def test_shipped_checkpoints_fit_the_results_config(
+    name: str, predictor: PredictorName, refined: bool, gated: bool
+) -> None:
     from learner.checkpoint import load_checkpoint
 
     cfg = experiments.spec_config(load_spec(SPECS[0]))
-    # the attention-decoder baselines are offline models only: their untrained f_rho predates the
-    # frame gate; only the refined models have lane-refinement stages, and they carry the map
-    # prior's W = 1; a run takes these keys from the checkpoint it starts from
+    # only the straight model's f_rho holds a frame; only the refined models have lane-refinement
+    # stages, and they carry the map prior's W = 1; a run takes these keys from the checkpoint it
+    # starts from
     model = dataclasses.replace(
         cfg.model,
         predictor=predictor,
-        frame_gate=cfg.model.frame_gate if predictor == "gmm" else False,
+        frame_gate=gated,
         lane_refinement=2 if refined else 0,
         offroad_prior=1.0 if refined else 0.0,
     )
