@@ -3,15 +3,13 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
 
 def wrap_angle(a: Tensor) -> Tensor:
-    """Angles mapped to [-pi, pi)."""
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
+    """Angles mapped to [-pi, pi]."""
+    return torch.atan2(torch.sin(a), torch.cos(a))
 
 
 def rotate(points: Tensor, angle: Tensor) -> Tensor:
@@ -28,4 +26,7 @@ def to_local(points: Tensor, origin: Tensor) -> Tensor:
 
 def to_global(points: Tensor, origin: Tensor) -> Tensor:
     """Inverse of `to_local`."""
-    return rotate(points, origin[..., 2]) + origin[..., :2]
+    c, s = torch.cos(origin[..., 2]), torch.sin(origin[..., 2])
+    x, y = points[..., 0], points[..., 1]
+    # the origin first: the order the actors' predictions were computed in, so they stay bit-equal
+    return torch.stack([origin[..., 0] + c * x - s * y, origin[..., 1] + s * x + c * y], -1)

@@ -64,3 +64,25 @@ def test_frenet_left_is_positive_and_extends_past_the_end() -> None:
     s, l = path.project(np.array([[20.0, -1.0], [-3.0, 0.5]]))
     np.testing.assert_allclose(s, [20.0, -3.0])
     np.testing.assert_allclose(l, [-1.0, 0.5])
+
+
+def test_the_torch_frame_changes_are_the_numpy_ones() -> None:
+    import torch
+
+    from actors.geometry import rotate as rotate_np
+    from actors.geometry import to_global as to_global_np
+    from actors.geometry import to_local as to_local_np
+    from actors.geometry import wrap_angle as wrap_np
+    from learner import geometry as tg
+
+    rng = np.random.default_rng(0)
+    points, origin = rng.normal(0, 20, (5, 7, 2)), np.c_[rng.normal(0, 20, (5, 2)), rng.uniform(-7, 7, 5)][:, None]
+    angles = rng.uniform(-20, 20, 50)
+    tp, to = torch.from_numpy(points), torch.from_numpy(origin)
+    np.testing.assert_allclose(tg.to_local(tp, to).numpy(), to_local_np(points, origin), atol=1e-9)
+    np.testing.assert_allclose(tg.to_global(tg.to_local(tp, to), to).numpy(), points, atol=1e-9)
+    np.testing.assert_allclose(tg.to_global(tp, to).numpy(), to_global_np(points, origin), atol=1e-9)
+    np.testing.assert_allclose(tg.rotate(tp, to[..., 2]).numpy(), rotate_np(points, origin[..., 2]), atol=1e-9)
+    wrapped = tg.wrap_angle(torch.from_numpy(angles)).numpy()
+    assert np.all(np.abs(wrapped) <= np.pi)
+    np.testing.assert_allclose(np.cos(wrapped - wrap_np(angles)), 1.0, atol=1e-12)  # the same angle, mod 2 pi
