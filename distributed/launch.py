@@ -82,7 +82,11 @@ def main(argv: list[str] | None = None) -> int:
                 get_variant(str(ck.state.get("variant"))),
                 args.resume,
             )
-            init = start_model(cfg.training.init)  # what its probes compare a belief with
+            try:
+                init = start_model(cfg.training.init)  # what its probes compare a belief with
+            except CheckpointError as exc:  # the run itself does not need it
+                print(f"note: {exc}; the probes compare with no offline model", file=sys.stderr)
+                init = None
         else:
             if args.out is None:
                 raise ConfigError("--out is required for a new run")

@@ -22,7 +22,7 @@ from common.variants import VARIANTS, get_variant
 from distributed.launch import main as launch_main
 from distributed.local import LocalRunner
 from distributed.probe import Probe
-from learner.checkpoint import CheckpointError
+from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from learner.hindsight import consecutive_pairs
 from learner.models.gmm import GMMOutput
 from learner.models.networks import Networks
@@ -270,12 +270,21 @@ def test_resume_continues_exactly(smoke_cfg: Config, tmp_path: Path) -> None:
         torch.testing.assert_close(v, w, msg=k)
 
 
-def test_launch_cli_local_and_resume(smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "run"
+def test_launch_cli_local_and_resume(
+    smoke_args: list[str], smoke_cfg: Config, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, start = tmp_path / "run", tmp_path / "start.pt"
+    save_checkpoint(start, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict()))
     base = smoke_args
-    assert launch_main([*base, "--local", "--out", str(out), "--episodes", "1", "--no-progress"]) == 0
+    first = ["--local", "--init", str(start), "--out", str(out), "--episodes", "1", "--no-progress"]
+    assert launch_main([*base, *first]) == 0
+    assert load_checkpoint(out / "checkpoints" / "last.pt").config.training.init == str(start)
+    assert launch_main(["--local", "--resume", str(out), "--init", str(start), "--no-progress"]) == 2
+    assert "a resumed run keeps its own" in capsys.readouterr().err
+    start.unlink()  # a run resumes without its start model; only its probes needed it
     assert launch_main(["--local", "--resume", str(out), "--episodes", "1", "--no-progress"]) == 0
-    assert '"episodes": 2' in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert '"episodes": 2' in captured.out and "the probes compare with no offline model" in captured.err
     assert launch_main([*base, "--local", "--out", str(out), "--no-progress"]) == 2
     assert "already holds a run" in capsys.readouterr().err
     assert launch_main(["--local", "--resume", str(tmp_path), "--no-progress"]) == 2
@@ -327,7 +336,6 @@ def test_a_new_run_starts_from_the_model_training_init_names(config: str, overri
     its config leaves unset from it; a config that sets one differently is an error that says how
     to start otherwise."""
     from distributed.launch import new_run_config, offline_checkpoint
-    from learner.checkpoint import load_checkpoint
 
     path = ROOT / "configs" / config
     if starts == "refused":
