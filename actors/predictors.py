@@ -221,7 +221,7 @@ def decode_prediction(
         agents = held_prediction(agents, frame[None])
     if ctx.inputs is not None:
         # the refinement is part of the decoder, so it reads what f_phi read (z or the beliefs);
-        # the belief learns through it in hindsight (`learner.online.refined_in_hindsight`)
+        # the belief learns through it in hindsight (`learner.hindsight.refined_in_hindsight`)
         agents = net.with_map(agents, latent[None], ctx.inputs, tokens[0])
     agents = GMMOutput(agents.mean[0], agents.sigma[0], agents.logits[0])
     q = net.q.q1(z[0])

@@ -176,6 +176,16 @@ def _read_with_overrides(path: str | Path | None, overrides: list[str] | tuple[s
     return data, f"{src} (with --set overrides)" if overrides else src
 
 
+def configured(
+    path: str | Path | None, overrides: list[str] | tuple[str, ...], section: str, key: str, default: Any
+) -> Any:
+    """One key as the file and overrides set it (else `default`), read before the config is
+    checked as a whole: a run's start model must be known before its sizes are merged in."""
+    data, _ = _read_with_overrides(path, overrides)
+    sec = data.get(section)
+    return sec.get(key, default) if isinstance(sec, dict) else default
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
     """Load a YAML config (None: all defaults) and apply `key.sub=value` overrides (YAML values)."""
     return config_from_dict(*_read_with_overrides(path, overrides))

@@ -53,6 +53,12 @@ class Progress:
         }
 
     @classmethod
+    def from_checkpoint(cls, state: dict[str, Any]) -> Progress:
+        """The counters a runner's checkpoint state holds: its `driver` entry (earlier releases kept
+        a local run's under `runner.progress`), or a fresh run's."""
+        return cls.from_state(state.get("driver") or state.get("runner", {}).get("progress"))
+
+    @classmethod
     def from_state(cls, s: dict[str, Any] | None) -> Progress:
         """The counters a checkpoint's `driver` entry holds (none: a fresh run's)."""
         p = cls(int(s["episodes"])) if s else cls()

@@ -185,9 +185,9 @@ def evaluate(
             report["warning"] = (
                 f"the checkpoint was trained in '{trained}' traffic and is evaluated in '{cfg.scenario.traffic}'"
             )
-    report.update(summary(results, reported, cfg.scenario.traffic == "replay", compare_offline is not None))
     if compare_offline is not None:
         report["offline_model"] = Path(compare_offline).name  # which model, not where it was on disk
+    report.update(summary(results, reported, cfg.scenario.traffic == "replay", compare_offline is not None))
     report["scenarios"] = [r.row() for r in results]
     return report
 

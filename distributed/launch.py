@@ -12,14 +12,15 @@ it) and takes the model keys its config leaves unset from it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
-from common.config import Config, ConfigError
-from common.loading import apply_overrides, config_from_dict, load_config
+from common.config import Config, ConfigError, TrainingConfig
+from common.loading import apply_overrides, config_from_dict, configured
 from common.variants import VARIANTS, Variant, get_variant, refuse_overridden
-from learner.checkpoint import CheckpointError, load_checkpoint, run_config, start_model
+from learner.checkpoint import CheckpointError, load_checkpoint, run_config, start_model, start_name
 
 CHECKPOINTS = Path(__file__).resolve().parent.parent / "checkpoints"
 
@@ -33,11 +34,17 @@ def new_run_config(path: Path | None, overrides: list[str]) -> tuple[Config, Pat
     """A new run's config and the checkpoint it starts from: `training.init` (the shipped offline
     model unless the config or `--set` names another, or null), whose model and observation keys
     the run takes where its config leaves them unset (`run_config`)."""
-    init = start_model(load_config(path, overrides).training.init)
+    name = configured(path, overrides, "training", "init", TrainingConfig().init)
+    if name is not None and not isinstance(name, str):
+        raise ConfigError(f"training.init must be a checkpoint's path or null, got {name!r}")
+    init = start_model(name)
     try:
-        return run_config(path, overrides, init), init
+        cfg = run_config(path, overrides, init)
     except ConfigError as exc:
         raise ConfigError(f"{exc}; name another start (--init F) or none (--set training.init=null)") from None
+    if init is None:
+        return cfg, None
+    return dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, init=start_name(init))), init
 
 
 RESUMABLE = ("training.", "distributed.", "evaluation.")
@@ -47,6 +54,8 @@ def resumed_config(stored: Config, overrides: list[str]) -> Config:
     """The run's stored config; on resume only training, distributed and evaluation keys may change
     (e.g. `--set training.online_steps=N` to train longer)."""
     for item in overrides:
+        if item.strip().startswith("training.init"):
+            raise ConfigError(f"--set {item!r} on --resume: a resumed run keeps the start it was trained from")
         if not item.strip().startswith(RESUMABLE):
             raise ConfigError(f"--set {item!r} on --resume: only {', '.join(k + '*' for k in RESUMABLE)} may change")
     return config_from_dict(apply_overrides(stored.to_dict(), overrides), "--resume config with --set")
@@ -92,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError("--out is required for a new run")
             if (args.out / "checkpoints" / "last.pt").exists():
                 raise ConfigError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
-            start = [f"training.init={args.init}"] if args.init is not None else []
+            start = [f"training.init={json.dumps(str(args.init))}"] if args.init is not None else []
             cfg, init = new_run_config(args.config, [*args.set, *start])
             variant, out = get_variant(args.variant), args.out
         refuse_overridden(variant, args.set)

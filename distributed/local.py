@@ -100,8 +100,7 @@ class LocalRunner:
         self.actor.agent.version = 0
         self._pull()
         torch.set_rng_state(state["torch_rng"])
-        # an earlier release kept a local run's counters beside its RNG state
-        self.progress = Progress.from_state(state.get("driver") or state.get("runner", {}).get("progress"))
+        self.progress = Progress.from_checkpoint(state)
         self.schedule = ProbeSchedule(self.out, self.cfg.training.probe_every_steps, self.env_steps)
         if "runner" not in state:
             print(f"note: {path} was written by a Ray run; this run's scenario order starts afresh", file=sys.stderr)

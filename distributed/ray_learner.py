@@ -16,6 +16,7 @@ import ray
 from common.config import Config
 from common.variants import get_variant
 from distributed.builder import build_learner
+from distributed.driver import Progress
 from distributed.learner_service import LearnerService
 
 
@@ -40,7 +41,7 @@ class LearnerActor:
     def ready(self) -> dict[str, Any]:
         """The driver's extra state stored in the checkpoint this learner resumed from ({} if none),
         and the counters it restored."""
-        out: dict[str, Any] = {k: v for k, v in self.resumed.items() if k == "driver"}
+        out: dict[str, Any] = {"driver": Progress.from_checkpoint(self.resumed).state()} if self.resumed else {}
         if self.resumed:
             s = self.service.status()
             out["restored"] = {k: s[k] for k in ("env_steps", "version", "updates", "replay", "accepted", "dropped")}

@@ -7,7 +7,7 @@
 For each spec: OUT/SPEC.json maps every row name to the mean over seeds of its report.json fields
 (with `std`, `seeds`, the evaluations it came from and the paper's numbers), and each evaluation's
 report is copied to OUT/raw/ so the table can be recomputed from what is committed. Then
-OUT/findings.json tests the paper's claims on these numbers (see FINDINGS), OUT/fig4.png draws the
+OUT/findings.json tests the paper's claims on these numbers (configs/experiments/findings.yaml), OUT/fig4.png draws the
 training curves (from the runs' greedy probes where every run has them, else from the training
 episodes), and the tables in docs/RESULTS.md between `<!-- SPEC -->` markers (`<!-- PREFIXSPEC -->`
 with `--blocks PREFIX`: one page holds the runs of both traffic worlds) are rewritten from the JSON.

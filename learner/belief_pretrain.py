@@ -1,9 +1,10 @@
-"""Offline pre-training of f_rho: truncated back-propagation through logged expert episodes.
+"""Offline pre-training of f_rho: truncated back-propagation through driven episodes.
 
 The paper's model "learns from both offline data and online interactions". Online, f_rho learns
 from one episode at a time; starting it from a recurrence that already holds a belief across
-frames means online learning refines a memory instead of inventing one. The episodes are expert
-drives of the `offline` suite seen through the frozen offline encoder (`actors.dataset`), the
+frames means online learning refines a memory instead of inventing one. The episodes are drives
+of the `offline` suite (by MCTS on the offline model, or the expert: `training.belief_pretrain_driver`)
+seen through the frozen offline encoder (`actors.dataset`), the
 loss is the online learner's own hindsight loss, and only f_rho moves: the offline model's
 encoder and decoder stay as offline training left them, so the offline baseline is unchanged.
 """

@@ -23,7 +23,7 @@ from torch import nn
 
 from common.config import Config, ConfigError
 from common.files import write_atomically
-from common.loading import config_from_dict, load_config, load_config_for
+from common.loading import SIZED, config_from_dict, load_config, load_config_for
 
 if TYPE_CHECKING:
     from learner.models.networks import Networks
@@ -51,8 +51,9 @@ REMOVED = {
     ("training", "offline_offroad_score_weight"): 0.0,
     ("distributed", "weight_sync"): "step",
 }
-"""Config keys a later release removed, with the one value the code still implements: a stored
-config holding that value is read without the key, one holding another is refused by name."""
+"""Config keys a later release removed, with the one value the code still implements. A stored
+config is read without them; one whose networks meant another value (a `model.*` key: modes on
+another anchor) is refused by name, while a training or distributed key changes no weights."""
 
 
 class CheckpointError(RuntimeError):
@@ -84,11 +85,19 @@ def start_model(name: str | None) -> Path | None:
     if name is None:
         return None
     path = Path(name)
-    if not path.is_absolute() and not path.exists():
+    if not path.is_absolute() and not path.is_file():
         path = PROJECT / path
     if not path.is_file():
         raise CheckpointError(f"training.init: {name}: no such checkpoint (set training.init=null for random weights)")
     return path.resolve()
+
+
+def start_name(path: Path) -> str:
+    """How a run's config names its start model: relative to the project root where it lies inside
+    it (a checkpoint names no folder of this machine), else absolute; a resume from any working
+    directory finds it again."""
+    path = path.resolve()
+    return str(path.relative_to(PROJECT)) if path.is_relative_to(PROJECT) else str(path)
 
 
 @dataclass
@@ -182,10 +191,10 @@ def stored_config(data: Any, name: object = "a checkpoint") -> Any:
     out = {sec: dict(v) if isinstance(v, dict) else v for sec, v in data.items()}
     for (sec, key), kept in REMOVED.items():
         section = out.get(sec)
-        if isinstance(section, dict) and key in section and section.pop(key) != kept:
+        if isinstance(section, dict) and key in section and section.pop(key) != kept and sec in SIZED:
             raise ConfigError(
                 f"{name}: its stored config has {sec}.{key}={data[sec][key]!r}, an option this release removed (only "
-                f"{kept!r} remains, docs/MEASUREMENTS.md says why); use the release that trained it, or retrain"
+                f"{kept!r} remains); use the release that trained it, or retrain"
             )
     for (sec, key), value in MEANT_BEFORE.items():
         if isinstance(out.setdefault(sec, {}), dict):

@@ -333,3 +333,13 @@ def test_the_probe_schedule_probes_at_zero_then_at_each_multiple(tmp_path: Path)
     assert not ProbeSchedule(tmp_path, 0, 0).due(0)  # probes off
     resumed = ProbeSchedule(tmp_path, 3000, 7600)  # no probes.jsonl: the 6000 probe was lost
     assert resumed.due(7600)
+
+
+def test_a_runs_counters_are_read_from_either_runners_checkpoint() -> None:
+    from distributed.driver import Progress
+
+    counters = {"episodes": 3, "recent_success": [1.0, 0.0, 1.0], "recent_reward": [5.0, 1.0, 4.0]}
+    for state in ({"driver": counters}, {"runner": {"rng": {}, "progress": counters}}):  # now / earlier local runs
+        p = Progress.from_checkpoint(state)
+        assert p.state() == counters and p.postfix() == {"episodes": 3, "success": "0.67", "reward": "3.3"}
+    assert Progress.from_checkpoint({}).state() == Progress().state()

@@ -216,8 +216,8 @@ def test_a_stored_config_older_than_a_key_reads_what_it_meant_not_todays_default
         ("model", "anchor", "constant_velocity", False),
         ("model", "anchor", "mixed", True),
         ("training", "offline_offroad_weight", 0.0, False),
-        ("training", "offline_offroad_weight", 1.0, True),
-        ("distributed", "weight_sync", "episode", True),
+        ("training", "offline_offroad_weight", 1.0, False),  # trained otherwise, but the same networks
+        ("distributed", "weight_sync", "episode", False),
     ],
 )
 def test_a_stored_config_with_a_removed_key_reads_only_the_value_that_remains(

@@ -278,9 +278,11 @@ def test_launch_cli_local_and_resume(
     base = smoke_args
     first = ["--local", "--init", str(start), "--out", str(out), "--episodes", "1", "--no-progress"]
     assert launch_main([*base, *first]) == 0
-    assert load_checkpoint(out / "checkpoints" / "last.pt").config.training.init == str(start)
+    assert load_checkpoint(out / "checkpoints" / "last.pt").config.training.init == str(start.resolve())
     assert launch_main(["--local", "--resume", str(out), "--init", str(start), "--no-progress"]) == 2
     assert "a resumed run keeps its own" in capsys.readouterr().err
+    assert launch_main(["--local", "--resume", str(out), "--set", "training.init=null", "--no-progress"]) == 2
+    assert "keeps the start it was trained from" in capsys.readouterr().err
     start.unlink()  # a run resumes without its start model; only its probes needed it
     assert launch_main(["--local", "--resume", str(out), "--episodes", "1", "--no-progress"]) == 0
     captured = capsys.readouterr()

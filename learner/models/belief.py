@@ -43,7 +43,7 @@ KEEP_BIAS_INIT = -4.0
 
 
 class BeliefUpdate(nn.Module):
-    def __init__(self, hidden_dim: int, plan_steps: int, frame_gate: bool = True) -> None:
+    def __init__(self, hidden_dim: int, plan_steps: int, frame_gate: bool = False) -> None:
         super().__init__()
         d = hidden_dim
         self.plan_steps = plan_steps
