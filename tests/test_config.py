@@ -6,6 +6,7 @@ import pytest
 
 from common.config import ConfigError
 from common.loading import load_config
+from learner.checkpoint import CheckpointError, load_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -118,3 +119,43 @@ def test_a_stored_model_runs_under_any_untrained_key_and_no_other(override: str,
     else:
         with pytest.raises(ConfigError, match=rf"'{error}' is 4, but ckpt was trained with 6"):
             load_config_for(stored, "ckpt", None, [override])
+
+
+@pytest.mark.parametrize(
+    ("config", "overrides", "starts"),
+    [
+        ("default.yaml", [], "shipped"),  # its defaults are the shipped model's method, refinement included
+        ("experiments/results.yaml", [], "shipped"),  # leaves the refinement and the map prior to the model
+        ("default.yaml", ["model.offroad_prior=0"], "shipped"),  # no network learns it
+        ("default.yaml", ["model.lane_refinement=0"], "refused"),  # another decoder than the shipped one
+        ("default.yaml", ["model.lane_refinement=0", "training.init=null"], "random"),
+        ("smoke.yaml", [], "random"),  # other sizes: the smoke config starts from none
+    ],
+)
+def test_a_new_run_starts_from_the_model_training_init_names(config: str, overrides: list[str], starts: str) -> None:
+    """A new run starts from `training.init` (the shipped model by default) and takes the model keys
+    its config leaves unset from it; a config that sets one differently is an error that says how
+    to start otherwise."""
+    from distributed.launch import new_run_config, offline_checkpoint
+
+    path = ROOT / "configs" / config
+    if starts == "refused":
+        with pytest.raises(ConfigError, match=r"lane_refinement.* trained with 2; .*training\.init=null"):
+            new_run_config(path, overrides)
+        return
+    cfg, init = new_run_config(path, overrides)
+    if starts == "random":
+        assert init is None and cfg == load_config(path, overrides)
+        return
+    shipped = load_checkpoint(offline_checkpoint()).config
+    assert init == offline_checkpoint()
+    assert cfg.model.lane_refinement == shipped.model.lane_refinement == 2
+    assert cfg.model.offroad_prior == (0.0 if overrides else shipped.model.offroad_prior)
+    assert cfg.model.hidden_dim == shipped.model.hidden_dim
+
+
+def test_a_missing_start_model_is_a_clear_error(tmp_path: Path) -> None:
+    from distributed.launch import new_run_config
+
+    with pytest.raises(CheckpointError, match=r"training\.init: .*nothing\.pt: no such checkpoint"):
+        new_run_config(None, [f"training.init={tmp_path / 'nothing.pt'}"])

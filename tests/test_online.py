@@ -15,14 +15,13 @@ from actors.expert import ExpertCache
 from actors.learned_agent import BeliefTracker
 from actors.online_actor import OnlineActor
 from actors.scenarios import Scenario
-from common.config import Config, ConfigError
+from common.config import Config
 from common.experience import EpisodeBuffer, Transitions
-from common.loading import load_config
 from common.variants import VARIANTS, get_variant
 from distributed.launch import main as launch_main
 from distributed.local import LocalRunner
 from distributed.probe import Probe
-from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from learner.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from learner.hindsight import consecutive_pairs
 from learner.models.gmm import GMMOutput
 from learner.models.networks import Networks
@@ -320,46 +319,6 @@ def test_learner_hands_out_weights_only_when_newer(smoke_cfg: Config) -> None:
     pulled = learner.get_weights(0)
     assert pulled is not None and pulled[1] == v1 == 1
     assert learner.get_weights(v1) is None
-
-
-@pytest.mark.parametrize(
-    ("config", "overrides", "starts"),
-    [
-        ("default.yaml", [], "shipped"),  # its defaults are the shipped model's method, refinement included
-        ("experiments/results.yaml", [], "shipped"),  # leaves the refinement and the map prior to the model
-        ("default.yaml", ["model.offroad_prior=0"], "shipped"),  # no network learns it
-        ("default.yaml", ["model.lane_refinement=0"], "refused"),  # another decoder than the shipped one
-        ("default.yaml", ["model.lane_refinement=0", "training.init=null"], "random"),
-        ("smoke.yaml", [], "random"),  # other sizes: the smoke config starts from none
-    ],
-)
-def test_a_new_run_starts_from_the_model_training_init_names(config: str, overrides: list[str], starts: str) -> None:
-    """A new run starts from `training.init` (the shipped model by default) and takes the model keys
-    its config leaves unset from it; a config that sets one differently is an error that says how
-    to start otherwise."""
-    from distributed.launch import new_run_config, offline_checkpoint
-
-    path = ROOT / "configs" / config
-    if starts == "refused":
-        with pytest.raises(ConfigError, match=r"lane_refinement.* trained with 2; .*training\.init=null"):
-            new_run_config(path, overrides)
-        return
-    cfg, init = new_run_config(path, overrides)
-    if starts == "random":
-        assert init is None and cfg == load_config(path, overrides)
-        return
-    shipped = load_checkpoint(offline_checkpoint()).config
-    assert init == offline_checkpoint()
-    assert cfg.model.lane_refinement == shipped.model.lane_refinement == 2
-    assert cfg.model.offroad_prior == (0.0 if overrides else shipped.model.offroad_prior)
-    assert cfg.model.hidden_dim == shipped.model.hidden_dim
-
-
-def test_a_missing_start_model_is_a_clear_error(tmp_path: Path) -> None:
-    from distributed.launch import new_run_config
-
-    with pytest.raises(CheckpointError, match=r"training\.init: .*nothing\.pt: no such checkpoint"):
-        new_run_config(None, [f"training.init={tmp_path / 'nothing.pt'}"])
 
 
 def test_reward_scale_scales_what_q_learns_from_not_the_episode(smoke_cfg: Config) -> None:
