@@ -33,16 +33,12 @@ def rotate(points: Array, angle: Array) -> Array:
 
 def to_local(points: Array, origin: Array) -> Array:
     """Express world points (..., 2) in frames given by origin poses (..., 3) = (x, y, heading)."""
-    c, s = np.cos(origin[..., 2]), np.sin(origin[..., 2])
-    d = points - origin[..., :2]
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+    return rotate(points - origin[..., :2], -origin[..., 2])
 
 
 def to_global(points: Array, origin: Array) -> Array:
     """Inverse of `to_local`."""
-    c, s = np.cos(origin[..., 2]), np.sin(origin[..., 2])
-    x, y = points[..., 0], points[..., 1]
-    return np.stack([c * x - s * y + origin[..., 0], s * x + c * y + origin[..., 1]], axis=-1)
+    return rotate(points, origin[..., 2]) + origin[..., :2]
 
 
 def relative_poses(poses: Array) -> Array:

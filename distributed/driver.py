@@ -61,8 +61,9 @@ class Progress:
     @classmethod
     def from_state(cls, s: dict[str, Any] | None) -> Progress:
         """The counters a checkpoint's `driver` entry holds (none: a fresh run's)."""
-        p = cls(int(s["episodes"])) if s else cls()
+        p = cls()
         if s:
+            p.episodes = int(s["episodes"])
             p.recent_success.extend(s["recent_success"])
             p.recent_reward.extend(s["recent_reward"])
         return p

@@ -120,12 +120,10 @@ def verdict(diff: float, se: float, higher_is_better: bool, alike: bool = False)
     return "holds" if signed > 0 else "reversed"
 
 
-def check_findings(
-    tables: dict[str, dict[str, Any]], results: Path, findings: list[Finding] | None = None
-) -> list[dict[str, Any]]:
-    """Each claim (`load_findings()` by default) tested on the tables, or noted as not tested."""
+def check_findings(tables: dict[str, dict[str, Any]], results: Path) -> list[dict[str, Any]]:
+    """Each claim of `configs/experiments/findings.yaml` tested on the tables, or noted as not tested."""
     found = []
-    for f in load_findings() if findings is None else findings:
+    for f in load_findings():
         t = tables.get(f.table, {})
         if f.better not in t or f.worse not in t:
             print(f"note: not tested (rows not in {f.table}): {f.claim}", file=sys.stderr)

@@ -41,11 +41,13 @@ class LearnerActor:
     def ready(self) -> dict[str, Any]:
         """The driver's extra state stored in the checkpoint this learner resumed from ({} if none),
         and the counters it restored."""
-        out: dict[str, Any] = {"driver": Progress.from_checkpoint(self.resumed).state()} if self.resumed else {}
-        if self.resumed:
-            s = self.service.status()
-            out["restored"] = {k: s[k] for k in ("env_steps", "version", "updates", "replay", "accepted", "dropped")}
-        return out
+        if not self.resumed:
+            return {}
+        s = self.service.status()
+        return {
+            "driver": Progress.from_checkpoint(self.resumed).state(),
+            "restored": {k: s[k] for k in ("env_steps", "version", "updates", "replay", "accepted", "dropped")},
+        }
 
     def register(self, actor: int) -> int:
         return self.service.register(actor)

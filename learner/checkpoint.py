@@ -185,7 +185,8 @@ def load_networks(source: Path | bytes, cfg: Config) -> Networks:
 
 def stored_config(data: Any, name: object = "a checkpoint") -> Any:
     """A checkpoint's stored config dict with every key of `MEANT_BEFORE` it lacks filled in and
-    every key of `REMOVED` taken out (a ConfigError where it holds a value no longer implemented)."""
+    every key of `REMOVED` taken out (a ConfigError where a removed model key holds a value that is
+    gone)."""
     if not isinstance(data, dict):
         return data  # config_from_dict's error to report
     out = {sec: dict(v) if isinstance(v, dict) else v for sec, v in data.items()}
