@@ -46,11 +46,14 @@ results: $(STAMP)
 	$(PY) -m distributed.results $(SPECS) --runs $(RESULTS_RUNS) --out docs/results/replay --beside docs/results/reactive/findings.json
 	$(PY) -m distributed.plots fig5 --config configs/experiments/results.yaml --policy mcts-dqn-offline $(RESULTS_RUNS)/train/mcts-dqn-offline-s0/checkpoints/last.pt --policy mcts-dqn-online-ego $(RESULTS_RUNS)/train/mcts-dqn-online-ego-s0/checkpoints/last.pt $(FIG5_ARGS) --out docs/results/replay/fig5.png
 
+# Two pytest workers: the Ray tests mostly wait on Ray's processes, so one worker runs them (the
+# tests/conftest.py grouping) while the other runs the rest; each file's tests stay on one worker.
+PYTEST := $(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PYTEST)
 
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

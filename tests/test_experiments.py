@@ -245,11 +245,11 @@ def smoke_spec(tmp_path: Path, smoke_cfg: Config) -> Path:
 
 
 @pytest.mark.slow
-def test_experiments_end_to_end_on_ray(tmp_path: Path, smoke_cfg: Config) -> None:
+def test_experiments_end_to_end_on_ray(ray_cluster: Any, tmp_path: Path, smoke_cfg: Config) -> None:
     """Train the DQN row on Ray, evaluate both rows, re-run (nothing left), then the results."""
     spec = smoke_spec(tmp_path, smoke_cfg)
     out = tmp_path / "runs"
-    assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--num-cpus", "2"]) == 0
+    assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--address", ray_cluster.address]) == 0
     assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--dry-run"]) == 0
     assert plan([load_spec(spec)], out, runner_args(num_actors=1)) == []
     runs = [json.loads(line) for line in (out / "durations.jsonl").read_text().splitlines()]

@@ -1,4 +1,4 @@
-"""The launcher on a Ray it starts itself: a run, its resume, SIGTERM, and bad resumes."""
+"""The launcher on Ray: a run and its resume on the session's cluster, SIGTERM on a Ray it starts itself."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -22,9 +23,11 @@ def _last_json(text: str) -> dict:  # type: ignore[type-arg]
     return json.loads([line for line in text.splitlines() if line.startswith("{")][-1])
 
 
-def test_launch_resume_and_refusals(smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_launch_resume_and_refusals(
+    ray_cluster: Any, smoke_args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "run"
-    ray_args = ["--num-cpus", "2", "--no-progress"]
+    ray_args = ["--address", ray_cluster.address, "--no-progress"]
     base = [*smoke_args, "--set", "training.online_steps=120", "--num-actors", "2", *ray_args]
     refused = [*base, "--variant", "mcts-online", "--set", "planner.prior=q", "--out", str(out)]
     assert launch_main(refused) == 2
@@ -46,12 +49,14 @@ def test_launch_resume_and_refusals(smoke_args: list[str], tmp_path: Path, capsy
     assert launch_main([*resume, "--set", "model.hidden_dim=64"]) == 2
     assert "only training.*" in capsys.readouterr().err
     # one checkpoint format: the local runner continues a Ray run (its scenario order afresh)
-    assert launch_main([*resume, "--local", "--set", "training.online_steps=300"]) == 0
+    local = ["--resume", str(out), "--local", "--no-progress", "--set", "training.online_steps=300"]
+    assert launch_main(local) == 0
     assert "written by a Ray run" in capsys.readouterr().err
     assert load_checkpoint(out / "checkpoints" / "last.pt").state["service"]["env_steps"] >= 300
 
 
 def test_sigterm_checkpoints_and_exits_cleanly(smoke_args: list[str], tmp_path: Path) -> None:
+    # the launcher's own Ray (no --address), as `make run` starts it
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "distributed.launch", *smoke_args, "--set", "training.online_steps=1000000"]
     proc = subprocess.Popen(

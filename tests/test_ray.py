@@ -1,4 +1,4 @@
-"""The distributed run on a real Ray (2 CPUs, no dashboard): streaming, weights, restarts, evaluation."""
+"""The distributed run on a real Ray (two nodes of 1 CPU, no dashboard): streaming, weights, restarts, evaluation."""
 
 from __future__ import annotations
 
@@ -23,8 +23,8 @@ VARIANT = get_variant("mcts-dqn-online-ego")
 
 
 @pytest.fixture(scope="module")
-def local_ray() -> Any:
-    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
+def local_ray(ray_cluster: Any) -> Any:
+    ray.init(address=ray_cluster.address, configure_logging=False)
     yield
     ray.shutdown()
 

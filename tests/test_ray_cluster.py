@@ -1,14 +1,16 @@
-"""Two Ray nodes on one machine (`ray.cluster_utils.Cluster`, token authentication on)."""
+"""Two Ray nodes on one machine (the session's `ray.cluster_utils.Cluster`, token authentication on)."""
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 import ray
-from ray.cluster_utils import Cluster
 
 from common.config import Config
 from common.variants import get_variant
@@ -17,12 +19,11 @@ from distributed.ray_runner import RayRunner
 pytestmark = pytest.mark.slow
 
 
-def test_actors_land_on_both_nodes_and_both_feed_the_learner(smoke_cfg: Config, tmp_path: Path) -> None:
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+def test_actors_land_on_both_nodes_and_both_feed_the_learner(
+    ray_cluster: Any, smoke_cfg: Config, tmp_path: Path
+) -> None:
     try:
-        cluster.add_node(num_cpus=1)
-        cluster.wait_for_nodes()
-        ray.init(address=cluster.address, configure_logging=False)
+        ray.init(address=ray_cluster.address, configure_logging=False)
         cfg = dataclasses.replace(smoke_cfg, training=dataclasses.replace(smoke_cfg.training, online_steps=100_000))
         runner = RayRunner(cfg, get_variant("mcts-dqn-online-ego"), tmp_path, num_actors=2, progress=False)
 
@@ -38,7 +39,6 @@ def test_actors_land_on_both_nodes_and_both_feed_the_learner(smoke_cfg: Config, 
         assert (tmp_path / "checkpoints" / "last.pt").is_file()
     finally:
         ray.shutdown()
-        cluster.shutdown()
 
 
 DRIVER = """
@@ -51,26 +51,18 @@ except Exception as exc:
 """
 
 
-def test_a_driver_without_the_token_is_refused() -> None:
-    import os
-    import subprocess
-    import sys
+def test_a_driver_without_the_token_is_refused(ray_cluster: Any) -> None:
+    env = {**os.environ, "RAY_AUTH_MODE": "token"}
 
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
-    try:
-        env = {**os.environ, "RAY_AUTH_MODE": "token"}
+    def drive(extra: dict[str, str]) -> str:
+        out = subprocess.run(
+            [sys.executable, "-c", DRIVER, ray_cluster.address],
+            env={**env, **extra},
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        return out.stdout.strip().splitlines()[-1] if out.stdout.strip() else out.stderr[-500:]
 
-        def drive(extra: dict[str, str]) -> str:
-            out = subprocess.run(
-                [sys.executable, "-c", DRIVER, cluster.address],
-                env={**env, **extra},
-                capture_output=True,
-                text=True,
-                timeout=120,
-            )
-            return out.stdout.strip().splitlines()[-1] if out.stdout.strip() else out.stderr[-500:]
-
-        assert drive({"RAY_AUTH_TOKEN": "0" * 32}).startswith("refused AuthenticationError")
-        assert drive({}) == "connected 42"  # the cluster's token, from its default file
-    finally:
-        cluster.shutdown()
+    assert drive({"RAY_AUTH_TOKEN": "0" * 32}).startswith("refused AuthenticationError")
+    assert drive({}) == "connected 42"  # the cluster's token, from its default file
