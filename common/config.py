@@ -288,6 +288,9 @@ class TrainingConfig:
     """Env steps between greedy probes of the current weights on fixed held-out scenarios (0: off)."""
     probe_episodes: int = bounded(10, 1, 10_000)
     """Held-out `online` scenarios per probe (the candidates after the first `online_scenarios`)."""
+    keep_steps: tuple[int, ...] = bounded((0, 10_000, 30_000, 100_000, 300_000), 0, None)
+    """Env steps at which a run keeps its weights, checkpoints/step-N.pt (config and weights only),
+    the first time its clock reaches N: the paired series `python -m distributed.series` evaluates."""
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,10 @@ def _coerce(value: Any, tp: Any, key: str, src: str) -> Any:
         return value
     if origin is tuple:
         args = get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[T, ...]: any length
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError(f"{src}: '{key}' must be a list, got {value!r}")
+            return tuple(_coerce(v, args[0], key, src) for v in value)
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
             raise ConfigError(f"{src}: '{key}' must be a list of {len(args)} values, got {value!r}")
         return tuple(_coerce(v, a, key, src) for v, a in zip(value, args, strict=True))

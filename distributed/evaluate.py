@@ -285,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         # the checkpoint fixes the model and observation sizes; a config need not repeat them
         cfg = run_config(args.config, args.set, args.checkpoint, free=("model.predictor",))
         suite = args.suite or cfg.evaluation.suite
-        episodes = args.episodes or cfg.evaluation.episodes
+        episodes = cfg.evaluation.episodes if args.episodes is None else args.episodes
         if episodes < 1:
             raise ConfigError(f"--episodes must be at least 1, got {episodes}")
         if args.num_actors < 0:

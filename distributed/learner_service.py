@@ -36,6 +36,11 @@ TRANSITION_DROPS = (STALE, PARTIAL, STOPPED)
 """Drop reasons counted in transitions (the others count messages or episode buffers)."""
 
 
+def kept_path(folder: Path, step: int) -> Path:
+    """Where a run keeps its weights at env step `step` of `training.keep_steps`."""
+    return folder / f"step-{step}.pt"
+
+
 def transitions_dropped(dropped: dict[str, int]) -> int:
     """Received transitions that are not in replay and never will be: the transition-counted drops."""
     return sum(n for reason, n in dropped.items() if reason in TRANSITION_DROPS)
@@ -65,6 +70,8 @@ class LearnerService:
         self.stop_requested = False
         self.weights_blob, self.published_at = b"", 0.0
         self.publish()
+        self._keep_in: Path | None = None
+        self._keep_next: list[int] = []
 
     # ---- actors ------------------------------------------------------------------------------
     def register(self, actor: int) -> int:
@@ -178,6 +185,21 @@ class LearnerService:
         self._unpublished += 1
         if self._unpublished >= self.cfg.distributed.publish_every_episodes:
             self.publish()
+        self._keep()
+
+    # ---- the kept series ---------------------------------------------------------------------
+    def keep_weights_in(self, folder: Path) -> None:
+        """From now on keep the weights at each of `training.keep_steps` that the run's clock has
+        not passed and `folder` does not hold yet (`kept_path`), the first time the clock reaches
+        it: step 0's at once in a fresh run."""
+        self._keep_in = folder
+        steps = sorted(set(self.cfg.training.keep_steps))
+        self._keep_next = [n for n in steps if n >= self.env_steps and not kept_path(folder, n).exists()]
+        self._keep()
+
+    def _keep(self) -> None:
+        while self._keep_in is not None and self._keep_next and self.env_steps >= self._keep_next[0]:
+            self.learner.save_weights(kept_path(self._keep_in, self._keep_next.pop(0)), self.env_steps)
 
     # ---- weights -----------------------------------------------------------------------------
     def publish(self) -> int:

@@ -145,6 +145,7 @@ class LocalRunner:
         bar = tqdm(total=total, initial=min(self.env_steps, total), unit="step", disable=not self.show)
         last_save = time.monotonic()
         done_here = 0
+        self.service.keep_weights_in(self.out / "checkpoints")
         self.probe_if_due()  # at step 0, or one a resumed run lost
         while self.env_steps < total and (max_episodes is None or done_here < max_episodes):
             before = self.env_steps

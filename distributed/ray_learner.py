@@ -60,6 +60,9 @@ class LearnerActor:
     def save(self, path: str, extra: dict[str, Any] | None = None) -> str:
         return str(self.service.save(Path(path), extra))
 
+    def keep_weights_in(self, folder: str) -> None:
+        self.service.keep_weights_in(Path(folder))
+
     @ray.method(concurrency_group="io")
     def stop(self) -> None:
         """From now on `poll` tells every actor to stop after its episode."""

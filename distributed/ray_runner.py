@@ -133,6 +133,7 @@ class RayRunner:
         writer = SummaryWriter(str(self.out / "tb"))
         total = self.cfg.training.online_steps
         bar = tqdm(total=total, unit="step", disable=not self.show)
+        ray.get(self.learner.keep_weights_in.remote(str(self.out / "checkpoints")))
         runs = {a.run.remote(): i for i, a in enumerate(self.actors)}
         last_save = last_tick = time.monotonic()
         last_steps, last_updates = None, 0

@@ -176,6 +176,13 @@ class Learner:
         )
         return path
 
+    def save_weights(self, path: Path, env_steps: int) -> Path:
+        """Config and weights only (what evaluation reads, as `learner.export` writes it), at the
+        run's clock `env_steps`."""
+        meta = {"stage": "online", "env_steps": env_steps}
+        save_checkpoint(path, Checkpoint(self.cfg, self.net.state_dict(), None, {"variant": self.variant.name}, meta))
+        return path
+
     def restore(self, path: Path) -> dict[str, Any]:
         """Load what `save` wrote; returns the caller's extra state."""
         ck = load_checkpoint(path, expect=self.cfg)

@@ -51,6 +51,8 @@ def test_paper_config_holds_the_papers_numbers() -> None:
 
 def test_overrides_apply_with_yaml_types() -> None:
     cfg = load_config(None, ["planner.iterations=7", "planner.time_budget_ms=12.5", "planner.prior=uniform"])
+    assert load_config(None, ["training.keep_steps=[0, 500, 20]"]).training.keep_steps == (0, 500, 20)
+    assert load_config(None, ["training.keep_steps=[]"]).training.keep_steps == ()
     assert cfg.planner.iterations == 7
     assert cfg.planner.time_budget_ms == 12.5
     assert cfg.planner.prior == "uniform"
@@ -75,6 +77,9 @@ def test_exponent_floats_without_a_dot_are_numbers(text: str, value: float) -> N
         ("planner:\n  prior: magic\n", "'planner.prior' must be one of"),
         ("planner:\n  option_length: 30\n", "must be a multiple of"),
         ("scenario:\n  politeness: [0.1]\n", "'scenario.politeness' must be a list of 2"),
+        ("training:\n  keep_steps: 1000\n", "'training.keep_steps' must be a list"),
+        ("training:\n  keep_steps: [0, -5]\n", "'training.keep_steps' = -5 is outside"),
+        ("training:\n  keep_steps: [0, 2.5]\n", "'training.keep_steps' must be an integer"),
         ("observation:\n  num_agents: 4\n  num_tracked: 4\n", "num_tracked"),
         ("model:\n  num_actions: 5\n", "'model.num_actions' (5) must equal the planner's 11 macro-actions"),
         ("scenario:\n  traffic: nonsense\n", "'scenario.traffic' must be one of ['replay', 'reactive']"),

@@ -72,6 +72,7 @@ def test_expert_scores_perfectly_on_its_own_suite(smoke_args: list[str], tmp_pat
     [
         (["--policy", "magic"], "unknown policy 'magic' (known: constant, dipp, expert, idm, mcts)"),
         (["--policy", "idm", "--suite", "nosuch"], "no such suite"),
+        (["--policy", "idm", "--episodes", "0"], "--episodes must be at least 1, got 0"),
         (["--policy", "idm", "--set", "planner.gamma=2"], "'planner.gamma' = 2.0 is outside"),
         (
             ["--policy", "mcts-dqn-online-ego", "--set", "planner.prior=uniform"],

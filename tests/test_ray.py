@@ -15,7 +15,7 @@ from common.variants import get_variant
 from distributed.codec import SCHEMA_VERSION, encode
 from distributed.evaluate import evaluate
 from distributed.ray_runner import RayRunner, RunStopped
-from learner.checkpoint import Checkpoint, save_checkpoint
+from learner.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from learner.models.networks import Networks
 
 pytestmark = pytest.mark.slow
@@ -57,6 +57,8 @@ def test_two_actors_stream_to_the_learner_and_act_with_published_weights(
     for r in runner.reports.values():
         assert r["version"] > 1 and max(r["versions_seen"]) > 1 and r["episodes"] > 0
     assert (tmp_path / "tb").is_dir()
+    # the learner actor keeps the weights the run starts with, as the local runner does
+    assert load_checkpoint(tmp_path / "checkpoints" / "step-0.pt").metadata["env_steps"] == 0
     # greedy probes of published weights, at step 0 and after crossing multiples of 150
     probes = [json.loads(line) for line in (tmp_path / "probes.jsonl").read_text().splitlines()]
     assert len(probes) >= 2 and probes[0]["env_steps"] < 150 and probes[-1]["version"] > probes[0]["version"]

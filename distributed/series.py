@@ -1,0 +1,150 @@
+"""What a run learned, as a paired series: its kept weights evaluated on the same scenarios.
+
+    python -m distributed.series RUN [--policy P] [--control REPORT.json] [--config C] [--suite test]
+                                 [--episodes 100] [--num-actors 2] [--set KEY=VALUE]
+
+A run keeps its weights at `training.keep_steps` (RUN/checkpoints/step-N.pt); each of them and its
+last checkpoint is evaluated with the run's variant (or `--policy`) on the same admitted scenarios
+into RUN/series/POLICY_SUITE_EPISODES/NAME/ (an evaluation already there is kept, so a stopped
+series resumes). Then, per
+checkpoint: success and reward, and their paired differences with standard errors to the first kept
+checkpoint (the run's start) and, with `--control`, to a report of a policy that learns nothing on
+the same scenarios (`distributed.evaluate`, e.g. MCTS with the run's start model). Scenario by
+scenario, so the differences are what learning changed, not which scenarios were drawn. Writes
+series.json and series.md beside the evaluations, and prints the markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from common.config import ConfigError
+from common.variants import VARIANTS, get_variant, refuse_overridden
+from distributed.cluster import connected
+from distributed.compare import paired
+from distributed.evaluate import evaluate
+from distributed.report import write_report
+from learner.checkpoint import CheckpointError, load_checkpoint, run_config
+from learner.models.networks import InferenceSettings
+
+
+def kept_checkpoints(run: Path) -> list[tuple[str, Path]]:
+    """(name, path) of a run's kept weights in step order, then its last checkpoint."""
+    folder = run / "checkpoints"
+    steps = sorted(
+        (int(m.group(1)), p) for p in folder.glob("step-*.pt") if (m := re.fullmatch(r"step-(\d+)\.pt", p.name))
+    )
+    found = [(f"step-{n}", p) for n, p in steps]
+    if (folder / "last.pt").is_file():
+        found.append(("last", folder / "last.pt"))
+    if not found:
+        raise ValueError(f"{run} holds no kept weights (checkpoints/step-N.pt) and no checkpoints/last.pt")
+    return found
+
+
+def clock_of(path: Path) -> tuple[int, str]:
+    """A checkpoint's env steps (the run's clock when it was written) and its variant."""
+    ck = load_checkpoint(path)
+    steps = ck.metadata.get("env_steps", ck.state.get("service", {}).get("env_steps"))
+    if steps is None:
+        raise CheckpointError(f"{path} records no env steps: not a checkpoint of an online run")
+    return int(steps), str(ck.state.get("variant", ""))
+
+
+def series(reports: list[tuple[str, int, dict[str, Any]]], control: dict[str, Any] | None) -> dict[str, Any]:
+    """Per (name, env steps, report): success, reward and the paired differences to the first
+    report and to `control`."""
+    start = reports[0][2]
+    rows = []
+    for name, steps, report in reports:
+        row: dict[str, Any] = {
+            "checkpoint": name,
+            "env_steps": steps,
+            "success": report["success_rate"],
+            "reward": report["episode_reward"],
+            "vs_start": {k: v for k, v in paired(start, report).items() if k in ("success", "reward", "scenarios")},
+        }
+        if control is not None:
+            vs = paired(control, report)
+            row["vs_control"] = {k: v for k, v in vs.items() if k in ("success", "reward", "scenarios")}
+        rows.append(row)
+    out: dict[str, Any] = {"policy": start["policy"], "suite": start["suite"], "start": reports[0][0], "rows": rows}
+    if control is not None:
+        out["control"] = control["policy"]
+    return out
+
+
+def markdown(s: dict[str, Any]) -> str:
+    def diff(v: dict[str, Any], key: str) -> str:
+        return f"{v[key]['difference']:+.3f} ({v[key]['se']:.3f})"
+
+    control = "control" in s
+    head = "| checkpoint | env steps | success | reward | success − start (s.e.) | reward − start (s.e.) |"
+    lines = [f"# {s['policy']} on `{s['suite']}`: the kept weights, paired on the same scenarios", ""]
+    lines += [head + (" success − control (s.e.) | reward − control (s.e.) |" if control else "")]
+    lines += ["|---" * (8 if control else 6) + "|"]
+    for r in s["rows"]:
+        cells = [r["checkpoint"], str(r["env_steps"]), f"{r['success']:.3f}", f"{r['reward']:.1f}"]
+        cells += [diff(r["vs_start"], "success"), diff(r["vs_start"], "reward")]
+        if control:
+            cells += [diff(r["vs_control"], "success"), diff(r["vs_control"], "reward")]
+        lines.append("| " + " | ".join(cells) + " |")
+    if control:
+        lines += ["", f"Control: {s['control']}."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run", type=Path, help="a run directory of `distributed.launch`")
+    p.add_argument("--policy", default=None, help="evaluate as this variant (default: the run's own)")
+    p.add_argument("--control", type=Path, default=None, help="a report.json of a policy that learns nothing")
+    p.add_argument("--config", type=Path, default=None, help="evaluation config (default: each checkpoint's)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    p.add_argument("--suite", default=None, help="suite (default: evaluation.suite)")
+    p.add_argument("--episodes", type=int, default=None, help="scenarios (default: evaluation.episodes)")
+    p.add_argument("--num-actors", type=int, default=0, help="fan each evaluation out over this many Ray actors")
+    p.add_argument("--address", default=None, help="with --num-actors: a running Ray cluster (default: start one)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = p.parse_args(argv)
+    InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
+    reports: list[tuple[str, int, dict[str, Any]]] = []
+    try:
+        found = [(name, path, *clock_of(path)) for name, path in kept_checkpoints(args.run)]
+        policy = args.policy or found[0][3]
+        if policy not in VARIANTS:
+            raise ConfigError(f"--policy {policy!r} is not a learned variant (known: {', '.join(VARIANTS)})")
+        refuse_overridden(get_variant(policy), args.set)
+        control = json.loads(args.control.read_text()) if args.control is not None else None
+        first = run_config(args.config, args.set, found[0][1], free=("model.predictor",)).evaluation
+        suite = args.suite or first.suite
+        episodes = first.episodes if args.episodes is None else args.episodes
+        if episodes < 1:
+            raise ConfigError(f"--episodes must be at least 1, got {episodes}")
+        folder = args.run / "series" / f"{policy}_{Path(suite).stem}_{episodes}"
+        with connected(args.num_actors, args.address):
+            for name, path, steps, _ in found:
+                out = folder / name
+                if not (out / "report.json").is_file():
+                    cfg = run_config(args.config, args.set, path, free=("model.predictor",))
+                    report = evaluate(cfg, policy, suite, episodes, not args.no_progress, None, path, args.num_actors)
+                    write_report(report, out)
+                reports.append((name, steps, json.loads((out / "report.json").read_text())))
+        result = series(reports, control)
+    except (ConfigError, CheckpointError, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    (folder / "series.json").write_text(json.dumps(result, indent=2) + "\n")
+    text = markdown(result)
+    (folder / "series.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""The kept weights of a run (`training.keep_steps`) and their paired series (`distributed.series`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from common.config import Config
+from common.variants import get_variant
+from distributed.local import LocalRunner
+from distributed.series import main as series_main
+from learner.checkpoint import load_checkpoint
+
+VARIANT = get_variant("mcts-dqn-online-ego")
+KEPT = (0, 50, 100)
+
+
+def schedule(cfg: Config, steps: int, keep: tuple[int, ...]) -> Config:
+    return dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, online_steps=steps, keep_steps=keep))
+
+
+@pytest.fixture(scope="module")
+def kept_run(smoke_cfg: Config, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """A local run to 120 steps keeping 0, 50 and 100, then resumed to 180 keeping 150 as well."""
+    out = tmp_path_factory.mktemp("kept") / "run"
+    runner = LocalRunner(schedule(smoke_cfg, 120, KEPT), VARIANT, out, progress=False)
+    start = {k: v.clone() for k, v in runner.learner.net.state_dict().items()}
+    runner.run()
+    first = {p.name: p.read_bytes() for p in (out / "checkpoints").glob("step-*.pt")}
+    resumed = LocalRunner(schedule(smoke_cfg, 180, (*KEPT, 150)), VARIANT, out, progress=False)
+    resumed.restore(out / "checkpoints" / "last.pt")
+    resumed.run()
+    return {"out": out, "start": start, "first": first}
+
+
+def test_a_run_keeps_its_weights_when_its_clock_first_reaches_each_step(
+    kept_run: dict[str, Any], smoke_cfg: Config
+) -> None:
+    folder = kept_run["out"] / "checkpoints"
+    assert sorted(kept_run["first"]) == [f"step-{n}.pt" for n in sorted(KEPT, key=str)]
+    # the resumed run wrote the step it reached, and left the ones it had kept alone
+    assert {p.name for p in folder.glob("step-*.pt")} == {f"step-{n}.pt" for n in (*KEPT, 150)}
+    assert all((folder / name).read_bytes() == data for name, data in kept_run["first"].items())
+    longest = smoke_cfg.scenario.max_steps  # one actor: the clock moves an episode at a time
+    for n in (*KEPT, 150):
+        ck = load_checkpoint(folder / f"step-{n}.pt")
+        assert n <= ck.metadata["env_steps"] <= n + longest
+        assert ck.state == {"variant": VARIANT.name} and ck.optimizer is None  # weights only
+    start = load_checkpoint(folder / "step-0.pt").model
+    assert all(torch.equal(start[k], v) for k, v in kept_run["start"].items())
+    later = load_checkpoint(folder / "step-150.pt").model
+    assert not all(torch.equal(later[k], v) for k, v in kept_run["start"].items())
+
+
+def test_the_series_pairs_every_kept_checkpoint_with_the_start_and_a_control(
+    kept_run: dict[str, Any], smoke_args: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = kept_run["out"]
+    args = [str(out), *smoke_args, "--episodes", "2", "--no-progress"]
+    assert series_main(args) == 0
+    folder = out / "series" / f"{VARIANT.name}_test_2"
+    result = json.loads((folder / "series.json").read_text())
+    assert [r["checkpoint"] for r in result["rows"]] == ["step-0", "step-50", "step-100", "step-150", "last"]
+    steps = [r["env_steps"] for r in result["rows"]]
+    assert steps == sorted(steps) and steps[0] == 0 and steps[-1] >= 180
+    first = result["rows"][0]["vs_start"]
+    assert first["scenarios"] == 2 and first["success"]["difference"] == first["reward"]["difference"] == 0.0
+    for r in result["rows"]:  # each difference is its report's mean minus the start's, scenario by scenario
+        report = json.loads((folder / r["checkpoint"] / "report.json").read_text())
+        assert r["success"] == report["success_rate"]
+        assert r["vs_start"]["reward"]["other"] == pytest.approx(report["episode_reward"])
+    assert "| step-150 |" in capsys.readouterr().out
+
+    # a second call evaluates nothing again; a control report is paired like the start
+    stamps = {p: p.stat().st_mtime_ns for p in folder.glob("*/report.json")}
+    assert series_main([*args, "--control", str(folder / "step-0" / "report.json")]) == 0
+    assert {p: p.stat().st_mtime_ns for p in folder.glob("*/report.json")} == stamps
+    again = json.loads((folder / "series.json").read_text())
+    assert all(r["vs_control"] == r["vs_start"] for r in again["rows"])
+    assert "success − control" in (folder / "series.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [(["--policy", "idm"], "is not a learned variant"), (["--episodes", "0"], "--episodes must be at least 1")],
+)
+def test_series_argument_errors(
+    kept_run: dict[str, Any], smoke_args: list[str], capsys: pytest.CaptureFixture[str], extra: list[str], needle: str
+) -> None:
+    assert series_main([str(kept_run["out"]), *smoke_args, *extra]) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_a_folder_without_kept_weights_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert series_main([str(tmp_path)]) == 2
+    assert "holds no kept weights" in capsys.readouterr().err
