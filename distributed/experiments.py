@@ -17,6 +17,10 @@ belief learns online, evaluated with the planner as trained (no `set`), also rec
 model it started from on the same steps (`--compare-offline`), so the belief is compared with it on
 the same scenes.
 
+A spec's `series: {rows: [...], control: ROW}` also evaluates the weights those rows' runs kept
+(`training.keep_steps`) on the same scenarios, each paired with the run's start and with the
+control row's evaluation (`python -m distributed.series`), into TRAIN_RUN/series/.
+
 `python -m distributed.results` turns the reports into docs/results/ (tables, findings, plots).
 """
 
@@ -38,6 +42,7 @@ from common.config import ATTENTION_PREDICTORS, Config, ConfigError
 from common.loading import load_config
 from common.variants import VARIANTS
 from distributed.launch import offline_checkpoint
+from distributed.series import series_folder, up_to_date
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -88,10 +93,15 @@ class Spec:
     curves: tuple[str, ...] = ()
     """Variants that learn nothing but are also run through the launcher, for the training-curve
     figure only: the same exploration schedule without learning, the control for the others."""
+    series: tuple[str, ...] = ()
+    """Rows whose training runs' kept weights are evaluated as a paired series (`distributed.series`)."""
+    control: str | None = None
+    """The row that learns nothing whose evaluation the series are paired with."""
 
 
 ROW_KEYS = {"row", "policy", "set", "predictor", "train_set"}
-SPEC_KEYS = {"config", "seeds", "rows", "paper", "curves"}
+SPEC_KEYS = {"config", "seeds", "rows", "paper", "curves", "series"}
+SERIES_KEYS = {"rows", "control"}
 
 
 def load_spec(path: Path) -> Spec:
@@ -138,8 +148,29 @@ def load_spec(path: Path) -> Spec:
     curves = tuple(str(c) for c in data.get("curves") or ())
     if bad := [c for c in curves if c not in VARIANTS]:
         raise ConfigError(f"{path}: curves: unknown variant(s) {bad} (known: {', '.join(VARIANTS)})")
+    series, control = load_series(path, data.get("series"), rows)
     config = Path(data.get("config", "configs/experiments/results.yaml"))
-    return Spec(path.stem, config if config.is_absolute() else ROOT / config, seeds, tuple(rows), paper, curves)
+    config = config if config.is_absolute() else ROOT / config
+    return Spec(path.stem, config, seeds, tuple(rows), paper, curves, series, control)
+
+
+def load_series(path: Path, data: object, rows: list[Row]) -> tuple[tuple[str, ...], str | None]:
+    """A spec's `series: {rows: [...], control: ROW}`: rows that train, evaluated as trained (no
+    `set`), and a row that learns nothing."""
+    if data is None:
+        return (), None
+    if not isinstance(data, dict) or set(data) != SERIES_KEYS:
+        raise ConfigError(f"{path}: series is a mapping with keys {sorted(SERIES_KEYS)}, got {data!r}")
+    by_name = {r.name: r for r in rows}
+    names = tuple(str(n) for n in data["rows"] or ())
+    for name in names:
+        row = by_name.get(name)
+        if row is None or not row.trains or row.set:
+            raise ConfigError(f"{path}: series: {name!r} is not a row that trains and is evaluated as trained")
+    control = by_name.get(str(data["control"]))
+    if control is None or control.trains:
+        raise ConfigError(f"{path}: series: control {data['control']!r} is not a row that learns nothing")
+    return names, control.name
 
 
 def spec_config(spec: Spec) -> Config:
@@ -222,6 +253,15 @@ def eval_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Name
     return cmd
 
 
+def series_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
+    assert spec.control is not None
+    row_of = next(r for r in spec.rows if r.name == spec.control)
+    control = eval_dir(out, row_of, row_seeds(spec, row_of)[0]) / "report.json"
+    cmd = [sys.executable, "-m", "distributed.series", str(train_dir(out, row.run, seed)), "--config", str(spec.config)]
+    cmd += ["--policy", row.policy, "--control", str(control), "--num-actors", str(args.num_actors), "--no-progress"]
+    return cmd + (["--address", args.address] if args.address else [])
+
+
 def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[str, list[str], Path]]:
     """The commands still to run, in order (all training first, seed by seed), without duplicates."""
     todo: list[tuple[str, list[str], Path]] = []
@@ -247,6 +287,18 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
                 seen.add(d)
                 what = f"evaluate {spec.name} '{row.name}' seed {seed}"
                 todo.append((what, eval_command(spec, row, seed, out, args), d))
+    # then the series, after the control's evaluation
+    for spec in specs:
+        evaluation = spec_config(spec).evaluation
+        for row in (r for r in spec.rows if r.name in spec.series):
+            for seed in spec.seeds:
+                run = train_dir(out, row.run, seed)
+                folder = series_folder(run, row.policy, evaluation.suite, evaluation.episodes)
+                if folder in seen or up_to_date(run, folder):
+                    continue
+                seen.add(folder)
+                what = f"series {spec.name} '{row.name}' seed {seed}"
+                todo.append((what, series_command(spec, row, seed, out, args), run / "series"))
     return todo
 
 

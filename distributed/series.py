@@ -34,7 +34,8 @@ from learner.models.networks import InferenceSettings
 
 
 def kept_checkpoints(run: Path) -> list[tuple[str, Path]]:
-    """(name, path) of a run's kept weights in step order, then its last checkpoint."""
+    """(name, path) of a run's kept weights in step order, then its last checkpoint (named by its
+    env steps in `main`, so that a run trained further gets its new last one evaluated)."""
     folder = run / "checkpoints"
     steps = sorted(
         (int(m.group(1)), p) for p in folder.glob("step-*.pt") if (m := re.fullmatch(r"step-(\d+)\.pt", p.name))
@@ -45,6 +46,24 @@ def kept_checkpoints(run: Path) -> list[tuple[str, Path]]:
     if not found:
         raise ValueError(f"{run} holds no kept weights (checkpoints/step-N.pt) and no checkpoints/last.pt")
     return found
+
+
+def series_folder(run: Path, policy: str, suite: str, episodes: int) -> Path:
+    """Where a run's series of `policy` on `episodes` scenarios of `suite` goes."""
+    return run / "series" / f"{policy}_{Path(suite).stem}_{episodes}"
+
+
+def last_written(run: Path) -> int | None:
+    """When the run's last checkpoint was written (ns), None without one: a series made before
+    the run trained further is out of date."""
+    last = run / "checkpoints" / "last.pt"
+    return last.stat().st_mtime_ns if last.is_file() else None
+
+
+def up_to_date(run: Path, folder: Path) -> bool:
+    """Whether `folder` (`series_folder`) holds a series of the run as it is now."""
+    path = folder / "series.json"
+    return path.is_file() and json.loads(path.read_text()).get("last_written") == last_written(run)
 
 
 def clock_of(path: Path) -> tuple[int, str]:
@@ -115,7 +134,10 @@ def main(argv: list[str] | None = None) -> int:
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
     reports: list[tuple[str, int, dict[str, Any]]] = []
     try:
-        found = [(name, path, *clock_of(path)) for name, path in kept_checkpoints(args.run)]
+        found = []
+        for name, path in kept_checkpoints(args.run):
+            steps, variant = clock_of(path)
+            found.append((f"last-{steps}" if name == "last" else name, path, steps, variant))
         policy = args.policy or found[0][3]
         if policy not in VARIANTS:
             raise ConfigError(f"--policy {policy!r} is not a learned variant (known: {', '.join(VARIANTS)})")
@@ -126,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         episodes = first.episodes if args.episodes is None else args.episodes
         if episodes < 1:
             raise ConfigError(f"--episodes must be at least 1, got {episodes}")
-        folder = args.run / "series" / f"{policy}_{Path(suite).stem}_{episodes}"
+        folder = series_folder(args.run, policy, suite, episodes)
         with connected(args.num_actors, args.address):
             for name, path, steps, _ in found:
                 out = folder / name
@@ -139,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, CheckpointError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    result["last_written"] = last_written(args.run)
     (folder / "series.json").write_text(json.dumps(result, indent=2) + "\n")
     text = markdown(result)
     (folder / "series.md").write_text(text)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ import yaml
 from common.config import Config, ConfigError, PredictorName
 from distributed import experiments, results
 from distributed.experiments import Row, load_spec, plan
+from distributed.series import last_written, series_folder
 
 ROOT = Path(__file__).resolve().parent.parent
 SPECS = sorted((ROOT / "configs" / "experiments").glob("table*.yaml"))
@@ -54,6 +56,17 @@ def test_shipped_specs_load_and_name_the_paper_numbers(spec: Path) -> None:
         ({"rows": [{"row": "a", "policy": "mcts-dqn-online", "predictor": "mtr"}]}, "keeps the offline model"),
         ({"rows": [{"row": "a", "policy": "idm", "predictor": "gameformer"}]}, "not 'idm'"),
         ({"rows": [{"row": "a", "policy": "idm", "train_set": ["training.lr=1"]}]}, "'idm', which does not train"),
+        ({"rows": [{"row": "a", "policy": "idm"}], "series": ["a"]}, "series is a mapping with keys"),
+        ({"rows": [{"row": "a", "policy": "idm"}], "series": {"rows": ["a"], "control": "a"}}, "'a' is not a row that"),
+        (
+            {"rows": [{"row": "a", "policy": "dqn"}, {"row": "b", "policy": "dqn", "set": ["seed=1"]}]}
+            | {"series": {"rows": ["b"], "control": "a"}},
+            "'b' is not a row that trains and is evaluated as trained",
+        ),
+        (
+            {"rows": [{"row": "a", "policy": "dqn"}], "series": {"rows": ["a"], "control": "a"}},
+            "control 'a' is not a row that learns nothing",
+        ),
     ],
 )
 def test_bad_specs_are_clear_errors(tmp_path: Path, data: dict[str, Any], needle: str) -> None:
@@ -95,6 +108,40 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     assert len(evals) == 4 + 10 * 3 + 4 * 3 + 2 * 3
     first_six = [t.name for t in evals[:9]]
     assert all(name.endswith("-s0") for name in first_six)  # seed 0 of every row comes first
+    # Table I's series: three learning rows x 3 seeds, after every evaluation
+    series = [i for i, (what, _, _) in enumerate(todo) if what.startswith("series")]
+    assert len(series) == 3 * 3 and min(series) > max(i for i, (w, _, _) in enumerate(todo) if w.startswith("evaluate"))
+
+
+def test_a_series_row_is_evaluated_after_its_training_and_its_control_until_up_to_date(tmp_path: Path) -> None:
+    spec_path = write_spec(
+        tmp_path,
+        {
+            "seeds": [3],
+            "rows": [{"row": "IDM", "policy": "idm"}, {"row": "DQN", "policy": "dqn"}],
+            "series": {"rows": ["DQN"], "control": "IDM"},
+        },
+    )
+    spec, out = load_spec(spec_path), tmp_path / "runs"
+    run = experiments.train_dir(out, "dqn", 3)
+    fake_finished_run(run, experiments.spec_config(spec).training.online_steps)
+    todo = plan([spec], out, runner_args())
+    assert [what for what, _, _ in todo] == [
+        "evaluate spec 'IDM' seed 3",
+        "evaluate spec 'DQN' seed 3",
+        "series spec 'DQN' seed 3",
+    ]
+    cmd = todo[-1][1]
+    assert cmd[cmd.index("distributed.series") + 1] == str(run) and cmd[cmd.index("--policy") + 1] == "dqn"
+    assert cmd[cmd.index("--control") + 1] == str(experiments.eval_dir(out, spec.rows[0], 3) / "report.json")
+    evaluation = experiments.spec_config(spec).evaluation
+    folder = series_folder(run, "dqn", evaluation.suite, evaluation.episodes)
+    folder.mkdir(parents=True)
+    (folder / "series.json").write_text(json.dumps({"last_written": last_written(run)}))
+    assert [what for what, _, _ in plan([spec], out, runner_args())][-1] != "series spec 'DQN' seed 3"
+    (run / "checkpoints" / "last.pt").write_bytes(b"trained further")  # a new last checkpoint
+    os.utime(run / "checkpoints" / "last.pt", ns=(1, 1))
+    assert [what for what, _, _ in plan([spec], out, runner_args())][-1] == "series spec 'DQN' seed 3"
 
 
 def test_belief_rows_are_evaluated_beside_their_offline_model_on_the_same_steps(
@@ -238,6 +285,7 @@ def smoke_spec(tmp_path: Path, smoke_cfg: Config) -> Path:
         "seeds": [0],
         "rows": [{"row": "IDM Agent", "policy": "idm"}, {"row": "DQN Agent", "policy": "dqn"}],
         "paper": {"DQN Agent": {"success_rate": 0.53}},
+        "series": {"rows": ["DQN Agent"], "control": "IDM Agent"},
     }
     path = tmp_path / "table1.yaml"
     path.write_text(yaml.safe_dump(spec))
@@ -246,14 +294,18 @@ def smoke_spec(tmp_path: Path, smoke_cfg: Config) -> Path:
 
 @pytest.mark.slow
 def test_experiments_end_to_end_on_ray(ray_cluster: Any, tmp_path: Path, smoke_cfg: Config) -> None:
-    """Train the DQN row on Ray, evaluate both rows, re-run (nothing left), then the results."""
+    """Train the DQN row on Ray, evaluate both rows and the DQN run's series, re-run (nothing left),
+    then the results."""
     spec = smoke_spec(tmp_path, smoke_cfg)
     out = tmp_path / "runs"
     assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--address", ray_cluster.address]) == 0
     assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--dry-run"]) == 0
     assert plan([load_spec(spec)], out, runner_args(num_actors=1)) == []
     runs = [json.loads(line) for line in (out / "durations.jsonl").read_text().splitlines()]
-    assert [r["rc"] for r in runs] == [0, 0, 0] and experiments.total_hours(out) > 0  # train, 2 evaluations
+    assert [r["rc"] for r in runs] == [0, 0, 0, 0] and experiments.total_hours(out) > 0  # train, 2 evaluations, series
+    series = json.loads(next((out / "train" / "dqn-s0" / "series").glob("*/series.json")).read_text())
+    assert [r["checkpoint"].split("-")[0] for r in series["rows"]] == ["step", "last"]  # step 0, then the end
+    assert series["control"] == "idm" and all(r["vs_control"]["scenarios"] > 0 for r in series["rows"])
     doc = tmp_path / "RESULTS.md"
     doc.write_text("<!-- table1 -->\n<!-- /table1 -->\n<!-- findings -->\n<!-- /findings -->\n")
     docs = tmp_path / "docs"
