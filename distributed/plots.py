@@ -62,6 +62,34 @@ def group_means(values: np.ndarray, groups: np.ndarray, labels: np.ndarray) -> n
     return np.array([values[groups == g].mean() if (groups == g).any() else np.nan for g in labels])
 
 
+def series_curves(learned: dict[str, list[dict[str, Any]]], png: Path) -> None:
+    """What learning changes (`distributed.series.over_seeds` per row): success and reward of each
+    kept checkpoint minus the run's start, paired on the same scenarios, ± one standard error,
+    against env steps; the dashed line of each row's colour is the control that learns nothing,
+    on the same scale (its difference to the same starts)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for name, rows in learned.items():
+        x = [float(np.mean(r["env_steps"])) for r in rows]
+        for ax, key in zip(axes, ("reward", "success"), strict=True):
+            d = [r[f"{key}_vs_start"]["difference"] for r in rows]
+            se = [r[f"{key}_vs_start"]["se"] for r in rows]
+            line = ax.errorbar(x, d, yerr=se, marker="o", capsize=3, label=name)
+            if f"{key}_vs_control" in rows[0]:  # control - start = (row - start) - (row - control)
+                level = rows[0][f"{key}_vs_start"]["difference"] - rows[0][f"{key}_vs_control"]["difference"]
+                ax.axhline(level, ls="--", lw=1, color=line.lines[0].get_color())
+    for ax, title in zip(axes, ("episodic reward − start", "success rate − start"), strict=True):
+        ax.axhline(0.0, color="grey", lw=0.8)
+        ax.set_xlabel("environment steps")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=7, loc="lower right")
+    fig.suptitle("Kept weights paired with the run's start on the same scenarios (dashed: the control), ± s.e.")
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
 def training_curves(
     runs: Path, policies: list[str], seeds: tuple[int, ...], png: Path, probe_every: int, bins: int = 10
 ) -> dict[str, Any]:

@@ -23,6 +23,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from common.config import ConfigError
 from common.variants import VARIANTS, get_variant, refuse_overridden
 from distributed.cluster import connected
@@ -48,6 +50,15 @@ def kept_checkpoints(run: Path) -> list[tuple[str, Path]]:
     return found
 
 
+def read_run(folder: Path) -> Run:
+    """A series as `main` wrote it into `folder` (its series.json and each checkpoint's report)."""
+    rows = json.loads((folder / "series.json").read_text())["rows"]
+    return [
+        (r["checkpoint"], r["env_steps"], json.loads((folder / r["checkpoint"] / "report.json").read_text()))
+        for r in rows
+    ]
+
+
 def series_folder(run: Path, policy: str, suite: str, episodes: int) -> Path:
     """Where a run's series of `policy` on `episodes` scenarios of `suite` goes."""
     return run / "series" / f"{policy}_{Path(suite).stem}_{episodes}"
@@ -64,6 +75,19 @@ def up_to_date(run: Path, folder: Path) -> bool:
     """Whether `folder` (`series_folder`) holds a series of the run as it is now."""
     path = folder / "series.json"
     return path.is_file() and json.loads(path.read_text()).get("last_written") == last_written(run)
+
+
+def to_evaluate(run: Path) -> list[tuple[str, Path, int, str]]:
+    """(name, path, env steps, variant) of the checkpoints a series evaluates: the kept ones, then
+    the last as `last-STEPS`, unless it holds the same weights as the last kept one (nothing was
+    committed, so nothing learned, after it)."""
+    found = []
+    for name, path in kept_checkpoints(run):
+        steps, variant = clock_of(path)
+        found.append((f"last-{steps}" if name == "last" else name, path, steps, variant))
+    if len(found) > 1 and found[-1][0].startswith("last-") and found[-1][2] == found[-2][2]:
+        found.pop()
+    return found
 
 
 def clock_of(path: Path) -> tuple[int, str]:
@@ -96,6 +120,71 @@ def series(reports: list[tuple[str, int, dict[str, Any]]], control: dict[str, An
     if control is not None:
         out["control"] = control["policy"]
     return out
+
+
+Run = list[tuple[str, int, dict[str, Any]]]
+"""One run's series: (checkpoint name, env steps, report) in step order, its start first."""
+
+
+def same_name(name: str) -> str:
+    """What names a checkpoint across seeds: its kept step, or `last`."""
+    return "last" if name.startswith("last-") else name
+
+
+def pooled_difference(bases: list[dict[str, Any]], others: list[dict[str, Any]], key: str) -> dict[str, float]:
+    """Over the scenarios every report played: per scenario the mean over seeds of other - base in
+    `key` (`success`, `reward`), then its mean and standard error over scenarios."""
+    rows = [{r["scenario"]: float(r[key]) for r in rep["scenarios"]} for rep in (*bases, *others)]
+    common = sorted(set.intersection(*(set(r) for r in rows)))
+    if not common:
+        raise ValueError("the series' reports share no scenario")
+    n = len(bases)
+    d = np.array([np.mean([rows[n + i][sc] - rows[i][sc] for i in range(n)]) for sc in common])
+    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+    return {"difference": float(d.mean()), "se": se, "scenarios": len(common)}
+
+
+def over_seeds(runs: list[Run], control: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """The checkpoints every seed's run kept, in step order: their mean success and reward over
+    seeds, and the differences to each run's own start and to `control`, pooled over seeds
+    scenario by scenario (`pooled_difference`)."""
+    names = [same_name(n) for n, _, _ in runs[0]]
+    names = [k for k in names if all(k in {same_name(n) for n, _, _ in run} for run in runs)]
+    starts = [run[0][2] for run in runs]
+    out = []
+    for k in names:
+        picked = [next((steps, rep) for n, steps, rep in run if same_name(n) == k) for run in runs]
+        reports = [rep for _, rep in picked]
+        row: dict[str, Any] = {"checkpoint": k, "env_steps": [steps for steps, _ in picked], "seeds": len(runs)}
+        for key, field in (("success", "success_rate"), ("reward", "episode_reward")):
+            row[key] = float(np.mean([r[field] for r in reports]))
+            row[f"{key}_vs_start"] = pooled_difference(starts, reports, key)
+            if control is not None:
+                row[f"{key}_vs_control"] = pooled_difference([control] * len(runs), reports, key)
+        out.append(row)
+    return out
+
+
+def markdown_over_seeds(rows: dict[str, list[dict[str, Any]]]) -> str:
+    """One table per row name of `over_seeds` results."""
+    lines = []
+    for name, entries in rows.items():
+        control = "success_vs_control" in entries[0]
+        head = "| checkpoint | env steps | success | reward | success − start | reward − start |"
+        lines += [f"**{name}** ({entries[0]['seeds']} seeds; differences pooled scenario by scenario, ± s.e.)", ""]
+        lines += [head + (" success − control | reward − control |" if control else "")]
+        lines += ["|---" * (8 if control else 6) + "|"]
+        for e in entries:
+            lo, hi = min(e["env_steps"]), max(e["env_steps"])
+            cells = [e["checkpoint"], str(lo) if lo == hi else f"{lo}–{hi}"]
+            cells += [f"{e['success']:.3f}", f"{e['reward']:.1f}"]
+            pairs = ["success_vs_start", "reward_vs_start"] + (
+                ["success_vs_control", "reward_vs_control"] if control else []
+            )
+            cells += [f"{e[p]['difference']:+.3f} ± {e[p]['se']:.3f}" for p in pairs]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def markdown(s: dict[str, Any]) -> str:
@@ -134,10 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
     reports: list[tuple[str, int, dict[str, Any]]] = []
     try:
-        found = []
-        for name, path in kept_checkpoints(args.run):
-            steps, variant = clock_of(path)
-            found.append((f"last-{steps}" if name == "last" else name, path, steps, variant))
+        found = to_evaluate(args.run)
         policy = args.policy or found[0][3]
         if policy not in VARIANTS:
             raise ConfigError(f"--policy {policy!r} is not a learned variant (known: {', '.join(VARIANTS)})")

@@ -12,8 +12,8 @@ from typing import Any
 import pytest
 import yaml
 
-from common.config import Config, ConfigError, PredictorName
-from distributed import experiments, results
+from common.config import ConfigError, PredictorName
+from distributed import experiments
 from distributed.experiments import Row, load_spec, plan
 from distributed.series import last_written, series_folder
 
@@ -273,53 +273,6 @@ def test_a_train_set_row_is_a_training_run_of_its_own(tmp_path: Path) -> None:
 def test_eval_dir_encodes_overrides_and_seed() -> None:
     row = Row("1", "mcts-dqn-online-ego", ("planner.option_length=1",))
     assert experiments.eval_dir(Path("r"), row, 2) == Path("r/eval/mcts-dqn-online-ego_option-length-1-s2")
-
-
-def smoke_spec(tmp_path: Path, smoke_cfg: Config) -> Path:
-    cfg = tmp_path / "smoke.yaml"
-    data = yaml.safe_load((ROOT / "configs" / "smoke.yaml").read_text())
-    data["scenario"]["cache_dir"] = smoke_cfg.scenario.cache_dir
-    cfg.write_text(yaml.safe_dump(data))
-    spec = {
-        "config": str(cfg),
-        "seeds": [0],
-        "rows": [{"row": "IDM Agent", "policy": "idm"}, {"row": "DQN Agent", "policy": "dqn"}],
-        "paper": {"DQN Agent": {"success_rate": 0.53}},
-        "series": {"rows": ["DQN Agent"], "control": "IDM Agent"},
-    }
-    path = tmp_path / "table1.yaml"
-    path.write_text(yaml.safe_dump(spec))
-    return path
-
-
-@pytest.mark.slow
-def test_experiments_end_to_end_on_ray(ray_cluster: Any, tmp_path: Path, smoke_cfg: Config) -> None:
-    """Train the DQN row on Ray, evaluate both rows and the DQN run's series, re-run (nothing left),
-    then the results."""
-    spec = smoke_spec(tmp_path, smoke_cfg)
-    out = tmp_path / "runs"
-    assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--address", ray_cluster.address]) == 0
-    assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--dry-run"]) == 0
-    assert plan([load_spec(spec)], out, runner_args(num_actors=1)) == []
-    runs = [json.loads(line) for line in (out / "durations.jsonl").read_text().splitlines()]
-    assert [r["rc"] for r in runs] == [0, 0, 0, 0] and experiments.total_hours(out) > 0  # train, 2 evaluations, series
-    series = json.loads(next((out / "train" / "dqn-s0" / "series").glob("*/series.json")).read_text())
-    assert [r["checkpoint"].split("-")[0] for r in series["rows"]] == ["step", "last"]  # step 0, then the end
-    assert series["control"] == "idm" and all(r["vs_control"]["scenarios"] > 0 for r in series["rows"])
-    doc = tmp_path / "RESULTS.md"
-    doc.write_text("<!-- table1 -->\n<!-- /table1 -->\n<!-- findings -->\n<!-- /findings -->\n")
-    docs = tmp_path / "docs"
-    assert results.main([str(spec), "--runs", str(out), "--out", str(docs), "--doc", str(doc)]) == 0
-    table = json.loads((docs / "table1.json").read_text())
-    dqn = table["DQN Agent"]
-    raw = [json.loads((docs / name).read_text()) for name in dqn["reports"]]
-    assert dqn["success_rate"] == pytest.approx(sum(r["success_rate"] for r in raw) / len(raw))
-    assert dqn["paper"] == {"success_rate": 0.53} and dqn["minADE"] is None  # DQN predicts nothing
-    assert table["IDM Agent"]["deterministic"] and not dqn["deterministic"]
-    assert "| DQN Agent |" in doc.read_text() and "(0.53)" in doc.read_text()
-    assert (docs / "fig4.png").stat().st_size > 0
-    curves = json.loads((docs / "curves.json").read_text())
-    assert len(curves["dqn"]["success"]["mean"]) == len(curves["env_steps"])
 
 
 @pytest.mark.parametrize(

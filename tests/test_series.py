@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
 
@@ -14,6 +16,7 @@ from common.config import Config
 from common.variants import get_variant
 from distributed.local import LocalRunner
 from distributed.series import main as series_main
+from distributed.series import markdown_over_seeds, over_seeds, to_evaluate
 from learner.checkpoint import load_checkpoint
 
 VARIANT = get_variant("mcts-dqn-online-ego")
@@ -65,8 +68,9 @@ def test_the_series_pairs_every_kept_checkpoint_with_the_start_and_a_control(
     assert series_main(args) == 0
     folder = out / "series" / f"{VARIANT.name}_test_2"
     result = json.loads((folder / "series.json").read_text())
-    assert [r["checkpoint"] for r in result["rows"]] == ["step-0", "step-50", "step-100", "step-150", "last"]
     steps = [r["env_steps"] for r in result["rows"]]
+    names = ["step-0", "step-50", "step-100", "step-150", f"last-{steps[-1]}"]  # the last named by its steps
+    assert [r["checkpoint"] for r in result["rows"]] == names
     assert steps == sorted(steps) and steps[0] == 0 and steps[-1] >= 180
     first = result["rows"][0]["vs_start"]
     assert first["scenarios"] == 2 and first["success"]["difference"] == first["reward"]["difference"] == 0.0
@@ -96,6 +100,42 @@ def test_series_argument_errors(
     assert needle in capsys.readouterr().err
 
 
+def test_a_last_checkpoint_with_the_weights_last_kept_is_not_evaluated_twice(
+    kept_run: dict[str, Any], tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(kept_run["out"] / "checkpoints", run / "checkpoints")
+    names = [name for name, *_ in to_evaluate(run)]
+    assert names[:-1] == ["step-0", "step-50", "step-100", "step-150"] and names[-1].startswith("last-")
+    shutil.copy(run / "checkpoints" / "step-150.pt", run / "checkpoints" / "last.pt")  # ended at a kept step
+    assert [name for name, *_ in to_evaluate(run)] == names[:-1]
+
+
 def test_a_folder_without_kept_weights_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert series_main([str(tmp_path)]) == 2
     assert "holds no kept weights" in capsys.readouterr().err
+
+
+def report(policy: str, success: list[float], reward: list[float]) -> dict[str, Any]:
+    rows = [
+        {"scenario": f"s{i}", "success": s, "reward": r} for i, (s, r) in enumerate(zip(success, reward, strict=True))
+    ]
+    mean = {"success_rate": sum(success) / len(success), "episode_reward": sum(reward) / len(reward)}
+    return {"policy": policy, "suite": "test", "scenarios": rows, **mean}
+
+
+def test_seeds_are_pooled_scenario_by_scenario_against_each_runs_own_start() -> None:
+    seed0 = [("step-0", 0, report("p", [1, 0, 0], [1, 2, 3])), ("last-90", 90, report("p", [1, 1, 0], [2, 2, 5]))]
+    seed1 = [("step-0", 0, report("p", [0, 0, 1], [3, 3, 3])), ("last-95", 95, report("p", [1, 0, 1], [3, 5, 3]))]
+    control = report("c", [1, 1, 1], [0, 0, 0])
+    first, last = over_seeds([seed0, seed1], control)
+    assert first["success_vs_start"]["difference"] == 0.0 and last["checkpoint"] == "last"
+    assert last["env_steps"] == [90, 95] and last["success"] == pytest.approx((2 / 3 + 2 / 3) / 2)
+    # per scenario, the mean over seeds of last - start: success (0+1)/2, (1+0)/2, (0+0)/2
+    d = np.array([0.5, 0.5, 0.0])
+    assert last["success_vs_start"]["difference"] == pytest.approx(d.mean())
+    assert last["success_vs_start"]["se"] == pytest.approx(d.std(ddof=1) / np.sqrt(3))
+    # reward: (1+0)/2, (0+2)/2, (2+0)/2 against each start; against the control: the seeds' mean
+    assert last["reward_vs_start"]["difference"] == pytest.approx(np.mean([0.5, 1.0, 1.0]))
+    assert last["reward_vs_control"]["difference"] == pytest.approx(np.mean([2.5, 3.5, 4.0]))
+    assert "| last | 90–95 |" in markdown_over_seeds({"row": [first, last]})
