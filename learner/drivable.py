@@ -22,6 +22,8 @@ MAP_COS_H, MAP_SIN_H = MAP_FEATURES.index("cos_h"), MAP_FEATURES.index("sin_h")
 
 LANE_HALF_WIDTH_M = 2.0
 OFFROAD_M = LANE_HALF_WIDTH_M + 0.5
+MISSING_M = 1e4
+"""Where `centreline_distance` places a missing waypoint: farther than any observed one."""
 OFFROAD_EVERY = 10
 """Steps between the points the off-road terms and the map prior score (a smooth path cannot
 leave the road between them)."""
@@ -64,9 +66,10 @@ def centreline_distance(points: Tensor, waypoints: Tensor, valid: Tensor) -> Ten
     infinite where an agent sees no waypoint. Differentiable in `points`: the nearest waypoint is
     found without a graph, then the distance to it is taken with one."""
     with torch.no_grad():
-        d = torch.cdist(points.flatten(0, 1), waypoints.flatten(0, 1))  # (B*A, K, W)
-        d = d.masked_fill(~valid.flatten(0, 1)[:, None, :], float("inf"))
-        best, idx = d.min(-1)
+        # a missing waypoint placed far away rather than its distances masked: W values, not K x W
+        away = torch.where(valid.flatten(0, 1)[..., None], waypoints.flatten(0, 1), MISSING_M)
+        best, idx = torch.cdist(points.flatten(0, 1), away).min(-1)  # (B*A, K)
+        best = torch.where(valid.flatten(0, 1).any(-1, keepdim=True), best, torch.inf)
     nearest = waypoints.flatten(0, 1).gather(1, idx[..., None].expand(-1, -1, 2))
     dist = (points.flatten(0, 1) - nearest).norm(dim=-1)
     return torch.where(torch.isfinite(best), dist, best).view(points.shape[:-1])

@@ -167,3 +167,17 @@ def test_the_map_prior_takes_its_weight_per_share_of_a_modes_points_off_the_lane
     # an agent that sees no lane has every mode at 1: its ranking is what the decoder gave
     waypoints, valid = lane_waypoints(scene(polyline_valid=False), 1, NA - 1)
     assert map_prior(logits, mean, waypoints, valid, 4.0).argmax(-1).equal(logits.argmax(-1))
+
+
+def test_missing_waypoints_change_no_distance_to_the_observed_ones() -> None:
+    """Placed far away instead of masked after the distances: the same nearest waypoint and distance,
+    bit for bit, as masking every point's distance to it."""
+    g = torch.Generator().manual_seed(0)
+    points, waypoints = torch.randn(2, 3, 40, 2, generator=g) * 30, torch.randn(2, 3, 200, 2, generator=g) * 30
+    valid = torch.rand(2, 3, 200, generator=g) > 0.3
+    valid[1, 2] = False  # an agent that sees no waypoint
+    d = torch.cdist(points.flatten(0, 1), waypoints.flatten(0, 1)).masked_fill(~valid.flatten(0, 1)[:, None], torch.inf)
+    best, idx = d.min(-1)
+    nearest = waypoints.flatten(0, 1).gather(1, idx[..., None].expand(-1, -1, 2))
+    masked = torch.where(torch.isfinite(best), (points.flatten(0, 1) - nearest).norm(dim=-1), best)
+    assert torch.equal(centreline_distance(points, waypoints, valid), masked.view(2, 3, 40))
