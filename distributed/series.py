@@ -6,12 +6,12 @@
 A run keeps its weights at `training.keep_steps` (RUN/checkpoints/step-N.pt); each of them and its
 last checkpoint is evaluated with the run's variant (or `--policy`) on the same admitted scenarios
 into RUN/series/POLICY_SUITE_EPISODES/NAME/ (an evaluation already there is kept, so a stopped
-series resumes). Then, per
-checkpoint: success and reward, and their paired differences with standard errors to the first kept
-checkpoint (the run's start) and, with `--control`, to a report of a policy that learns nothing on
-the same scenarios (`distributed.evaluate`, e.g. MCTS with the run's start model). Scenario by
-scenario, so the differences are what learning changed, not which scenarios were drawn. Writes
-series.json and series.md beside the evaluations, and prints the markdown.
+series resumes). Then, per checkpoint: success and reward, and their differences with standard
+errors to the first kept checkpoint (the run's start) and, with `--control`, to a report of a
+policy that learns nothing on the same scenarios (`distributed.evaluate`, e.g. MCTS with the run's
+start model). Scenario by scenario, so the differences are what learning changed, not which
+scenarios were drawn; `distributed.results` pools several seeds' series the same way
+(`over_seeds`). Writes series.json and series.md beside the evaluations, and prints the markdown.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ import numpy as np
 from common.config import ConfigError
 from common.variants import VARIANTS, get_variant, refuse_overridden
 from distributed.cluster import connected
-from distributed.compare import paired
 from distributed.evaluate import evaluate
 from distributed.report import write_report
 from learner.checkpoint import CheckpointError, load_checkpoint, run_config
@@ -99,29 +98,6 @@ def clock_of(path: Path) -> tuple[int, str]:
     return int(steps), str(ck.state.get("variant", ""))
 
 
-def series(reports: list[tuple[str, int, dict[str, Any]]], control: dict[str, Any] | None) -> dict[str, Any]:
-    """Per (name, env steps, report): success, reward and the paired differences to the first
-    report and to `control`."""
-    start = reports[0][2]
-    rows = []
-    for name, steps, report in reports:
-        row: dict[str, Any] = {
-            "checkpoint": name,
-            "env_steps": steps,
-            "success": report["success_rate"],
-            "reward": report["episode_reward"],
-            "vs_start": {k: v for k, v in paired(start, report).items() if k in ("success", "reward", "scenarios")},
-        }
-        if control is not None:
-            vs = paired(control, report)
-            row["vs_control"] = {k: v for k, v in vs.items() if k in ("success", "reward", "scenarios")}
-        rows.append(row)
-    out: dict[str, Any] = {"policy": start["policy"], "suite": start["suite"], "start": reports[0][0], "rows": rows}
-    if control is not None:
-        out["control"] = control["policy"]
-    return out
-
-
 Run = list[tuple[str, int, dict[str, Any]]]
 """One run's series: (checkpoint name, env steps, report) in step order, its start first."""
 
@@ -171,7 +147,9 @@ def markdown_over_seeds(rows: dict[str, list[dict[str, Any]]]) -> str:
     for name, entries in rows.items():
         control = "success_vs_control" in entries[0]
         head = "| checkpoint | env steps | success | reward | success − start | reward − start |"
-        lines += [f"**{name}** ({entries[0]['seeds']} seeds; differences pooled scenario by scenario, ± s.e.)", ""]
+        seeds = entries[0]["seeds"]
+        how = f"{seeds} seeds, differences pooled" if seeds > 1 else "differences paired"
+        lines += [f"**{name}** ({how} scenario by scenario, ± s.e.)", ""]
         lines += [head + (" success − control | reward − control |" if control else "")]
         lines += ["|---" * (8 if control else 6) + "|"]
         for e in entries:
@@ -185,26 +163,6 @@ def markdown_over_seeds(rows: dict[str, list[dict[str, Any]]]) -> str:
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
-
-
-def markdown(s: dict[str, Any]) -> str:
-    def diff(v: dict[str, Any], key: str) -> str:
-        return f"{v[key]['difference']:+.3f} ({v[key]['se']:.3f})"
-
-    control = "control" in s
-    head = "| checkpoint | env steps | success | reward | success − start (s.e.) | reward − start (s.e.) |"
-    lines = [f"# {s['policy']} on `{s['suite']}`: the kept weights, paired on the same scenarios", ""]
-    lines += [head + (" success − control (s.e.) | reward − control (s.e.) |" if control else "")]
-    lines += ["|---" * (8 if control else 6) + "|"]
-    for r in s["rows"]:
-        cells = [r["checkpoint"], str(r["env_steps"]), f"{r['success']:.3f}", f"{r['reward']:.1f}"]
-        cells += [diff(r["vs_start"], "success"), diff(r["vs_start"], "reward")]
-        if control:
-            cells += [diff(r["vs_control"], "success"), diff(r["vs_control"], "reward")]
-        lines.append("| " + " | ".join(cells) + " |")
-    if control:
-        lines += ["", f"Control: {s['control']}."]
-    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -243,13 +201,19 @@ def main(argv: list[str] | None = None) -> int:
                     report = evaluate(cfg, policy, suite, episodes, not args.no_progress, None, path, args.num_actors)
                     write_report(report, out)
                 reports.append((name, steps, json.loads((out / "report.json").read_text())))
-        result = series(reports, control)
+        result: dict[str, Any] = {
+            "policy": policy,
+            "suite": suite,
+            "control": None if control is None else control["policy"],
+            "last_written": last_written(args.run),
+            "checkpoints": [{"name": name, "env_steps": steps} for name, steps, _ in reports],
+            "rows": over_seeds([reports], control),
+        }
     except (ConfigError, CheckpointError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    result["last_written"] = last_written(args.run)
     (folder / "series.json").write_text(json.dumps(result, indent=2) + "\n")
-    text = markdown(result)
+    text = markdown_over_seeds({f"{policy}, {args.run.name}": result["rows"]})
     (folder / "series.md").write_text(text)
     print(text)
     return 0

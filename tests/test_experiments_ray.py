@@ -46,7 +46,7 @@ def test_experiments_end_to_end_on_ray(ray_cluster: Any, tmp_path: Path, smoke_c
     assert [r["rc"] for r in runs] == [0, 0, 0, 0] and experiments.total_hours(out) > 0  # train, 2 evaluations, series
     series = json.loads(next((out / "train" / "dqn-s0" / "series").glob("*/series.json")).read_text())
     assert [r["checkpoint"].split("-")[0] for r in series["rows"]] == ["step", "last"]  # step 0, then the end
-    assert series["control"] == "idm" and all(r["vs_control"]["scenarios"] > 0 for r in series["rows"])
+    assert series["control"] == "idm" and all(r["success_vs_control"]["scenarios"] > 0 for r in series["rows"])
     doc = tmp_path / "RESULTS.md"
     doc.write_text("<!-- table1 -->\n<!-- /table1 -->\n<!-- findings -->\n<!-- /findings -->\n")
     doc.write_text(doc.read_text() + "<!-- table1series -->\n<!-- /table1series -->\n")

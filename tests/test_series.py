@@ -68,16 +68,18 @@ def test_the_series_pairs_every_kept_checkpoint_with_the_start_and_a_control(
     assert series_main(args) == 0
     folder = out / "series" / f"{VARIANT.name}_test_2"
     result = json.loads((folder / "series.json").read_text())
-    steps = [r["env_steps"] for r in result["rows"]]
+    steps = [c["env_steps"] for c in result["checkpoints"]]
     names = ["step-0", "step-50", "step-100", "step-150", f"last-{steps[-1]}"]  # the last named by its steps
-    assert [r["checkpoint"] for r in result["rows"]] == names
+    assert [c["name"] for c in result["checkpoints"]] == names
+    assert [r["checkpoint"] for r in result["rows"]] == [*names[:-1], "last"]
     assert steps == sorted(steps) and steps[0] == 0 and steps[-1] >= 180
-    first = result["rows"][0]["vs_start"]
-    assert first["scenarios"] == 2 and first["success"]["difference"] == first["reward"]["difference"] == 0.0
-    for r in result["rows"]:  # each difference is its report's mean minus the start's, scenario by scenario
-        report = json.loads((folder / r["checkpoint"] / "report.json").read_text())
-        assert r["success"] == report["success_rate"]
-        assert r["vs_start"]["reward"]["other"] == pytest.approx(report["episode_reward"])
+    first = result["rows"][0]["success_vs_start"]
+    assert first["scenarios"] == 2 and first["difference"] == result["rows"][0]["reward_vs_start"]["difference"] == 0.0
+    for r, name in zip(result["rows"], names, strict=True):  # each difference is its report's minus the start's
+        report = json.loads((folder / name / "report.json").read_text())
+        assert r["success"] == report["success_rate"] and r["env_steps"] == [steps[names.index(name)]]
+        start = json.loads((folder / "step-0" / "report.json").read_text())
+        assert r["reward_vs_start"]["difference"] == pytest.approx(report["episode_reward"] - start["episode_reward"])
     assert "| step-150 |" in capsys.readouterr().out
 
     # a second call evaluates nothing again; a control report is paired like the start
@@ -85,7 +87,7 @@ def test_the_series_pairs_every_kept_checkpoint_with_the_start_and_a_control(
     assert series_main([*args, "--control", str(folder / "step-0" / "report.json")]) == 0
     assert {p: p.stat().st_mtime_ns for p in folder.glob("*/report.json")} == stamps
     again = json.loads((folder / "series.json").read_text())
-    assert all(r["vs_control"] == r["vs_start"] for r in again["rows"])
+    assert all(r[f"{k}_vs_control"] == r[f"{k}_vs_start"] for r in again["rows"] for k in ("success", "reward"))
     assert "success − control" in (folder / "series.md").read_text()
 
 
