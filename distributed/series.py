@@ -51,11 +51,8 @@ def kept_checkpoints(run: Path) -> list[tuple[str, Path]]:
 
 def read_run(folder: Path) -> Run:
     """A series as `main` wrote it into `folder` (its series.json and each checkpoint's report)."""
-    rows = json.loads((folder / "series.json").read_text())["rows"]
-    return [
-        (r["checkpoint"], r["env_steps"], json.loads((folder / r["checkpoint"] / "report.json").read_text()))
-        for r in rows
-    ]
+    kept = json.loads((folder / "series.json").read_text())["checkpoints"]
+    return [(c["name"], c["env_steps"], json.loads((folder / c["name"] / "report.json").read_text())) for c in kept]
 
 
 def series_folder(run: Path, policy: str, suite: str, episodes: int) -> Path:
