@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("run", type=Path, help="a run directory of `distributed.launch`")
     p.add_argument("--policy", default=None, help="evaluate as this variant (default: the run's own)")
     p.add_argument("--control", type=Path, default=None, help="a report.json of a policy that learns nothing")
-    p.add_argument("--config", type=Path, default=None, help="evaluation config (default: each checkpoint's)")
+    p.add_argument("--config", type=Path, default=None, help="evaluation config, as for distributed.evaluate")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     p.add_argument("--suite", default=None, help="suite (default: evaluation.suite)")
     p.add_argument("--episodes", type=int, default=None, help="scenarios (default: evaluation.episodes)")
