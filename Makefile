@@ -35,8 +35,9 @@ eval: $(STAMP)
 
 # docs/RESULTS.md, Part 1 (replay traffic): 33 training runs of 30,000 steps, 52 evaluations on
 # 100 scenarios, and the kept weights of three Table I rows as paired series (9 runs, each its
-# step-0, 10,000, 30,000 and last weights); re-running resumes what stopped and skips what is done (the reactive run of Part 2,
-# at a third of the steps and half the scenarios, took about three hours on 2 cores).
+# step-0, 10,000, 30,000 and last weights); re-running resumes what stopped and skips what is
+# done (the reactive run of Part 2, at a third of the steps and half the scenarios, took about
+# three hours on 2 cores).
 # RESULTS_ARGS=--address auto uses a cluster.
 SPECS := configs/experiments/table1.yaml configs/experiments/table2.yaml configs/experiments/table3.yaml
 RESULTS_RUNS := runs/results

@@ -253,10 +253,14 @@ def eval_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Name
     return cmd
 
 
+def control_evaluation(spec: Spec, out: Path) -> Path:
+    """The evaluation the spec's series are paired with: its control row's (played once)."""
+    row = next(r for r in spec.rows if r.name == spec.control)
+    return eval_dir(out, row, row_seeds(spec, row)[0])
+
+
 def series_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
-    assert spec.control is not None
-    row_of = next(r for r in spec.rows if r.name == spec.control)
-    control = eval_dir(out, row_of, row_seeds(spec, row_of)[0]) / "report.json"
+    control = control_evaluation(spec, out) / "report.json"
     cmd = [sys.executable, "-m", "distributed.series", str(train_dir(out, row.run, seed)), "--config", str(spec.config)]
     cmd += ["--policy", row.policy, "--control", str(control), "--num-actors", str(args.num_actors), "--no-progress"]
     return cmd + (["--address", args.address] if args.address else [])

@@ -12,6 +12,7 @@ this class; tests and the fuzz test drive it directly.
 from __future__ import annotations
 
 import logging
+import re
 import time
 from collections import Counter, deque
 from pathlib import Path
@@ -36,9 +37,18 @@ TRANSITION_DROPS = (STALE, PARTIAL, STOPPED)
 """Drop reasons counted in transitions (the others count messages or episode buffers)."""
 
 
+KEPT = re.compile(r"step-(\d+)\.pt")
+"""The name of a run's weights kept at an env step (`kept_path`)."""
+
+
 def kept_path(folder: Path, step: int) -> Path:
     """Where a run keeps its weights at env step `step` of `training.keep_steps`."""
     return folder / f"step-{step}.pt"
+
+
+def kept_weights(folder: Path) -> list[tuple[int, Path]]:
+    """The weights a run kept in `folder`, (step, path) in step order."""
+    return sorted((int(m.group(1)), p) for p in folder.glob("step-*.pt") if (m := KEPT.fullmatch(p.name)))
 
 
 def transitions_dropped(dropped: dict[str, int]) -> int:

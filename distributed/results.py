@@ -28,7 +28,17 @@ from typing import Any
 import numpy as np
 
 from common.config import ConfigError
-from distributed.experiments import Row, Spec, eval_dir, load_spec, row_seeds, spec_config, train_dir, trained_policies
+from distributed.experiments import (
+    Row,
+    Spec,
+    control_evaluation,
+    eval_dir,
+    load_spec,
+    row_seeds,
+    spec_config,
+    train_dir,
+    trained_policies,
+)
 from distributed.findings import VERDICTS, check_findings, load_raw
 from distributed.series import markdown_over_seeds, over_seeds, read_run, series_folder
 from learner.metrics import PREDICTION_KEYS, TASK_KEYS
@@ -103,16 +113,16 @@ def collect_series(
         print(f"note: {raw} holds no series (kept before runs kept their weights)", file=sys.stderr)
         return {}
     evaluation = spec_config(spec).evaluation
-    control_row = next(r for r in spec.rows if r.name == spec.control)
-    control_name = raw_name(control_row, row_seeds(spec, control_row)[0])
+    control_name = control_evaluation(spec, Path()).name
     control = json.loads((out / "raw" / f"{control_name}.json").read_text())  # copied by `collect`
     table = {}
     for row in (r for r in spec.rows if r.name in spec.series):
         seeds = []
         for seed in spec.seeds:
             name = f"{row.run}-s{seed}"
-            src = raw / "series" / name if raw is not None else None
-            if src is None:
+            if raw is not None:
+                src = raw / "series" / name
+            else:
                 assert runs is not None
                 src = series_folder(train_dir(runs, row.run, seed), row.policy, evaluation.suite, evaluation.episodes)
             if not (src / "series.json").is_file():
@@ -277,28 +287,25 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError("--raw rebuilds the tables and findings; the training curves need --runs (or --no-plots)")
         specs = [load_spec(s) for s in args.specs]
         tables: dict[str, Any] = {}
-        blocks_series: dict[str, str] = {}
         for spec in specs:
             tables[spec.name] = collect(spec, args.runs, args.out, args.allow_missing, args.raw)
             (args.out / f"{spec.name}.json").write_text(json.dumps(tables[spec.name], indent=2))
-        for spec in specs:
-            if spec.series:
-                learned = collect_series(spec, args.runs, args.out, args.allow_missing, args.raw)
-                if learned:
-                    (args.out / f"{spec.name}_series.json").write_text(json.dumps(learned, indent=1))
-                    text = markdown_over_seeds(learned)
-                    if not args.no_plots:
-                        from distributed.plots import series_curves
-
-                        png = args.out / f"fig4_{spec.name}_series.png"
-                        series_curves(learned, png)
-                        text += f"\n![What learning changes]({os.path.relpath(png, args.doc.resolve().parent)})\n"
-                    blocks_series[args.blocks + f"{spec.name}series"] = text
         found = check_findings(tables, args.out)
         (args.out / "findings.json").write_text(json.dumps(found, indent=2))
         blocks = {args.blocks + name: markdown_table(name, t) for name, t in tables.items()}
         blocks[args.blocks + "findings"] = markdown_findings(found)
-        blocks.update(blocks_series)
+        for spec in specs:
+            learned = collect_series(spec, args.runs, args.out, args.allow_missing, args.raw)
+            if learned:
+                (args.out / f"{spec.name}_series.json").write_text(json.dumps(learned, indent=1))
+                text = markdown_over_seeds(learned)
+                if not args.no_plots:
+                    from distributed.plots import series_curves
+
+                    png = args.out / f"fig4_{spec.name}_series.png"
+                    series_curves(learned, png)
+                    text += f"\n![What learning changes]({os.path.relpath(png, args.doc.resolve().parent)})\n"
+                blocks[args.blocks + f"{spec.name}series"] = text
         ratios = belief_ratios(tables.get("table1", {}), args.out)
         if ratios:
             (args.out / "belief.json").write_text(json.dumps(ratios, indent=1))

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from common.config import ConfigError
 from common.variants import VARIANTS, get_variant, refuse_overridden
 from distributed.cluster import connected
 from distributed.evaluate import evaluate
+from distributed.learner_service import kept_weights
 from distributed.report import write_report
 from learner.checkpoint import CheckpointError, load_checkpoint, run_config
 from learner.models.networks import InferenceSettings
@@ -38,10 +38,7 @@ def kept_checkpoints(run: Path) -> list[tuple[str, Path]]:
     """(name, path) of a run's kept weights in step order, then its last checkpoint (named by its
     env steps in `main`, so that a run trained further gets its new last one evaluated)."""
     folder = run / "checkpoints"
-    steps = sorted(
-        (int(m.group(1)), p) for p in folder.glob("step-*.pt") if (m := re.fullmatch(r"step-(\d+)\.pt", p.name))
-    )
-    found = [(f"step-{n}", p) for n, p in steps]
+    found = [(p.stem, p) for _, p in kept_weights(folder)]
     if (folder / "last.pt").is_file():
         found.append(("last", folder / "last.pt"))
     if not found:
@@ -176,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
-    reports: list[tuple[str, int, dict[str, Any]]] = []
+    reports: Run = []
     try:
         found = to_evaluate(args.run)
         policy = args.policy or found[0][3]
