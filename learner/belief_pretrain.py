@@ -24,6 +24,7 @@ from learner.hindsight import (
     hindsight_belief_loss,
     hindsight_predictions,
 )
+from learner.geometry import wrap_angle
 from learner.losses import consistency_loss, gmm_loss
 from learner.metrics import min_ade, score_accuracy
 from learner.models.networks import Networks
@@ -56,9 +57,11 @@ def gate_means(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str, float]
     now, before = pairs[:, 0], pairs[:, 1]
     prev = episodes_beliefs(net, episodes, use_ego=True)[0][before]
     x = net.belief.ego_input(filled_rows(episodes, "z")[now], filled_rows(episodes, "ego_plan")[now])
-    hold = net.belief.frame_hold(x, prev)
+    heading = filled_rows(episodes, "pose")[:, 2]
+    turn = wrap_angle(heading[now] - heading[before])
+    hold = net.belief.frame_hold(x, prev, turn)
     return {
-        "keep": float(net.belief.keep_gate(x, prev).mean()),
+        "keep": float(net.belief.keep_gate(x, prev, turn).mean()),
         "frame": float("nan") if hold is None else float(hold.mean()),
     }
 
