@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from common.config import Config
 from common.experience import EpisodeBuffer
+from learner.geometry import wrap_angle
 from learner.hindsight import (
     consecutive_pairs,
     episodes_beliefs,
@@ -24,7 +25,6 @@ from learner.hindsight import (
     hindsight_belief_loss,
     hindsight_predictions,
 )
-from learner.geometry import wrap_angle
 from learner.losses import consistency_loss, gmm_loss
 from learner.metrics import min_ade, score_accuracy
 from learner.models.networks import Networks
