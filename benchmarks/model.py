@@ -50,7 +50,6 @@ def main() -> None:
     tracked = torch.arange(1, o.num_tracked + 1)
     belief = torch.randn(o.num_tracked, m.hidden_dim, generator=g)
     plan = torch.randn(o.num_tracked, m.ego_plan_steps, 3, generator=g)
-    turn = 0.05 * torch.randn(o.num_tracked, generator=g)
     parts: dict[str, list[float]] = {"encoder": [], "belief": [], "decoder": [], "total": []}
     with torch.inference_mode():
         for i in range(args.decisions + 10):
@@ -59,7 +58,7 @@ def main() -> None:
             ctx = net.context(batch)  # the encoder, plus what the attention decoders read
             z = ctx.z
             t1 = time.perf_counter()
-            b, _ = net.belief_cell(net.belief_input(z[0, tracked], plan), belief, turn)
+            b, _ = net.belief_cell(net.belief_input(z[0, tracked], plan), belief)
             t2 = time.perf_counter()
             anchor = net.anchors(batch)[0]
             pred = net.decode(b[None], anchor[tracked][None], ctx, tracked[None])

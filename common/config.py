@@ -112,10 +112,6 @@ class ModelConfig:
     predictions were made in, so they stop turning with every change of the agent's heading
     (`learner.models.belief`; the straight model's f_rho has it); off, as the paper's f_rho:
     predictions in the agent's current frame."""
-    turn_input: bool = True
-    """f_rho's gates and candidate also read each agent's turn since its last belief, so a turning
-    agent's belief, encoded in a frame that has since rotated, can be let go
-    (`learner.models.belief`); the straight, MTR and GameFormer models' f_rho are without it."""
     lane_refinement: int = bounded(2, 0, 4)
     """Stages that move and rescore every decoded mode by the observed lanes near its own points
     (`learner.models.lane_refine`), trained with f_phi offline and frozen online; 0: the decoder's

@@ -40,11 +40,9 @@ PREDICTORS = ("log", "route", "cv", "checkpoint", *ATTENTION_PREDICTORS)
 
 def load_offline_model(cfg: Config, checkpoint: Path | bytes) -> Networks:
     """The offline model (f_theta + f_phi) a belief variant is compared with, under `cfg`: its
-    f_rho is never run, so it may be built with or without the frame gate and the turn input, as
-    it was saved."""
-    saved = load_checkpoint(checkpoint).config.model
-    model = dataclasses.replace(cfg.model, frame_gate=saved.frame_gate, turn_input=saved.turn_input)
-    return load_networks(checkpoint, dataclasses.replace(cfg, model=model))
+    f_rho is never run, so it may be built with or without the frame gate, as it was saved."""
+    gate = load_checkpoint(checkpoint).config.model.frame_gate
+    return load_networks(checkpoint, dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, frame_gate=gate)))
 
 
 def make_predictor(name: str | None, cfg: Config, checkpoint: Path | bytes | None) -> Predictor | None:

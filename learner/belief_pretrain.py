@@ -17,7 +17,6 @@ from tqdm import tqdm
 
 from common.config import Config
 from common.experience import EpisodeBuffer
-from learner.geometry import wrap_angle
 from learner.hindsight import (
     consecutive_pairs,
     episodes_beliefs,
@@ -57,11 +56,9 @@ def gate_means(net: Networks, episodes: list[EpisodeBuffer]) -> dict[str, float]
     now, before = pairs[:, 0], pairs[:, 1]
     prev = episodes_beliefs(net, episodes, use_ego=True)[0][before]
     x = net.belief.ego_input(filled_rows(episodes, "z")[now], filled_rows(episodes, "ego_plan")[now])
-    heading = filled_rows(episodes, "pose")[:, 2]
-    turn = wrap_angle(heading[now] - heading[before])
-    hold = net.belief.frame_hold(x, prev, turn)
+    hold = net.belief.frame_hold(x, prev)
     return {
-        "keep": float(net.belief.keep_gate(x, prev, turn).mean()),
+        "keep": float(net.belief.keep_gate(x, prev).mean()),
         "frame": float("nan") if hold is None else float(hold.mean()),
     }
 

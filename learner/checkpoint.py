@@ -39,7 +39,6 @@ MEANT_BEFORE = {
     ("training", "init"): None,
     ("model", "offroad_prior"): 0.0,
     ("model", "frame_gate"): False,
-    ("model", "turn_input"): False,
     ("model", "lane_refinement"): 0,
 }
 """Config keys added within this format version, with what a stored config that predates each one

@@ -86,28 +86,6 @@ def test_a_frame_gate_near_one_holds_the_predictions_heading_in_the_world(
         assert all(float(f.abs().max()) < 1e-12 for f in frames)
 
 
-@pytest.mark.parametrize("turn_input", [True, False])
-def test_a_keep_gate_that_reads_the_turn_lets_a_turning_agent_go_and_holds_a_straight_one(
-    smoke_cfg: Config, turn_input: bool
-) -> None:
-    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, turn_input=turn_input))
-    net, d = Networks(cfg), cfg.model.hidden_dim
-    assert net.belief.keep.in_features == 2 * d + (2 if turn_input else 0)
-    with torch.no_grad():
-        net.belief.keep.bias.fill_(30.0)  # hold, unless the turn's size shuts the gate
-        if turn_input:
-            net.belief.keep.weight[:, 2 * d + 1] = -1000.0
-    tracker = BeliefTracker()
-    first = torch.randn(2, d)
-    # agent 1 drives straight across the +-pi seam (a turn of 0.0002 rad); agent 2 turns by 0.05 rad
-    tracker.update(net, np.array([1, 2]), first, None, np.array([3.1415, 0.2]))
-    now = torch.randn(2, d)
-    b, _ = tracker.update(net, np.array([1, 2]), now, None, np.array([-3.1415, 0.25]))
-    torch.testing.assert_close(b[0], first[0])
-    # the candidate at initialisation is x_t = z_t: a gate shut by the turn returns the new encoding
-    torch.testing.assert_close(b[1], now[1] if turn_input else first[1])
-
-
 def test_without_a_frame_gate_predictions_are_in_the_current_frame(smoke_cfg: Config) -> None:
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame_gate=False))
     net = Networks(cfg)

@@ -1,11 +1,10 @@
 """The belief update f_rho (paper Eq. 1 and Fig. 2(c)) and the one recurrence that steps it.
 
     x_t = z_t + g(z_t, e_t) * MLP(e_t)                     ego-intention gate and MLP
-    u_t = (dpsi_t, |dpsi_t|) / TURN_SCALE                  the agent's turn since b_{t-1}
-    k_t = sigmoid(W_k [x_t, b_{t-1}, u_t]),  r_t = sigmoid(W_r [x_t, b_{t-1}, u_t])
-    c_t = x_t + W_c [x_t, r_t * b_{t-1}, u_t]              candidate
+    k_t = sigmoid(W_k [x_t, b_{t-1}]),  r_t = sigmoid(W_r [x_t, b_{t-1}])
+    c_t = x_t + W_c [x_t, r_t * b_{t-1}]                   candidate
     b_t = k_t * b_{t-1} + (1 - k_t) * c_t,                 b_0 = z_0
-    h_t = sigmoid(W_h [x_t, b_{t-1}, u_t])                 frame gate
+    h_t = sigmoid(W_h [x_t, b_{t-1}])                      frame gate
     phi_t = h_t * (phi_{t-1} - dpsi_t),                    phi_0 = 0
 
 A GRU-style update whose keep gate k can hold the previous belief (k -> 1 returns b_{t-1}) and
@@ -16,13 +15,6 @@ scale of z. Initialised with W_c = 0, a zero ego feature and the keep gate nearl
 untrained f_rho gives b_t ~= z_t: the offline model's predictions. The ego feature encodes the ego's planned trajectory
 in the tracked agent's frame (T_o x 3); without a plan (the variant without ego) x_t = z_t, with
 the same parameters, so one checkpoint format serves every variant.
-
-The turn u_t is there because z_t and b_{t-1} are each encoded in their agent's frame of their own
-step: while an agent turns (a junction, a roundabout, a lane change) the held belief describes a
-future in a frame that has since rotated by dpsi_t, and without u_t the gates cannot tell a turning
-agent, whose old belief is stale, from a straight one, whose old belief is still good
-(`model.turn_input`; checkpoints from before it read without u_t). Both the sign and the size are
-inputs, since a gate is monotone in each input and letting go is symmetric in the turn's direction.
 
 The frame the predictions are decoded in is part of the belief too (`model.frame_gate`). f_phi
 decodes in the agent's current frame, so a latent held exactly still turns its whole 8 s
@@ -49,27 +41,22 @@ from learner.models.gmm import GMMOutput
 KEEP_BIAS_INIT = -4.0
 """Keep gate at initialisation: sigmoid(-4) = 0.018, so an untrained f_rho follows z_t."""
 
-TURN_SCALE = 0.05
-"""Radians of dpsi_t that reach the gates as 1: an agent's heading changes by up to a few hundredths
-of a radian per 0.1 s step in a junction or a roundabout, on the scale of the latent's entries."""
-
 
 class BeliefUpdate(nn.Module):
-    def __init__(self, hidden_dim: int, plan_steps: int, frame_gate: bool = False, turn_input: bool = True) -> None:
+    def __init__(self, hidden_dim: int, plan_steps: int, frame_gate: bool = False) -> None:
         super().__init__()
         d = hidden_dim
-        self.plan_steps, self.turn_input = plan_steps, turn_input
-        u = 2 if turn_input else 0
+        self.plan_steps = plan_steps
         self.ego_mlp = mlp([plan_steps * 4, d, d])
         self.gate = nn.Sequential(mlp([2 * d, d, 1]), nn.Sigmoid())
-        self.keep = nn.Linear(2 * d + u, d)
-        self.reset = nn.Linear(2 * d + u, d)
-        self.candidate = nn.Linear(2 * d + u, d)
+        self.keep = nn.Linear(2 * d, d)
+        self.reset = nn.Linear(2 * d, d)
+        self.candidate = nn.Linear(2 * d, d)
         nn.init.zeros_(self.keep.weight)
         nn.init.constant_(self.keep.bias, KEEP_BIAS_INIT)
         nn.init.zeros_(self.candidate.weight)
         nn.init.zeros_(self.candidate.bias)
-        self.frame = nn.Linear(2 * d + u, 1) if frame_gate else None
+        self.frame = nn.Linear(2 * d, 1) if frame_gate else None
         if self.frame is not None:
             nn.init.zeros_(self.frame.weight)
             nn.init.constant_(self.frame.bias, KEEP_BIAS_INIT)
@@ -86,40 +73,30 @@ class BeliefUpdate(nn.Module):
         feat = self.ego_mlp(f.flatten(-2))
         return z + self.gate(torch.cat([z, feat], -1)) * feat
 
-    def turn_feature(self, turn: Tensor) -> list[Tensor]:
-        """u_t of turns dpsi_t (...,) in radians, as columns to concatenate; none without the input."""
-        if not self.turn_input:
-            return []
-        u = turn[..., None] / TURN_SCALE
-        return [u, u.abs()]
-
-    def keep_gate(self, x: Tensor, belief: Tensor, turn: Tensor) -> Tensor:
+    def keep_gate(self, x: Tensor, belief: Tensor) -> Tensor:
         """k_t: how much of b_{t-1} the update keeps, per channel."""
-        return torch.sigmoid(self.keep(torch.cat([x, belief, *self.turn_feature(turn)], -1)))
+        return torch.sigmoid(self.keep(torch.cat([x, belief], -1)))
 
-    def frame_hold(self, x: Tensor, belief: Tensor, turn: Tensor) -> Tensor | None:
+    def frame_hold(self, x: Tensor, belief: Tensor) -> Tensor | None:
         """h_t (...,): how much of the previous frame's heading offset the predictions keep; None
         without a frame gate (predictions in the agent's current frame)."""
         if self.frame is None:
             return None
-        return torch.sigmoid(self.frame(torch.cat([x, belief, *self.turn_feature(turn)], -1)))[..., 0]
+        return torch.sigmoid(self.frame(torch.cat([x, belief], -1)))[..., 0]
 
-    def cell(self, x: Tensor, belief: Tensor, turn: Tensor) -> tuple[Tensor, Tensor | None]:
-        """The recurrent step from x_t, b_{t-1} and the turn dpsi_t since it: (b_t for an agent
-        seen before, h_t or None)."""
-        return self.recur(x, belief, turn), self.frame_hold(x, belief, turn)
+    def cell(self, x: Tensor, belief: Tensor) -> tuple[Tensor, Tensor | None]:
+        """The recurrent step from x_t and b_{t-1}: (b_t for an agent seen before, h_t or None)."""
+        return self.recur(x, belief), self.frame_hold(x, belief)
 
-    def forward(self, z: Tensor, belief: Tensor, ego_plan: Tensor | None = None, turn: Tensor | None = None) -> Tensor:
-        """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame, or None;
-        turn: dpsi_t (...,) radians, or None for none."""
-        return self.recur(self.ego_input(z, ego_plan), belief, z.new_zeros(z.shape[:-1]) if turn is None else turn)
+    def forward(self, z: Tensor, belief: Tensor, ego_plan: Tensor | None = None) -> Tensor:
+        """z, belief: (..., D); ego_plan: (..., T_o, 3) x, y, heading in the agent's frame, or None."""
+        return self.recur(self.ego_input(z, ego_plan), belief)
 
-    def recur(self, x: Tensor, belief: Tensor, turn: Tensor) -> Tensor:
-        """b_t from x_t (`ego_input`), b_{t-1} and dpsi_t: the part of f_rho that is sequential in time."""
-        u = self.turn_feature(turn)
-        keep = self.keep_gate(x, belief, turn)
-        reset = torch.sigmoid(self.reset(torch.cat([x, belief, *u], -1)))
-        cand = x + self.candidate(torch.cat([x, reset * belief, *u], -1))
+    def recur(self, x: Tensor, belief: Tensor) -> Tensor:
+        """b_t from x_t (`ego_input`) and b_{t-1}: the part of f_rho that is sequential in time."""
+        keep = self.keep_gate(x, belief)
+        reset = torch.sigmoid(self.reset(torch.cat([x, belief], -1)))
+        cand = x + self.candidate(torch.cat([x, reset * belief], -1))
         return keep * belief + (1.0 - keep) * cand
 
 
@@ -153,7 +130,7 @@ class BeliefTable:
         return BeliefTable(self.beliefs.detach(), self.frame.detach(), self.heading, self.seen)
 
 
-Cell = Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor | None]]
+Cell = Callable[[Tensor, Tensor], tuple[Tensor, Tensor | None]]
 """`BeliefUpdate.cell`, in whichever runtime runs it (`Networks.belief_cell` at inference)."""
 
 
@@ -167,12 +144,12 @@ def step_beliefs(
     per step of recorded episodes, so both compute the same beliefs; x does not depend on the
     belief, so the learner computes it for all steps at once."""
     prev, seen = table.beliefs[rows], table.seen[rows]
-    turn = torch.where(seen, wrap_angle(heading - table.heading[rows]), torch.zeros_like(heading)).to(z.dtype)
-    rec, hold = cell(x, prev, turn)
+    rec, hold = cell(x, prev)
     b = torch.where(seen[:, None], rec, z)
     if hold is None:
         phi = z.new_zeros(len(rows))
     else:
+        turn = wrap_angle(heading - table.heading[rows])
         phi = torch.where(seen, hold * (table.frame[rows] - turn), torch.zeros_like(hold))
     ones = torch.ones_like(rows, dtype=torch.bool)
     return (

@@ -57,7 +57,7 @@ class Networks(nn.Module):
             else None
         )
         self.ego_head = GMMDecoder(m.hidden_dim, m.modes, o.future_steps, cfg.scenario.dt)
-        self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps, m.frame_gate, m.turn_input)
+        self.belief = BeliefUpdate(m.hidden_dim, m.ego_plan_steps, m.frame_gate)
         self.q = TwinQ(m.hidden_dim, m.num_actions)
         self.offroad_prior = m.offroad_prior
         self.inference, self.cache_dir = m.inference, Path(cfg.scenario.cache_dir)
@@ -113,14 +113,14 @@ class Networks(nn.Module):
 
         return self.frozen("belief_input", lambda: belief_input_spec(self.belief, z, plan))(z, plan)[0]
 
-    def belief_cell(self, x: Tensor, prev: Tensor, turn: Tensor) -> tuple[Tensor, Tensor | None]:
-        """`BeliefUpdate.cell` of agents (n, D) turned by (n,); without gradients on
-        `model.inference`: the cell the actor steps `step_beliefs` with."""
+    def belief_cell(self, x: Tensor, prev: Tensor) -> tuple[Tensor, Tensor | None]:
+        """`BeliefUpdate.cell` of agents (n, D); without gradients on `model.inference`: the cell
+        the actor steps `step_beliefs` with."""
         if not len(x) or not self.on_onnx():
-            return self.belief.cell(x, prev, turn)
+            return self.belief.cell(x, prev)
         from learner.models.onnx_heads import belief_cell_spec
 
-        out = self.frozen("belief_cell", lambda: belief_cell_spec(self.belief, x, prev, turn))(x, prev, turn)
+        out = self.frozen("belief_cell", lambda: belief_cell_spec(self.belief, x, prev))(x, prev)
         return out[0], out[1] if len(out) > 1 else None
 
     def decode(self, latent: Tensor, anchor: Tensor, ctx: SceneContext, tokens: Tensor) -> GMMOutput:

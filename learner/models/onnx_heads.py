@@ -32,14 +32,14 @@ class BeliefInput(nn.Module):
 
 
 class BeliefCell(nn.Module):
-    """`BeliefUpdate.cell(x, prev, turn)` as a graph's forward (the frame gate's output only with one)."""
+    """`BeliefUpdate.cell(x, prev)` as a graph's forward (the frame gate's output only with one)."""
 
     def __init__(self, f_rho: BeliefUpdate) -> None:
         super().__init__()
         self.f_rho = f_rho
 
-    def forward(self, x: Tensor, prev: Tensor, turn: Tensor) -> tuple[Tensor, ...]:
-        b, hold = self.f_rho.cell(x, prev, turn)
+    def forward(self, x: Tensor, prev: Tensor) -> tuple[Tensor, ...]:
+        b, hold = self.f_rho.cell(x, prev)
         return (b,) if hold is None else (b, hold)
 
 
@@ -77,16 +77,16 @@ def belief_input_spec(f_rho: BeliefUpdate, z: Tensor, plan: Tensor) -> GraphSpec
     )
 
 
-def belief_cell_spec(f_rho: BeliefUpdate, x: Tensor, prev: Tensor, turn: Tensor) -> GraphSpec:
-    shapes = like((x, prev, turn))
+def belief_cell_spec(f_rho: BeliefUpdate, x: Tensor, prev: Tensor) -> GraphSpec:
+    shapes = like((x, prev))
     outputs = ("b",) if f_rho.frame is None else ("b", "hold")
     return GraphSpec(
         "belief-cell",
         BeliefCell(f_rho),
         lambda: random_example(shapes),
-        ("x", "prev", "turn"),
+        ("x", "prev"),
         outputs,
-        {k: AGENTS for k in ("x", "prev", "turn", *outputs)},
+        {k: AGENTS for k in ("x", "prev", *outputs)},
         inspect.getsource(belief_module),
     )
 
