@@ -242,8 +242,9 @@ class TrainingConfig:
     """Weight of the paper's consistency metric (squared metres between consecutive steps' predictions
     of an agent, every mode) added to the belief's hindsight GMM loss online (0: the GMM loss
     alone)."""
-    belief_pretrain_consistency_weight: float = bounded(0.3, 0.0, None)
-    """The same weight in f_rho's offline pre-training."""
+    belief_pretrain_consistency_weight: float = bounded(0.1, 0.0, None)
+    """The same weight in f_rho's offline pre-training, where f_rho learns nearly all it knows: in
+    squared metres the term is mostly roundabout agents, and a larger weight holds them there."""
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
     """Offline pre-training of f_rho: episodes of the `offline` suite (driven as
     `belief_pretrain_driver` says) whose consecutive frames it learns from before any online step
