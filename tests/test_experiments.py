@@ -276,17 +276,17 @@ def test_eval_dir_encodes_overrides_and_seed() -> None:
 
 
 @pytest.mark.parametrize(
-    ("name", "predictor", "refined", "gated"),
+    ("name", "predictor", "refined", "gated", "tau"),
     [
-        ("offline_default.pt", "gmm", True, False),  # 2 lane-refinement stages, as configs/default.yaml
-        ("offline_straight.pt", "gmm", False, True),  # the straight decoder docs/RESULTS.md was measured on
-        ("full_method.pt", "gmm", True, False),
-        ("offline_mtr.pt", "mtr", False, False),
-        ("offline_gameformer.pt", "gameformer", False, False),
+        ("offline_default.pt", "gmm", True, False, 1.0),  # 2 lane-refinement stages, as configs/default.yaml
+        ("offline_straight.pt", "gmm", False, True, 1.0),  # the straight decoder docs/RESULTS.md was measured on
+        ("full_method.pt", "gmm", True, False, 100.0),  # its DQN prior's tau chosen on held-out scenarios
+        ("offline_mtr.pt", "mtr", False, False, 1.0),
+        ("offline_gameformer.pt", "gameformer", False, False, 1.0),
     ],
 )
 def test_shipped_checkpoints_fit_the_results_config(
-    name: str, predictor: PredictorName, refined: bool, gated: bool
+    name: str, predictor: PredictorName, refined: bool, gated: bool, tau: float
 ) -> None:
     from learner.checkpoint import load_checkpoint
 
@@ -300,6 +300,7 @@ def test_shipped_checkpoints_fit_the_results_config(
         frame_gate=gated,
         lane_refinement=2 if refined else 0,
         offroad_prior=1.0 if refined else 0.0,
+        prior_temperature=tau,
     )
     cfg = dataclasses.replace(cfg, model=model)
     ckpt = load_checkpoint(ROOT / "checkpoints" / name, expect=cfg)  # raises on any shape mismatch
