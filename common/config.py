@@ -243,8 +243,7 @@ class TrainingConfig:
     of an agent, every mode) added to the belief's hindsight GMM loss online (0: the GMM loss
     alone)."""
     belief_pretrain_consistency_weight: float = bounded(0.1, 0.0, None)
-    """The same weight in f_rho's offline pre-training, where f_rho learns nearly all it knows: in
-    squared metres the term is mostly roundabout agents, and a larger weight holds them there."""
+    """The same weight in f_rho's offline pre-training (lower than online's: docs/DESIGN.md says why)."""
     belief_pretrain_episodes: int = bounded(100, 0, 1_000_000)
     """Offline pre-training of f_rho: episodes of the `offline` suite (driven as
     `belief_pretrain_driver` says) whose consecutive frames it learns from before any online step
