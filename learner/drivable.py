@@ -65,14 +65,13 @@ def centreline_distance(points: Tensor, waypoints: Tensor, valid: Tensor) -> Ten
     """Distance of each of `points` (B, A, K, 2) to its nearest valid waypoint (B, A, W, 2) -> (B, A, K);
     infinite where an agent sees no waypoint. Differentiable in `points`: the nearest waypoint is
     found without a graph, then the distance to it is taken with one."""
+    pts, wps, ok = points.flatten(0, 1), waypoints.flatten(0, 1), valid.flatten(0, 1)  # one row per agent
     with torch.no_grad():
         # a missing waypoint placed far away rather than its distances masked: W values, not K x W
-        away = torch.where(valid.flatten(0, 1)[..., None], waypoints.flatten(0, 1), MISSING_M)
-        best, idx = torch.cdist(points.flatten(0, 1), away).min(-1)  # (B*A, K)
-        best = torch.where(valid.flatten(0, 1).any(-1, keepdim=True), best, torch.inf)
-    nearest = waypoints.flatten(0, 1).gather(1, idx[..., None].expand(-1, -1, 2))
-    dist = (points.flatten(0, 1) - nearest).norm(dim=-1)
-    return torch.where(torch.isfinite(best), dist, best).view(points.shape[:-1])
+        _, idx = torch.cdist(pts, torch.where(ok[..., None], wps, MISSING_M)).min(-1)  # (B*A, K)
+    nearest = wps.gather(1, idx[..., None].expand(-1, -1, 2))
+    dist = (pts - nearest).norm(dim=-1)
+    return torch.where(ok.any(-1, keepdim=True), dist, torch.inf).view(points.shape[:-1])
 
 
 def on_map(target: Tensor, valid: Tensor, waypoints: Tensor, wp_valid: Tensor) -> Tensor:

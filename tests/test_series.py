@@ -75,10 +75,10 @@ def test_the_series_pairs_every_kept_checkpoint_with_the_start_and_a_control(
     assert steps == sorted(steps) and steps[0] == 0 and steps[-1] >= 180
     first = result["rows"][0]["success_vs_start"]
     assert first["scenarios"] == 2 and first["difference"] == result["rows"][0]["reward_vs_start"]["difference"] == 0.0
+    start = json.loads((folder / "step-0" / "report.json").read_text())
     for r, name in zip(result["rows"], names, strict=True):  # each difference is its report's minus the start's
         report = json.loads((folder / name / "report.json").read_text())
         assert r["success"] == report["success_rate"] and r["env_steps"] == [steps[names.index(name)]]
-        start = json.loads((folder / "step-0" / "report.json").read_text())
         assert r["reward_vs_start"]["difference"] == pytest.approx(report["episode_reward"] - start["episode_reward"])
     assert "| step-150 |" in capsys.readouterr().out
 
