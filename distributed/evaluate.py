@@ -178,6 +178,8 @@ def evaluate(
         desc = f"{policy_name} on {suite.name}"
         results, reported = runner.run(scenarios, progress, desc, render, render_episodes), runner.reported
     report: dict[str, Any] = {"policy": policy_name, "suite": suite.name, "traffic": cfg.scenario.traffic}
+    if policy_name in VARIANTS and get_variant(policy_name).prior == "q":
+        report["prior_temperature"] = cfg.model.prior_temperature  # what the root prior was planned at
     if checkpoint is not None:
         trained = load_checkpoint(checkpoint).config.scenario.traffic
         report["checkpoint_traffic"] = trained

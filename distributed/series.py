@@ -2,11 +2,16 @@
 
     python -m distributed.series RUN [--policy P] [--control REPORT.json] [--config C] [--suite test]
                                  [--episodes 100] [--num-actors 2] [--set KEY=VALUE]
+                                 [--temperatures 1 3 10 30 100] [--tune-episodes 30]
 
 A run keeps its weights at `training.keep_steps` (RUN/checkpoints/step-N.pt); each of them and its
 last checkpoint is evaluated with the run's variant (or `--policy`) on the same admitted scenarios
 into RUN/series/POLICY_SUITE_EPISODES/NAME/ (an evaluation already there is kept, so a stopped
-series resumes). Then, per checkpoint: success and reward, and their differences with standard
+series resumes). A variant with the DQN prior plans each checkpoint at the tau
+`distributed.tune_prior` chooses for it on held-out `online` scenarios (`--temperatures`,
+`--tune-episodes`; never `test`), recorded as NAME/prior_tuning.json: what Q has learned by then
+guides the search as far as held-out play says it should, rather than at the trained tau.
+Then, per checkpoint: success and reward, and their differences with standard
 errors to the first kept checkpoint (the run's start) and, with `--control`, to a report of a
 policy that learns nothing on the same scenarios (`distributed.evaluate`, e.g. MCTS with the run's
 start model). Scenario by scenario, so the differences are what learning changed, not which
@@ -17,6 +22,7 @@ scenarios were drawn; `distributed.results` pools several seeds' series the same
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -24,12 +30,13 @@ from typing import Any
 
 import numpy as np
 
-from common.config import ConfigError
+from common.config import Config, ConfigError
 from common.variants import VARIANTS, get_variant, refuse_overridden
 from distributed.cluster import connected
 from distributed.evaluate import evaluate
 from distributed.learner_service import kept_weights
 from distributed.report import write_report
+from distributed.tune_prior import TEMPERATURES, check_candidates, tune
 from learner.checkpoint import CheckpointError, load_checkpoint, run_config
 from learner.models.networks import InferenceSettings
 
@@ -83,6 +90,23 @@ def to_evaluate(run: Path) -> list[tuple[str, Path, int, str]]:
     return found
 
 
+def tuned_prior(
+    cfg: Config, policy: str, path: Path, out: Path, temperatures: tuple[float, ...], episodes: int, num_actors: int
+) -> Config:
+    """`cfg` at the tau chosen for checkpoint `path` on held-out scenarios, tuned once: the sweep
+    is kept in `out`/prior_tuning.json (float keys as a list) and read back on resuming."""
+    record = out / "prior_tuning.json"
+    if record.is_file():
+        tau = float(json.loads(record.read_text())["prior_temperature"])
+    else:
+        tuning = tune(cfg, policy, path, temperatures, episodes, num_actors)
+        tau = tuning["prior_temperature"]
+        found = [{"prior_temperature": t, **figures} for t, figures in tuning.pop("found").items()]
+        out.mkdir(parents=True, exist_ok=True)
+        record.write_text(json.dumps({**tuning, "found": found}, indent=2) + "\n")
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, prior_temperature=tau))
+
+
 def clock_of(path: Path) -> tuple[int, str]:
     """A checkpoint's env steps (the run's clock when it was written) and its variant."""
     ck = load_checkpoint(path)
@@ -126,6 +150,8 @@ def over_seeds(runs: list[Run], control: dict[str, Any] | None) -> list[dict[str
         picked = [next((steps, rep) for n, steps, rep in run if same_name(n) == k) for run in runs]
         reports = [rep for _, rep in picked]
         row: dict[str, Any] = {"checkpoint": k, "env_steps": [steps for steps, _ in picked], "seeds": len(runs)}
+        if any("prior_temperature" in r for r in reports):
+            row["prior_temperature"] = [r.get("prior_temperature") for r in reports]  # per seed
         for key, field in (("success", "success_rate"), ("reward", "episode_reward")):
             row[key] = float(np.mean([r[field] for r in reports]))
             row[f"{key}_vs_start"] = pooled_difference(starts, reports, key)
@@ -140,15 +166,22 @@ def markdown_over_seeds(rows: dict[str, list[dict[str, Any]]]) -> str:
     lines = []
     for name, entries in rows.items():
         control = "success_vs_control" in entries[0]
-        head = "| checkpoint | env steps | success | reward | success − start | reward − start |"
+        taus = "prior_temperature" in entries[0]
+        head = (
+            "| checkpoint | env steps |"
+            + (" τ |" if taus else "")
+            + " success | reward | success − start | reward − start |"
+        )
         seeds = entries[0]["seeds"]
         how = f"{seeds} seeds, differences pooled" if seeds > 1 else "differences paired"
         lines += [f"**{name}** ({how} scenario by scenario, ± s.e.)", ""]
         lines += [head + (" success − control | reward − control |" if control else "")]
-        lines += ["|---" * (8 if control else 6) + "|"]
+        lines += ["|---" * ((8 if control else 6) + taus) + "|"]
         for e in entries:
             lo, hi = min(e["env_steps"]), max(e["env_steps"])
             cells = [e["checkpoint"], str(lo) if lo == hi else f"{lo}–{hi}"]
+            if taus:
+                cells.append(" / ".join("—" if t is None else f"{t:g}" for t in e["prior_temperature"]))
             cells += [f"{e['success']:.3f}", f"{e['reward']:.1f}"]
             pairs = ["success_vs_start", "reward_vs_start"] + (
                 ["success_vs_control", "reward_vs_control"] if control else []
@@ -171,6 +204,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-actors", type=int, default=0, help="fan each evaluation out over this many Ray actors")
     p.add_argument("--address", default=None, help="with --num-actors: a running Ray cluster (default: start one)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--temperatures", type=float, nargs="+", default=list(TEMPERATURES), help="candidate taus of a DQN prior"
+    )
+    p.add_argument("--tune-episodes", type=int, default=30, help="held-out online scenarios per candidate tau")
     args = p.parse_args(argv)
     InferenceSettings(threads=1).apply()  # batch-1 inference, as in the actors
     reports: Run = []
@@ -180,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
         if policy not in VARIANTS:
             raise ConfigError(f"--policy {policy!r} is not a learned variant (known: {', '.join(VARIANTS)})")
         refuse_overridden(get_variant(policy), args.set)
+        tuned = get_variant(policy).prior == "q"
+        if tuned:
+            check_candidates(args.temperatures, args.tune_episodes)
         control = json.loads(args.control.read_text()) if args.control is not None else None
         first = run_config(args.config, args.set, found[0][1], free=("model.predictor",)).evaluation
         suite = args.suite or first.suite
@@ -192,6 +232,9 @@ def main(argv: list[str] | None = None) -> int:
                 out = folder / name
                 if not (out / "report.json").is_file():
                     cfg = run_config(args.config, args.set, path, free=("model.predictor",))
+                    if tuned:
+                        taus = tuple(args.temperatures)
+                        cfg = tuned_prior(cfg, policy, path, out, taus, args.tune_episodes, args.num_actors)
                     report = evaluate(cfg, policy, suite, episodes, not args.no_progress, None, path, args.num_actors)
                     write_report(report, out)
                 reports.append((name, steps, json.loads((out / "report.json").read_text())))

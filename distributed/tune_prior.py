@@ -50,6 +50,21 @@ def best(found: dict[float, dict[str, Any]]) -> float:
     return max(found, key=lambda t: (found[t]["success_rate"], found[t]["episode_reward"], -t))
 
 
+def check_candidates(temperatures: list[float], episodes: int) -> None:
+    """Refuse candidates no sweep can play, before anything starts."""
+    if any(t <= 0 for t in temperatures) or episodes < 1:
+        raise ConfigError("--temperatures must be positive and --episodes at least 1")
+
+
+def tune(
+    cfg: Config, variant: str, checkpoint: Path, temperatures: tuple[float, ...], episodes: int, num_actors: int
+) -> dict[str, Any]:
+    """The sweep on the held-out scenarios and the tau it chooses, as a checkpoint records it."""
+    found = sweep(cfg, variant, checkpoint, temperatures, episodes, num_actors)
+    start = cfg.training.online_scenarios
+    return {"suite": "online", "start": start, "episodes": episodes, "found": found, "prior_temperature": best(found)}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m distributed.tune_prior", description=__doc__)
     p.add_argument(
@@ -69,17 +84,15 @@ def main(argv: list[str] | None = None) -> int:
         if get_variant(variant).prior != "q":
             raise ConfigError(f"{args.checkpoint} is a {variant} run, whose search has no DQN prior to tune")
         refuse_overridden(get_variant(variant), args.set)
-        if any(t <= 0 for t in args.temperatures) or args.episodes < 1:
-            raise ConfigError("--temperatures must be positive and --episodes at least 1")
+        check_candidates(args.temperatures, args.episodes)
         cfg = run_config(args.config, args.set, args.checkpoint)
         with connected(args.num_actors, args.address):
-            found = sweep(cfg, variant, args.checkpoint, tuple(args.temperatures), args.episodes, args.num_actors)
+            tuning = tune(cfg, variant, args.checkpoint, tuple(args.temperatures), args.episodes, args.num_actors)
     except (ConfigError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    tau = best(found)
+    tau = tuning.pop("prior_temperature")
     tuned = dataclasses.replace(ck.config, model=dataclasses.replace(ck.config.model, prior_temperature=tau))
-    tuning = {"suite": "online", "start": cfg.training.online_scenarios, "episodes": args.episodes, "found": found}
     save_checkpoint(args.out, dataclasses.replace(ck, config=tuned, state={**ck.state, "prior_tuning": tuning}))
     print(json.dumps({"prior_temperature": tau, "out": str(args.out)}))
     return 0

@@ -17,6 +17,7 @@ from common.variants import get_variant
 from distributed.local import LocalRunner
 from distributed.series import main as series_main
 from distributed.series import markdown_over_seeds, over_seeds, to_evaluate
+from distributed.tune_prior import best
 from learner.checkpoint import load_checkpoint
 
 VARIANT = get_variant("mcts-dqn-online-ego")
@@ -64,7 +65,8 @@ def test_the_series_pairs_every_kept_checkpoint_with_the_start_and_a_control(
     kept_run: dict[str, Any], smoke_args: list[str], capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = kept_run["out"]
-    args = [str(out), *smoke_args, "--episodes", "2", "--no-progress"]
+    tuning = ["--temperatures", "1", "1000", "--tune-episodes", "1"]
+    args = [str(out), *smoke_args, "--episodes", "2", "--no-progress", *tuning]
     assert series_main(args) == 0
     folder = out / "series" / f"{VARIANT.name}_test_2"
     result = json.loads((folder / "series.json").read_text())
@@ -79,13 +81,18 @@ def test_the_series_pairs_every_kept_checkpoint_with_the_start_and_a_control(
     for r, name in zip(result["rows"], names, strict=True):  # each difference is its report's minus the start's
         report = json.loads((folder / name / "report.json").read_text())
         assert r["success"] == report["success_rate"] and r["env_steps"] == [steps[names.index(name)]]
+        # each checkpoint planned at the tau its own sweep on held-out scenarios chose
+        tuned = json.loads((folder / name / "prior_tuning.json").read_text())
+        found = {f["prior_temperature"]: f for f in tuned["found"]}
+        assert set(found) == {1.0, 1000.0} and tuned["suite"] == "online" and tuned["episodes"] == 1
+        assert report["prior_temperature"] == tuned["prior_temperature"] == best(found) == r["prior_temperature"][0]
         assert r["reward_vs_start"]["difference"] == pytest.approx(report["episode_reward"] - start["episode_reward"])
-    assert "| step-150 |" in capsys.readouterr().out
+    assert "| step-150 |" in capsys.readouterr().out and "| τ |" in (folder / "series.md").read_text()
 
-    # a second call evaluates nothing again; a control report is paired like the start
-    stamps = {p: p.stat().st_mtime_ns for p in folder.glob("*/report.json")}
+    # a second call evaluates and tunes nothing again; a control report is paired like the start
+    stamps = {p: p.stat().st_mtime_ns for p in (*folder.glob("*/report.json"), *folder.glob("*/prior_tuning.json"))}
     assert series_main([*args, "--control", str(folder / "step-0" / "report.json")]) == 0
-    assert {p: p.stat().st_mtime_ns for p in folder.glob("*/report.json")} == stamps
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     again = json.loads((folder / "series.json").read_text())
     assert all(r[f"{k}_vs_control"] == r[f"{k}_vs_start"] for r in again["rows"] for k in ("success", "reward"))
     assert "success − control" in (folder / "series.md").read_text()
@@ -93,7 +100,11 @@ def test_the_series_pairs_every_kept_checkpoint_with_the_start_and_a_control(
 
 @pytest.mark.parametrize(
     ("extra", "needle"),
-    [(["--policy", "idm"], "is not a learned variant"), (["--episodes", "0"], "--episodes must be at least 1")],
+    [
+        (["--policy", "idm"], "is not a learned variant"),
+        (["--episodes", "0"], "--episodes must be at least 1"),
+        (["--temperatures", "0"], "--temperatures must be positive"),
+    ],
 )
 def test_series_argument_errors(
     kept_run: dict[str, Any], smoke_args: list[str], capsys: pytest.CaptureFixture[str], extra: list[str], needle: str
