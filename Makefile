@@ -33,9 +33,10 @@ run: $(STAMP)
 eval: $(STAMP)
 	$(PY) -m distributed.evaluate --config configs/experiments/results.yaml --policy mcts-dqn-online-ego --checkpoint checkpoints/full_method.pt --suite test --episodes 50 --num-actors 2 --out runs/eval-full-method
 
-# docs/RESULTS.md, Part 1 (replay traffic): 33 training runs of 30,000 steps, 52 evaluations on
-# 100 scenarios, and the kept weights of three Table I rows as paired series (9 runs, each its
-# step-0, 10,000, 30,000 and last weights); re-running resumes what stopped and skips what is
+# docs/RESULTS.md, Part 1 (replay traffic): 33 training runs of 30,000 steps, the DQN prior's tau
+# tuned for each run that learns one (held-out online scenarios), 52 evaluations on 100
+# scenarios, and the kept weights of three Table I rows as paired series (9 runs, each its
+# step-0, 10,000, 30,000 and last weights, each at its own tuned tau); re-running resumes what stopped and skips what is
 # done (the reactive run of Part 2, at a third of the steps and half the scenarios, took about
 # three hours on 2 cores).
 # RESULTS_ARGS=--address auto uses a cluster.
@@ -46,7 +47,7 @@ FIG5_ARGS := --select-from $(RESULTS_RUNS)/eval/mcts-dqn-offline-s0/report.json 
 results: $(STAMP)
 	$(PY) -m distributed.experiments $(SPECS) --out $(RESULTS_RUNS) $(RESULTS_ARGS)
 	$(PY) -m distributed.results $(SPECS) --runs $(RESULTS_RUNS) --out docs/results/replay --beside docs/results/reactive/findings.json
-	$(PY) -m distributed.plots fig5 --config configs/experiments/results.yaml --policy mcts-dqn-offline $(RESULTS_RUNS)/train/mcts-dqn-offline-s0/checkpoints/last.pt --policy mcts-dqn-online-ego $(RESULTS_RUNS)/train/mcts-dqn-online-ego-s0/checkpoints/last.pt $(FIG5_ARGS) --out docs/results/replay/fig5.png
+	$(PY) -m distributed.plots fig5 --config configs/experiments/results.yaml --policy mcts-dqn-offline $(RESULTS_RUNS)/train/mcts-dqn-offline-s0/checkpoints/tuned.pt --policy mcts-dqn-online-ego $(RESULTS_RUNS)/train/mcts-dqn-online-ego-s0/checkpoints/tuned.pt $(FIG5_ARGS) --out docs/results/replay/fig5.png
 
 # Two pytest workers: the Ray tests mostly wait on Ray's processes, so one worker runs them (the
 # tests/conftest.py grouping) while the other runs the rest; each file's tests stay on one worker.

@@ -17,6 +17,10 @@ belief learns online, evaluated with the planner as trained (no `set`), also rec
 model it started from on the same steps (`--compare-offline`), so the belief is compared with it on
 the same scenes.
 
+A trained row whose search has the DQN prior is evaluated at the tau `distributed.tune_prior`
+chooses for its run on held-out `online` scenarios (TRAIN_RUN/checkpoints/tuned.pt, tuned again
+when the run has trained further), never at the trained tau.
+
 A spec's `series: {rows: [...], control: ROW}` also evaluates the weights those rows' runs kept
 (`training.keep_steps`) on the same scenarios, each paired with the run's start and with the
 control row's evaluation (`python -m distributed.series`), into TRAIN_RUN/series/.
@@ -69,6 +73,11 @@ class Row:
     def trains(self) -> bool:
         v = VARIANTS.get(self.policy)
         return v is not None and (v.train_q or v.train_belief)
+
+    @property
+    def tunes(self) -> bool:
+        """Whether its evaluations plan at its run's tuned tau (a trained DQN prior)."""
+        return self.trains and VARIANTS[self.policy].prior == "q"
 
     @property
     def run(self) -> str:
@@ -198,6 +207,24 @@ def train_dir(out: Path, run: str, seed: int) -> Path:
     return out / "train" / f"{run}-s{seed}"
 
 
+def tuned_checkpoint(run: Path) -> Path:
+    """A trained run's last checkpoint at the tau chosen for it on held-out scenarios."""
+    return run / "checkpoints" / "tuned.pt"
+
+
+def tuned_up_to_date(run: Path) -> bool:
+    """Whether the run's tuned copy was made from its last checkpoint as it is now."""
+    tuned, last = tuned_checkpoint(run), run / "checkpoints" / "last.pt"
+    return tuned.is_file() and last.is_file() and tuned.stat().st_mtime_ns >= last.stat().st_mtime_ns
+
+
+def tune_command(row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
+    run = train_dir(out, row.run, seed)
+    cmd = [sys.executable, "-m", "distributed.tune_prior", "--checkpoint", str(run / "checkpoints" / "last.pt")]
+    cmd += ["--out", str(tuned_checkpoint(run)), "--num-actors", str(args.num_actors)]
+    return cmd + (["--address", args.address] if args.address else [])
+
+
 def eval_dir(out: Path, row: Row, seed: int) -> Path:
     return out / "eval" / f"{row.run}{_suffix(row.set)}-s{seed}"
 
@@ -239,7 +266,11 @@ def train_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Nam
 def eval_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
     cmd = [sys.executable, "-m", "distributed.evaluate", "--config", str(spec.config), "--policy", row.policy]
     if row.policy in VARIANTS:
-        ckpt = train_dir(out, row.run, seed) / "checkpoints" / "last.pt" if row.trains else require_offline(row)
+        run = train_dir(out, row.run, seed)
+        if not row.trains:
+            ckpt = require_offline(row)
+        else:
+            ckpt = tuned_checkpoint(run) if row.tunes else run / "checkpoints" / "last.pt"
         cmd += [*(("--predictor", row.predictor) if row.predictor else ()), "--checkpoint", str(ckpt)]
         if row.trains and VARIANTS[row.policy].belief != "offline" and not row.set:
             cmd += ["--compare-offline", str(require_offline(row))]
@@ -279,6 +310,15 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
                     continue
                 seen.add(run)
                 todo.append((f"train {row.run} seed {seed}", train_command(spec, row, seed, out, args), run))
+    # each trained DQN prior's tau, before anything evaluates the run
+    for seed in sorted({s for spec in specs for s in spec.seeds}):
+        for spec in specs:
+            for row in (r for r in trainings(spec) if r.tunes and seed in spec.seeds):
+                run = train_dir(out, row.run, seed)
+                if tuned_checkpoint(run) in seen or tuned_up_to_date(run):
+                    continue
+                seen.add(tuned_checkpoint(run))
+                todo.append((f"tune {row.run} seed {seed}", tune_command(row, seed, out, args), run))
     # seed by seed, so that a partial set already holds every row once
     for seed in sorted({s for spec in specs for s in spec.seeds}):
         for spec in specs:

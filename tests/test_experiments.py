@@ -144,6 +144,34 @@ def test_a_series_row_is_evaluated_after_its_training_and_its_control_until_up_t
     assert [what for what, _, _ in plan([spec], out, runner_args())][-1] == "series spec 'DQN' seed 3"
 
 
+def test_a_trained_dqn_prior_is_evaluated_at_the_tau_tuned_for_its_run_until_it_trains_further(tmp_path: Path) -> None:
+    rows = [{"row": "DQN prior", "policy": "mcts-dqn-offline"}, {"row": "belief", "policy": "mcts-online"}]
+    spec = load_spec(write_spec(tmp_path, {"rows": rows, "seeds": [3]}))
+    out = tmp_path / "runs"
+    target = experiments.spec_config(spec).training.online_steps
+    run = experiments.train_dir(out, "mcts-dqn-offline", 3)
+    for name in ("mcts-dqn-offline", "mcts-online"):
+        fake_finished_run(experiments.train_dir(out, name, 3), target)
+    todo = plan([spec], out, runner_args())
+    # the uniform prior has no tau: only the DQN prior's run is tuned, before either evaluation
+    assert [what for what, _, _ in todo] == [
+        "tune mcts-dqn-offline seed 3",
+        "evaluate spec 'DQN prior' seed 3",
+        "evaluate spec 'belief' seed 3",
+    ]
+    tune, evaluate = todo[0][1], todo[1][1]
+    assert tune[tune.index("distributed.tune_prior") + 1 :][:4] == [
+        "--checkpoint", str(run / "checkpoints" / "last.pt"), "--out", str(run / "checkpoints" / "tuned.pt"),
+    ]  # fmt: skip
+    assert evaluate[evaluate.index("--checkpoint") + 1] == str(run / "checkpoints" / "tuned.pt")
+    belief = todo[2][1]
+    assert belief[belief.index("--checkpoint") + 1].endswith("mcts-online-s3/checkpoints/last.pt")
+    (run / "checkpoints" / "tuned.pt").write_bytes(b"tuned")
+    assert not any(what.startswith("tune") for what, _, _ in plan([spec], out, runner_args()))
+    os.utime(run / "checkpoints" / "tuned.pt", ns=(1, 1))  # older than the run's last checkpoint
+    assert [what for what, _, _ in plan([spec], out, runner_args())][0] == "tune mcts-dqn-offline seed 3"
+
+
 def test_belief_rows_are_evaluated_beside_their_offline_model_on_the_same_steps(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -243,7 +271,7 @@ def test_a_predictor_row_learns_on_its_own_offline_model(tmp_path: Path, monkeyp
     assert set(evals) == {"mcts-dqn-offline-mtr-s0", "mcts-dqn-offline-s0", "mcts-offline-mtr-s0"}
     learned, fixed = evals["mcts-dqn-offline-mtr-s0"], evals["mcts-offline-mtr-s0"]
     assert learned[learned.index("--predictor") + 1] == "mtr"
-    assert learned[learned.index("--checkpoint") + 1].endswith("train/mcts-dqn-offline-mtr-s0/checkpoints/last.pt")
+    assert learned[learned.index("--checkpoint") + 1].endswith("train/mcts-dqn-offline-mtr-s0/checkpoints/tuned.pt")
     assert fixed[fixed.index("--checkpoint") + 1] == str(shipped / "offline_mtr.pt")
     assert experiments.trained_policies(spec) == ["mcts-dqn-offline"]  # Fig. 4 compares our predictor's rows
 
@@ -262,9 +290,9 @@ def test_a_train_set_row_is_a_training_run_of_its_own(tmp_path: Path) -> None:
     assert "training.reward_scale=0.25" not in trains["mcts-dqn-offline-s0"]
     evals = {target.name: cmd for what, cmd, target in todo if what.startswith("evaluate")}
     scaled = evals["mcts-dqn-offline_reward-scale-0.25-s0"]
-    # evaluated on its own checkpoint, with the config's (unscaled) reward
+    # evaluated on its own checkpoint (at its own tuned tau), with the config's (unscaled) reward
     assert scaled[scaled.index("--checkpoint") + 1].endswith(
-        "train/mcts-dqn-offline_reward-scale-0.25-s0/checkpoints/last.pt"
+        "train/mcts-dqn-offline_reward-scale-0.25-s0/checkpoints/tuned.pt"
     )
     assert "training.reward_scale=0.25" not in scaled
     assert experiments.trained_policies(spec) == ["mcts-dqn-offline"]
