@@ -219,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         refuse_overridden(get_variant(policy), args.set)
         tuned = get_variant(policy).prior == "q"
         if tuned:
-            check_candidates(args.temperatures, args.tune_episodes)
+            check_candidates(args.temperatures, args.tune_episodes, "--tune-episodes")
         control = json.loads(args.control.read_text()) if args.control is not None else None
         first = run_config(args.config, args.set, found[0][1], free=("model.predictor",)).evaluation
         suite = args.suite or first.suite

@@ -50,10 +50,10 @@ def best(found: dict[float, dict[str, Any]]) -> float:
     return max(found, key=lambda t: (found[t]["success_rate"], found[t]["episode_reward"], -t))
 
 
-def check_candidates(temperatures: list[float], episodes: int) -> None:
+def check_candidates(temperatures: list[float], episodes: int, episodes_flag: str = "--episodes") -> None:
     """Refuse candidates no sweep can play, before anything starts."""
     if any(t <= 0 for t in temperatures) or episodes < 1:
-        raise ConfigError("--temperatures must be positive and --episodes at least 1")
+        raise ConfigError(f"--temperatures must be positive and {episodes_flag} at least 1")
 
 
 def tune(

@@ -104,6 +104,7 @@ def test_the_series_pairs_every_kept_checkpoint_with_the_start_and_a_control(
         (["--policy", "idm"], "is not a learned variant"),
         (["--episodes", "0"], "--episodes must be at least 1"),
         (["--temperatures", "0"], "--temperatures must be positive"),
+        (["--tune-episodes", "0"], "--tune-episodes at least 1"),
     ],
 )
 def test_series_argument_errors(
