@@ -33,10 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import signal
-import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,6 +43,7 @@ from common.config import ATTENTION_PREDICTORS, Config, ConfigError
 from common.loading import load_config
 from common.variants import VARIANTS
 from distributed.launch import offline_checkpoint
+from distributed.recorded import run_recorded, total_hours
 from distributed.series import series_folder, up_to_date
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -344,45 +342,6 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
                 what = f"series {spec.name} '{row.name}' seed {seed}"
                 todo.append((what, series_command(spec, row, seed, out, args), run / "series"))
     return todo
-
-
-def record_duration(out: Path, what: str, start: float, rc: int, stopped: bool = False) -> None:
-    """One line per command run (across sessions, a stopped run's resumptions included) in
-    OUT/durations.jsonl: what `make results` costs, summed by `total_hours`; `stopped`: by a signal
-    (a launcher then exits 0 after its checkpoint, so the exit code does not say so)."""
-    line = {"what": what, "started": start, "seconds": round(time.time() - start, 1), "rc": rc, "stopped": stopped}
-    with open(out / "durations.jsonl", "a") as f:
-        f.write(json.dumps(line) + "\n")
-
-
-def run_recorded(cmd: list[str], log: Path, out: Path, what: str) -> tuple[int, bool]:
-    """Run one command (output appended to `log`) and record its wall time. SIGTERM or SIGINT to
-    this process is passed on to the command, which checkpoints and stops, and its time is still
-    recorded: one signal stops the whole runner cleanly. Returns (exit code, stopped by a signal)."""
-    stopped: list[int] = []
-    start = time.time()
-    with open(log, "a") as f:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
-
-        def forward(signum: int, _frame: object) -> None:
-            stopped.append(signum)
-            proc.send_signal(signal.SIGTERM)
-
-        previous = {s: signal.signal(s, forward) for s in (signal.SIGTERM, signal.SIGINT)}
-        try:
-            rc = proc.wait()
-        finally:
-            for s, handler in previous.items():
-                signal.signal(s, handler)
-    record_duration(out, what, start, rc, bool(stopped))
-    return rc, bool(stopped)
-
-
-def total_hours(out: Path) -> float:
-    """Wall-clock hours of every command recorded in OUT/durations.jsonl."""
-    path = out / "durations.jsonl"
-    lines = path.read_text().splitlines() if path.is_file() else []
-    return sum(json.loads(line)["seconds"] for line in lines) / 3600
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -205,7 +205,7 @@ time.sleep(60)
 RUNNER = """
 import sys
 from pathlib import Path
-from distributed.experiments import run_recorded
+from distributed.recorded import run_recorded
 out = Path(sys.argv[1])
 print(*run_recorded([sys.executable, "-c", sys.argv[2]], out / "child.log", out, "train x seed 0"), flush=True)
 """

@@ -12,6 +12,7 @@ import yaml
 from common.config import Config
 from distributed import experiments, results
 from distributed.experiments import load_spec, plan
+from distributed.recorded import total_hours
 from tests.conftest import ROOT
 from tests.test_experiments import runner_args
 
@@ -43,7 +44,7 @@ def test_experiments_end_to_end_on_ray(ray_cluster: Any, tmp_path: Path, smoke_c
     assert experiments.main([str(spec), "--out", str(out), "--num-actors", "1", "--dry-run"]) == 0
     assert plan([load_spec(spec)], out, runner_args(num_actors=1)) == []
     runs = [json.loads(line) for line in (out / "durations.jsonl").read_text().splitlines()]
-    assert [r["rc"] for r in runs] == [0, 0, 0, 0] and experiments.total_hours(out) > 0  # train, 2 evaluations, series
+    assert [r["rc"] for r in runs] == [0, 0, 0, 0] and total_hours(out) > 0  # train, 2 evaluations, series
     series = json.loads(next((out / "train" / "dqn-s0" / "series").glob("*/series.json")).read_text())
     assert [r["checkpoint"].split("-")[0] for r in series["rows"]] == ["step", "last"]  # step 0, then the end
     assert series["control"] == "idm" and all(r["success_vs_control"]["scenarios"] > 0 for r in series["rows"])
