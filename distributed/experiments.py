@@ -43,11 +43,8 @@ from common.config import ATTENTION_PREDICTORS, Config, ConfigError
 from common.loading import load_config
 from common.variants import VARIANTS
 from distributed.launch import offline_checkpoint
-from distributed.recorded import run_recorded, total_hours
+from distributed.recorded import ROOT, run_recorded, total_hours
 from distributed.series import series_folder, up_to_date
-
-ROOT = Path(__file__).resolve().parent.parent
-
 
 FIXED = {"idm": (), "dipp": ("--predictor", "checkpoint", "--checkpoint", str(offline_checkpoint()))}
 """Policies that learn nothing online, with the evaluation arguments they need (DIPP plans on the

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+"""The project root: where commands run, and what relative spec paths are read from."""
 
 
 def record_duration(out: Path, what: str, start: float, rc: int, stopped: bool = False) -> None:
