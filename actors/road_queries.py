@@ -41,6 +41,8 @@ class FloatLane:
 
     coordinates: Callable[[float, float], tuple[float, float]]
     """(x, y) -> `lane.local_coordinates`."""
+    position: Callable[[float, float], tuple[float, float]]
+    """(s, r) -> `lane.position`."""
     heading_at: Callable[[float], float]
     """s -> `lane.heading_at`."""
     length: float
@@ -73,6 +75,9 @@ def float_lane(lane: AbstractLane) -> FloatLane | None:
             def coordinates(x: float, y: float) -> tuple[float, float]:
                 return (x - sx) * ux + (y - sy) * uy, (x - sx) * lx + (y - sy) * ly
 
+            def position(s: float, r: float) -> tuple[float, float]:
+                return sx + s * ux + r * lx, sy + s * uy + r * ly
+
             def heading_at(s: float) -> float:
                 return heading
 
@@ -82,6 +87,10 @@ def float_lane(lane: AbstractLane) -> FloatLane | None:
             def coordinates(x: float, y: float) -> tuple[float, float]:
                 s = (x - sx) * ux + (y - sy) * uy
                 return s, (x - sx) * lx + (y - sy) * ly - amplitude * math.sin(pulsation * s + phase)
+
+            def position(s: float, r: float) -> tuple[float, float]:
+                r = r + amplitude * math.sin(pulsation * s + phase)
+                return sx + s * ux + r * lx, sy + s * uy + r * ly
 
             def heading_at(s: float) -> float:
                 return heading + math.atan(amplitude * pulsation * math.cos(pulsation * s + phase))
@@ -95,12 +104,16 @@ def float_lane(lane: AbstractLane) -> FloatLane | None:
             phi = start + wrap_to_pi(math.atan2(dy, dx) - start)
             return direction * (phi - start) * radius, direction * (radius - math.sqrt(dx * dx + dy * dy))
 
+        def position(s: float, r: float) -> tuple[float, float]:
+            phi = direction * s / radius + start
+            return cx + (radius - r * direction) * math.cos(phi), cy + (radius - r * direction) * math.sin(phi)
+
         def heading_at(s: float) -> float:
             return direction * s / radius + start + math.pi / 2 * direction
 
     else:
         return None
-    return FloatLane(coordinates, heading_at, float(lane.length), lane.width / 2, float(lane.VEHICLE_LENGTH))
+    return FloatLane(coordinates, position, heading_at, float(lane.length), lane.width / 2, float(lane.VEHICLE_LENGTH))
 
 
 class FloatLaneIndex(RoadNetwork):  # type: ignore[misc]

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from actors.geometry import ReferencePath, values_equal
 from actors.road_queries import use_float_queries
+from actors.road_screening import use_screened_tests
 from actors.scenarios import TEMPLATES, Scenario
 from actors.traffic import ego_hidden, make_ego_blind
 from actors.vehicles import IntentionVehicle, KinematicEgo
@@ -106,6 +107,7 @@ class Simulator:
         road_vehicles[road_vehicles.index(stock_ego)] = ego
         env.controlled_vehicles = [ego]
         use_float_queries(env.road)
+        use_screened_tests(env.road)
         if self.cfg.traffic == "replay":
             make_ego_blind(env.road, ego)
         self.ego = ego
