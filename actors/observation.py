@@ -157,9 +157,12 @@ class ObservationBuilder:
         ids[: len(picked)] = states.ids[picked]
 
         # polylines: the nearest valid ones within the radius
-        wp_dist = np.linalg.norm(lanes.xy - ego_xy, axis=-1)
-        wp_dist[~lanes.mask] = np.inf
-        pl_dist = wp_dist.min(axis=1)
+        # squared, and the root of each polyline's least only: numpy's norm over a last axis of 2
+        # is this sum, so the distances are bit-equal at a fraction of the cost on a long road
+        delta = lanes.xy - ego_xy
+        wp_dist2 = delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1]
+        wp_dist2[~lanes.mask] = np.inf
+        pl_dist = np.sqrt(wp_dist2.min(axis=1))
         k = min(nm, len(pl_dist))
         near = np.argpartition(pl_dist, k - 1)[:k] if k < len(pl_dist) else np.arange(len(pl_dist))
         near = near[np.argsort(pl_dist[near], kind="stable")]

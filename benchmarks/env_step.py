@@ -4,7 +4,9 @@
 
 Raw highway-env: the same environment id and vehicle counts, stepping its own ego with IDLE and
 computing its own (Kinematics) observation. Ours: DrivingEnv.step with the IDM baseline's actions
-(policy time excluded). Last line: one JSON object.
+(policy time excluded), as the median step and the mean one: a `RegulatedRoad` tests right of way
+on every fifth step only, which the median does not see and a run's throughput does. Last line: one
+JSON object.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def raw_ms(env_id: str, env_cfg: dict[str, object], steps: int) -> float:
     return float(np.median(times) * 1e3)
 
 
-def ours_ms(env: DrivingEnv, template: str, steps: int) -> tuple[float, float]:
+def ours_ms(env: DrivingEnv, template: str, steps: int) -> tuple[float, float, float]:
     suite = load_suite("test")
     seeds = [suite.candidate(k).seed for k in range(400) if suite.candidate(k).template == template]
     policy = IDMPolicy()
@@ -57,7 +59,7 @@ def ours_ms(env: DrivingEnv, template: str, steps: int) -> tuple[float, float]:
         if term or trunc:
             k += 1
             obs, info = env.reset(options={"scenario": Scenario(template, seeds[k])})
-    return float(np.median(step_t) * 1e3), float(np.median(obs_t) * 1e3)
+    return float(np.median(step_t) * 1e3), float(np.mean(step_t) * 1e3), float(np.median(obs_t) * 1e3)
 
 
 def main() -> None:
@@ -70,9 +72,12 @@ def main() -> None:
     result: dict[str, dict[str, float]] = {}
     for name, template in TEMPLATES.items():
         raw = raw_ms(template.env_id, template.env_config(cfg.scenario), args.steps)
-        step, obs = ours_ms(env, name, args.steps)
-        result[name] = {"raw_step_ms": raw, "env_step_ms": step, "observation_ms": obs}
-        print(f"{name:13s} raw highway-env {raw:6.2f} ms | our env step {step:6.2f} ms | observation {obs:5.2f} ms")
+        step, mean, obs = ours_ms(env, name, args.steps)
+        result[name] = {"raw_step_ms": raw, "env_step_ms": step, "env_step_mean_ms": mean, "observation_ms": obs}
+        print(
+            f"{name:13s} raw highway-env {raw:6.2f} ms | our env step {step:6.2f} ms (mean {mean:6.2f}) "
+            f"| observation {obs:5.2f} ms"
+        )
     print(json.dumps(result))
 
 
