@@ -19,6 +19,7 @@ from actors.env import DrivingEnv, Scene
 from actors.geometry import to_local, wrap_angle
 from actors.planner.agent import MCTSPolicy
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory
+from actors.planner.mcts import PlanResult
 from actors.predictors import (
     ModelPredictor,
     Prediction,
@@ -120,6 +121,11 @@ class LearnedAgent:
     def prior_entropy(self) -> float | None:
         """The root prior's entropy of this decision's search (None without one)."""
         return self.planner.prior_entropy
+
+    @property
+    def searched(self) -> PlanResult | None:
+        """This decision's search (None for an exploring or Q-greedy decision)."""
+        return self.planner.searched
 
     @property
     def risk(self) -> float | None:

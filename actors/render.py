@@ -1,5 +1,6 @@
-"""Top-down frames of an episode: the road, the vehicles, and each tracked agent's most likely
-predicted trajectory with its probability (the paper's Fig. 5).
+"""Top-down frames of an episode: the road, the vehicles, every predicted mode of each tracked agent
+drawn as opaque as it is likely (the most likely one labelled with its probability), and the ego's
+plan (the paper's Fig. 5).
 
 Drawn with matplotlib from highway-env's own road network and the public `Scene`, so a frame shows
 exactly what the planner was given; highway-env's pygame renderer cannot overlay predictions.
@@ -28,6 +29,14 @@ VIEW_M = 45.0
 """Half-width of the view around the ego."""
 SHOWN_STEPS = 50
 """Predicted steps drawn: 5 s at 10 Hz, as in the paper's figure."""
+FOCUS_M = 30.0
+"""A focused view (`focus`) holds the ego's plan and the tracked agents this close to the ego, with
+their most likely mode's first `FOCUS_STEPS`."""
+FOCUS_STEPS = 20
+FOCUS_PAD_M = 8.0
+"""Margin around what a focused view holds; its half-width is at least twice this."""
+MIN_OPACITY = 0.08
+"""A mode's line is as opaque as its probability, and never fainter than this."""
 
 
 def lane_outlines(env: DrivingEnv) -> list[tuple[NDArray[np.float64], NDArray[np.float64], bool]]:
@@ -52,6 +61,26 @@ def box(pose: NDArray[np.float64], size: NDArray[np.float64]) -> NDArray[np.floa
     return local @ np.array([[c, s], [-s, c]]) + [x, y]
 
 
+def focus(scene: Scene, pred: Prediction | None, plan: NDArray[np.float64] | None) -> tuple[float, float, float]:
+    """(x, y, half-width) of a square view on what matters: the ego, its plan, and the tracked
+    agents within `FOCUS_M` of it, with their next 2 s; at most `VIEW_M`, the ego always inside."""
+    ego = scene.agents.pose[0, :2]
+    points = [ego[None]]
+    if plan is not None:
+        points.append(plan[:SHOWN_STEPS, :2])
+    if pred is not None:
+        here = {int(i): pose[:2] for i, pose in zip(scene.agents.ids, scene.agents.pose, strict=True)}
+        best = pred.probs.argmax(axis=1)
+        for a, agent_id in enumerate(pred.ids.tolist()):
+            if agent_id in here and np.linalg.norm(here[agent_id] - ego) <= FOCUS_M:
+                points += [here[agent_id][None], pred.traj[a, best[a], :FOCUS_STEPS, :2]]
+    xy = np.concatenate(points)
+    low, high = xy.min(axis=0), xy.max(axis=0)
+    half = min(VIEW_M, max(float((high - low).max()) / 2 + FOCUS_PAD_M, 2 * FOCUS_PAD_M))
+    centre = np.clip((low + high) / 2, ego - (half - FOCUS_PAD_M), ego + (half - FOCUS_PAD_M))
+    return float(centre[0]), float(centre[1]), half
+
+
 def draw_scene(
     ax: Axes,
     env: DrivingEnv,
@@ -59,9 +88,13 @@ def draw_scene(
     pred: Prediction | None,
     title: str = "",
     lanes: list[tuple[NDArray[np.float64], NDArray[np.float64], bool]] | None = None,
+    plan: NDArray[np.float64] | None = None,
+    view: tuple[float, float, float] | None = None,
 ) -> None:
-    """One frame into `ax`: lanes (the ego's route shaded), vehicles (ego red, tracked blue), and per
-    tracked agent its most likely mode over the next 5 s, labelled with that mode's probability."""
+    """One frame into `ax`: lanes (the ego's route shaded), vehicles (ego red, tracked blue), every
+    mode of each tracked agent over the next 5 s as opaque as its probability, the most likely one
+    labelled with it, and the ego's plan (x, y, ... per step; dashed red) if given; centred on the
+    ego (`VIEW_M`) unless `view` (x, y, half-width) says where."""
     for left, right, on_route in lanes if lanes is not None else lane_outlines(env):
         outline = np.vstack([left, right[::-1]])
         ax.add_patch(Polygon(outline, closed=True, fc="#dfe8f1" if on_route else "#eeeeee", ec="#b0b0b0", lw=0.5))
@@ -74,8 +107,12 @@ def draw_scene(
     if pred is not None:
         best = pred.probs.argmax(axis=1)
         for a in range(len(pred.ids)):
+            for m, p in enumerate(pred.probs[a]):
+                traj = pred.traj[a, m, :SHOWN_STEPS]
+                alpha = float(np.clip(p, MIN_OPACITY, 1.0))
+                lw = 1.8 if m == best[a] else 1.0
+                ax.plot(traj[:, 0], traj[:, 1], color="#1f77b4", lw=lw, alpha=alpha, zorder=4)
             traj = pred.traj[a, best[a], :SHOWN_STEPS]
-            ax.plot(traj[:, 0], traj[:, 1], color="#1f77b4", lw=1.5, zorder=4)
             tx, ty = traj[min(10, len(traj) - 1)]  # 1 s ahead: inside the view more often than the end
             ax.text(
                 tx,
@@ -86,9 +123,11 @@ def draw_scene(
                 zorder=5,
                 clip_on=True,
             )
-    x, y = scene.agents.pose[0, :2]
-    ax.set_xlim(x - VIEW_M, x + VIEW_M)
-    ax.set_ylim(y + VIEW_M, y - VIEW_M)  # highway-env's y axis points down the screen
+    if plan is not None:
+        ax.plot(plan[:, 0], plan[:, 1], color="#d62728", lw=1.5, ls="--", zorder=4)
+    x, y, half = view if view is not None else (*scene.agents.pose[0, :2], VIEW_M)
+    ax.set_xlim(x - half, x + half)
+    ax.set_ylim(y + half, y - half)  # highway-env's y axis points down the screen
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])

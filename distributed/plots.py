@@ -154,12 +154,14 @@ def training_curves(
 def figure5(
     cfg: Config, models: list[tuple[str, Path]], scenario: Scenario, steps: list[int], png: Path
 ) -> dict[str, Any]:
-    """One row per (policy, checkpoint), one column per step: the scene as that policy drove it, with
-    each tracked agent's most likely mode and its probability. Returns each row's episode outcome."""
+    """One row per (policy, checkpoint), one column per step: the scene as that policy drove it,
+    zoomed on the ego and the tracked agents near it, every mode as opaque as its probability and
+    the ego's searched plan. Returns each row's episode outcome."""
     from actors.env import DrivingEnv
     from actors.episode import run_episode
     from actors.expert import ExpertCache
-    from actors.render import draw_scene, lane_outlines
+    from actors.planner.macro_actions import plan_trajectory
+    from actors.render import SHOWN_STEPS, draw_scene, focus, lane_outlines
     from distributed.evaluate import build_policy
     from learner.models.networks import InferenceSettings
 
@@ -171,20 +173,34 @@ def figure5(
     for r, (policy_name, ckpt) in enumerate(models):
         policy, predictor, _ = build_policy(cfg, policy_name, None, ckpt)
 
-        def draw(env: DrivingEnv, info: dict[str, Any], r: int = r, name: str = policy_name) -> None:
+        def draw(
+            env: DrivingEnv, info: dict[str, Any], r: int = r, name: str = policy_name, policy: Any = policy
+        ) -> None:
             step = info["scene"].step
             if not lanes:
                 lanes.extend(lane_outlines(env))
             if step in steps:
+                scene, pred = info["scene"], info.get("prediction")
+                searched = getattr(policy, "searched", None)  # None for a decision that did not search
+                plan = None
+                if searched is not None:
+                    t_o = cfg.planner.option_length
+                    path = plan_trajectory(scene.path, scene.s, scene.l, scene.speed, searched.sequence, t_o, scene.dt)
+                    plan = path[:SHOWN_STEPS]
                 title = f"{name}  t = {step / 10:.1f} s"
-                draw_scene(axes[r, steps.index(step)], env, info["scene"], info.get("prediction"), title, lanes)
+                view = focus(scene, pred, plan)
+                draw_scene(axes[r, steps.index(step)], env, scene, pred, title, lanes, plan, view)
 
         result = run_episode(env, policy, scenario, predictor, draw)
         outcomes[policy_name] = {"reason": result.reason, "steps": result.steps, "reward": result.reward}
         for c, step in enumerate(steps):
             if step >= result.steps:
                 axes[r, c].set_axis_off()
-    fig.suptitle(f"{scenario}: most likely predicted mode (5 s) and its probability per tracked agent", fontsize=9)
+    fig.suptitle(
+        f"{scenario}: every predicted mode (5 s) as opaque as its probability, the most likely one's "
+        "labelled; the ego (red) and its searched plan (dashed)",
+        fontsize=9,
+    )
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=130)

@@ -19,7 +19,7 @@ from actors.planner.costs import (
     mode_weights,
     prepare_obstacles,
 )
-from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, rollout
+from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory, plan_trajectory, rollout
 from actors.planner.mcts import MCTS, EgoState
 from actors.planner.world_rules import OnRoute, followers, merged_at_lane_ends, with_cut_ins
 from actors.vehicles import frenet_step
@@ -368,3 +368,15 @@ def test_a_vehicle_beside_the_ego_may_cut_in_and_one_behind_or_far_does_not() ->
     np.testing.assert_allclose(out[3, 1], traj[3, 0])  # the stopped one stays where it is
     np.testing.assert_allclose(out[0, 1, 29:, 1], 0.0, atol=1e-9)  # in the ego's lane after 3 s
     np.testing.assert_allclose(out[0, 1, :, 0], 5.0 + 8.0 * DT * np.arange(1, 81))  # at its speed
+
+
+def test_a_plan_is_its_options_rolled_out_one_after_another() -> None:
+    ego = (10.0, 0.5, 8.0)
+    t_o, dt = 20, 0.1
+    plan = plan_trajectory(STRAIGHT, *ego, [3, 9, 0], t_o, dt)
+    assert plan.shape == (3 * t_o, 3)
+    assert np.array_equal(plan[:t_o], option_trajectory(STRAIGHT, *ego, 3, t_o, dt))
+    seg = rollout(STRAIGHT, *ego, OPTIONS[3:4], t_o, dt)
+    after = (float(seg.s[0, -1]), float(seg.l[0, -1]), float(seg.v[0, -1]))
+    assert np.array_equal(plan[t_o : 2 * t_o], option_trajectory(STRAIGHT, *after, 9, t_o, dt))
+    assert not np.array_equal(plan[t_o : 2 * t_o], plan[:t_o])

@@ -6,9 +6,11 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib.pyplot as plt
+import numpy as np
 import pytest
 from PIL import Image
 
+from actors import render
 from actors.env import DrivingEnv
 from actors.episode import run_episode
 from actors.expert import ExpertCache, admitted_scenarios
@@ -36,15 +38,39 @@ def test_recorder_writes_a_frame_per_step_and_a_gif(smoke_cfg: Config, tmp_path:
     assert gif is not None and getattr(Image.open(gif), "n_frames", 1) == result.steps
 
 
-def test_each_tracked_agent_gets_its_most_likely_mode_and_probability(smoke_cfg: Config) -> None:
+def test_every_mode_is_drawn_as_opaque_as_it_is_likely_and_the_most_likely_labelled(smoke_cfg: Config) -> None:
     env, scenario = smoke_env(smoke_cfg)
     obs, info = env.reset(options={"scenario": scenario})
     predictor = ConstantVelocityPredictor(smoke_cfg.observation.future_steps, smoke_cfg.scenario.dt)
     pred = predictor.predict(obs, info["scene"])
+    pred.probs = np.tile(np.linspace(1.0, 0.0, pred.probs.shape[1]), (len(pred.ids), 1))
+    pred.probs /= pred.probs.sum(axis=1, keepdims=True)
     fig, ax = plt.subplots()
     draw_scene(ax, env, info["scene"], pred, "t")
-    assert len(ax.lines) == len(pred.ids) > 0
+    assert len(ax.lines) == pred.probs.size > 0
+    alphas = np.array([line.get_alpha() for line in ax.lines]).reshape(pred.probs.shape)
+    assert np.allclose(alphas, np.clip(pred.probs, render.MIN_OPACITY, 1.0))
     assert sorted(t.get_text() for t in ax.texts) == sorted(f"{p:.2f}" for p in pred.probs.max(axis=1))
+    plt.close(fig)
+
+
+def test_a_focused_view_holds_the_ego_its_plan_and_the_agents_near_it(smoke_cfg: Config) -> None:
+    env, scenario = smoke_env(smoke_cfg)
+    obs, info = env.reset(options={"scenario": scenario})
+    scene = info["scene"]
+    pred = ConstantVelocityPredictor(smoke_cfg.observation.future_steps, smoke_cfg.scenario.dt).predict(obs, scene)
+    ego = scene.agents.pose[0, :2]
+    plan = ego + np.linspace(0.0, 40.0, 50)[:, None] * np.array([1.0, 0.0])
+    x, y, half = render.focus(scene, pred, plan)
+    assert 2 * render.FOCUS_PAD_M <= half <= render.VIEW_M
+    near = [p[:2] for i, p in zip(scene.agents.ids, scene.agents.pose, strict=True) if i in set(pred.ids.tolist())]
+    near = [p for p in near if np.linalg.norm(p - ego) <= render.FOCUS_M]
+    for point in [ego, plan[-1], *near]:
+        assert abs(point[0] - x) <= half and abs(point[1] - y) <= half
+    fig, ax = plt.subplots()
+    draw_scene(ax, env, scene, pred, "t", plan=plan, view=(x, y, half))
+    assert ax.get_xlim() == (x - half, x + half)
+    assert ax.lines[-1].get_linestyle() == "--" and np.array_equal(ax.lines[-1].get_xydata(), plan)
     plt.close(fig)
 
 

@@ -85,7 +85,8 @@ class MCTSPolicy:
     def __init__(self, cfg: PlannerConfig, dt: float, prior_temperature: float = 1.0) -> None:
         self.cfg, self.dt, self.prior_temperature = cfg, dt, prior_temperature
         self.planner = MCTS(cfg, dt)
-        self.last: PlanResult | None = None
+        self.searched: PlanResult | None = None
+        """The last decision's search (None for a decision that did not search)."""
         self.prior_entropy: float | None = None
         """The last plan's root prior entropy (read per decision by the evaluation)."""
         self.braking = False
@@ -94,12 +95,12 @@ class MCTSPolicy:
         """The last plan's collision risk (Eq. 7) of the chosen first option (read like `prior_entropy`)."""
 
     def reset(self, env: DrivingEnv) -> None:
-        self.last = None
         self.clear_decision()
 
     def clear_decision(self) -> None:
         """Forget what the last decision reported (its prior entropy, risk, fallback), for a
         decision that does not search."""
+        self.searched = None
         self.prior_entropy = None
         self.risk = None
         self.braking = False
@@ -126,14 +127,14 @@ class MCTSPolicy:
         risk = first_node_risk(scene.path, ego, obstacles, self.cfg, self.dt)
         self.braking = brakes(risk, self.cfg)
         self.risk = float(risk[-1] if self.braking else risk[result.option])
+        self.searched = result
         return result
 
     def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:
         pred: Prediction | None = info.get("prediction")
         if pred is None:
             raise ValueError("the MCTS policy needs a predictor (--predictor log|route|cv|checkpoint)")
-        self.last = self.plan(info["scene"], pred)
-        return self.action(self.last.option)
+        return self.action(self.plan(info["scene"], pred).option)
 
     def action(self, option: int) -> NDArray[np.float32]:
         """The executed action of the last plan: its first option, or the emergency brake."""

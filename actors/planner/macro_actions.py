@@ -17,7 +17,7 @@ from actors.planner.kernels import rollout_states
 from common.layout import NUM_OPTIONS, OPTIONS
 
 F = NDArray[np.float64]
-__all__ = ["NUM_OPTIONS", "OPTIONS", "Segment", "option_trajectory", "rollout"]
+__all__ = ["NUM_OPTIONS", "OPTIONS", "Segment", "option_trajectory", "plan_trajectory", "rollout"]
 
 
 @dataclass
@@ -59,5 +59,15 @@ def rollout(
 
 def option_trajectory(path: ReferencePath, s: float, l: float, v: float, option: int, steps: int, dt: float) -> F:
     """The ego's (steps, 3) world x, y, heading under one option: its planned short-term trajectory."""
-    seg = rollout(path, s, l, v, OPTIONS[option : option + 1], steps, dt)
-    return np.stack([seg.x[0], seg.y[0], seg.heading[0]], axis=-1)
+    return plan_trajectory(path, s, l, v, [option], steps, dt)
+
+
+def plan_trajectory(path: ReferencePath, s: float, l: float, v: float, options: list[int], steps: int, dt: float) -> F:
+    """The ego's (len(options) * steps, 3) world x, y, heading under options one after another (a
+    search's most visited sequence)."""
+    parts = []
+    for option in options:
+        seg = rollout(path, s, l, v, OPTIONS[option : option + 1], steps, dt)
+        parts.append(np.stack([seg.x[0], seg.y[0], seg.heading[0]], axis=-1))
+        s, l, v = (float(x[0]) for x in seg.last()[:3])
+    return np.concatenate(parts)
