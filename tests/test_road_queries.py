@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from typing import Any, Literal
 
 import numpy as np
@@ -51,6 +52,13 @@ def scene(cfg: Config, template: str, traffic: Literal["replay", "reactive"] = "
     return sim
 
 
+def drive(sim: Simulator, steps: int) -> Iterator[int]:
+    """The ego drives into the traffic, then brakes; yields after every step."""
+    for t in range(steps):
+        sim.step(1.5 if t < 30 else -1.0, 0.0)
+        yield t
+
+
 @pytest.mark.parametrize("traffic", ["replay", "reactive"])
 @pytest.mark.parametrize("template", TEMPLATES)
 def test_every_vehicle_finds_the_lane_and_neighbours_highway_env_finds(
@@ -60,8 +68,7 @@ def test_every_vehicle_finds_the_lane_and_neighbours_highway_env_finds(
     road = sim.env.road
     assert FloatNeighbours in type(road).__mro__ and type(road.network) is FloatLaneIndex
     found = 0
-    for t in range(80):
-        sim.step(1.5 if t < 30 else -1.0, 0.0)  # the ego drives into the traffic, then brakes
+    for _ in drive(sim, 80):
         found += assert_same_neighbours(road)
         for vehicle in road.vehicles:
             assert_same_lane(road.network, vehicle.position, vehicle.heading)

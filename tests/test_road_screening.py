@@ -3,7 +3,6 @@ episode drives exactly as it does without the screen."""
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, Literal
 
 import numpy as np
@@ -14,25 +13,9 @@ from highway_env.vehicle.objects import RoadObject
 
 from actors import road_screening
 from actors.road_screening import ScreenedCollisions, ScreenedRoad, route_positions
-from actors.scenarios import load_suite
 from actors.simulator import Simulator
 from common.config import Config
-
-TEMPLATES = ["intersection", "roundabout", "merge", "highway"]
-
-
-def scene(cfg: Config, template: str, traffic: Literal["replay", "reactive"]) -> Simulator:
-    sim = Simulator(dataclasses.replace(cfg.scenario, traffic=traffic))
-    suite = load_suite("test")
-    sim.reset(next(c for c in map(suite.candidate, range(100)) if c.template == template))
-    return sim
-
-
-def drive(sim: Simulator, steps: int) -> Any:
-    """The ego drives into the traffic, then brakes; yields after every step."""
-    for t in range(steps):
-        sim.step(1.5 if t < 30 else -1.0, 0.0)
-        yield t
+from tests.test_road_queries import TEMPLATES, drive, scene
 
 
 def pairs(road: Any) -> list[tuple[Any, Any]]:
