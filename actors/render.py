@@ -69,11 +69,9 @@ def focus(scene: Scene, pred: Prediction | None, plan: NDArray[np.float64] | Non
     if plan is not None:
         points.append(plan[:SHOWN_STEPS, :2])
     if pred is not None:
-        here = {int(i): pose[:2] for i, pose in zip(scene.agents.ids, scene.agents.pose, strict=True)}
         best = pred.probs.argmax(axis=1)
-        for a, agent_id in enumerate(pred.ids.tolist()):
-            if agent_id in here and np.linalg.norm(here[agent_id] - ego) <= FOCUS_M:
-                points += [here[agent_id][None], pred.traj[a, best[a], :FOCUS_STEPS, :2]]
+        for a in np.flatnonzero(np.linalg.norm(pred.pose[:, :2] - ego, axis=-1) <= FOCUS_M):
+            points += [pred.pose[a, None, :2], pred.traj[a, best[a], :FOCUS_STEPS, :2]]
     xy = np.concatenate(points)
     low, high = xy.min(axis=0), xy.max(axis=0)
     half = min(VIEW_M, max(float((high - low).max()) / 2 + FOCUS_PAD_M, 2 * FOCUS_PAD_M))
