@@ -19,6 +19,8 @@ every template, in both traffic modes.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -35,7 +37,7 @@ the floats' disagreement with numpy (ulps of coordinates of a few hundred metres
 Trajectory = list[tuple[float, float]]
 
 
-def route_positions(network: FloatLaneIndex, vehicle: Any, times: list[float]) -> Trajectory | None:
+def route_positions(network: FloatLaneIndex, vehicle: Any, times: Sequence[float]) -> Trajectory | None:
     """`ControlledVehicle.predict_trajectory_constant_speed`'s positions in floats (as
     `RoadNetwork.position_heading_along_route` walks the route); None where it cannot be screened."""
     if type(vehicle).predict_trajectory_constant_speed is not ControlledVehicle.predict_trajectory_constant_speed:
@@ -127,9 +129,14 @@ class ScreenedRoad:
             return None
         key = (id(vehicle), horizon, step)
         if key not in self._routes:
-            times = np.arange(step, horizon, step).tolist()  # highway-env's instants
-            self._routes[key] = route_positions(self.network, vehicle, times)
+            self._routes[key] = route_positions(self.network, vehicle, instants(horizon, step))
         return self._routes[key]
+
+
+@functools.cache
+def instants(horizon: int, step: float) -> tuple[float, ...]:
+    """highway-env's prediction instants in `is_conflict_possible`, made once per (horizon, step)."""
+    return tuple(np.arange(step, horizon, step).tolist())
 
 
 def use_screened_tests(road: Any) -> None:
