@@ -20,7 +20,16 @@ from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, sav
 from learner.hindsight import hindsight_predictions
 from learner.models.anchor import ANCHORS_PER_AGENT, anchor_times
 from learner.models.gmm import GMMOutput
-from learner.models.lane_refine import FAR_M, FEATURES, POLYLINES, SIGMA_M, LaneRefinement, Lanes, lane_features
+from learner.models.lane_refine import (
+    FAR_M,
+    FEATURES,
+    POLYLINES,
+    SIGMA_M,
+    LaneRefinement,
+    Lanes,
+    lane_features,
+    smallest,
+)
 from learner.models.networks import Networks
 from learner.offline import offline_losses
 from tests.test_models import make_batch as model_batch
@@ -88,6 +97,30 @@ def test_an_agent_without_waypoints_reads_as_far_at_every_point(valid: bool) -> 
         assert float(feats[0, 4]) < 1e-6 and float(feats[1, 4]) == pytest.approx(FAR_M / 5)
     else:
         torch.testing.assert_close(feats, torch.tensor([[0, 0, 0, 0, FAR_M / 5]] * 2), atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_the_k_smallest_are_topks(k: int) -> None:
+    x = torch.randn(7, 11, 50, generator=torch.Generator().manual_seed(k))
+    assert torch.equal(smallest(x, k), x.topk(k, dim=-1, largest=False).indices)
+
+
+def test_agents_with_and_without_lanes_read_each_their_own() -> None:
+    # every agent seeing a lane takes the lookup without copies; one that does not, the masked one:
+    # each agent's features are what it reads alone
+    g = torch.Generator().manual_seed(0)
+    points = torch.randn(1, 3, 50, N_W, 2, generator=g) * 30
+    valid = torch.rand(1, 3, 50, N_W, generator=g) > 0.3
+    heading = torch.randn(1, 3, 50, N_W, generator=g)
+    pts = torch.randn(1, 3, 2, 8, 2, generator=g) * 30
+    both = lane_features(pts, Lanes.of_points(points, valid, heading))
+    valid[0, 1] = False
+    masked = lane_features(pts, Lanes.of_points(points, valid, heading))
+    for i in range(3):
+        alone = Lanes.of_points(points[:, i : i + 1], valid[:, i : i + 1], heading[:, i : i + 1])
+        assert torch.equal(masked[:, i : i + 1], lane_features(pts[:, i : i + 1], alone))
+    assert torch.equal(both[:, [0, 2]], masked[:, [0, 2]])
+    assert torch.equal(masked[0, 1, ..., 4], torch.full((2, 8), FAR_M / 5))
 
 
 def test_lanes_of_a_batch_drop_agents_not_present(smoke_cfg: Config) -> None:
