@@ -1,7 +1,7 @@
 """Distributed throughput on this machine: actors' env steps/s, learner ingest, weight latency, staleness.
 
     python benchmarks/distributed.py [--config configs/default.yaml] [--seconds 60] [--cpus 2]
-                                     [--set KEY=VALUE] [--training-only]
+                                     [--set KEY=VALUE] [--training-only | --learner-only]
 
 1. Online learning on a private Ray (`--cpus` CPUs) with 1, then 2 rollout actors, each for
    `--seconds` after a warm-up: total env steps/s as the learner counts them, training included
@@ -14,6 +14,8 @@
    through Ray calls to a learner actor.
 
 `--training-only`: part 1 with training only (the 1- and 2-actor figures), for comparing settings.
+`--learner-only`: no Ray, no actors: the learner's ingest in process and its training capacity (a
+Q update, a belief update per 100-step episode), for comparing the learner's code.
 Last line: one JSON object with steps_per_s_1, steps_per_s_2, ingest_per_s, publish_ms,
 staleness_median (and the other figures).
 """
@@ -193,11 +195,23 @@ def main() -> None:
     p.add_argument("--warmup", type=float, default=20.0)
     p.add_argument("--cpus", type=int, default=2)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
-    p.add_argument("--training-only", action="store_true", help="only the 1- and 2-actor runs with training")
+    only = p.add_mutually_exclusive_group()
+    only.add_argument("--training-only", action="store_true", help="only the 1- and 2-actor runs with training")
+    only.add_argument("--learner-only", action="store_true", help="only the learner: ingest and training capacity")
     args = p.parse_args()
     cfg, init = new_run_config(
         args.config, ["training.probe_every_steps=0", "training.online_steps=100000000", *args.set]
     )
+    if args.learner_only:
+        local, cap = ingest_in_process(cfg, 20), learner_capacity(cfg)
+        print(f"learner ingest in process: {local:,.0f} transitions/s (decode, validate, stage, commit)")
+        print(
+            f"learner training capacity: Q update {cap['q_update_ms']:.2f} ms (batch {cfg.training.batch_size}), "
+            f"belief update {cap['belief_update_ms']:.0f} ms per 100-step episode -> {cap['steps_per_s']:.0f} env "
+            f"steps/s at update-to-data {cfg.training.update_to_data}"
+        )
+        print(json.dumps({"ingest_per_s": local, **cap}))
+        return
     connect(None, args.cpus)
     try:
         full = "mcts-dqn-online-ego"

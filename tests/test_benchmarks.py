@@ -1,7 +1,8 @@
 """Every benchmark runs once on a tiny setting and ends with its JSON line, as its docstring says
 (`python benchmarks/NAME.py`). Their figures are measured on demand, never asserted in tests. The two
 that start Ray clusters for many seconds (distributed, soak) only parse their arguments here; the
-runs they time are the ones tests/test_ray.py exercises."""
+runs they time are the ones tests/test_ray.py exercises. The distributed benchmark's learner-only
+part needs no Ray, and runs."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ SMOKE = str(ROOT / "configs" / "smoke.yaml")
 SCRIPTS = sorted(p.name for p in (ROOT / "benchmarks").glob("*.py") if not p.name.startswith("_"))
 TINY: dict[str, list[str]] = {
     "codec.py": ["--chunk", "10", "--repeats", "2"],
+    "distributed.py": ["--config", SMOKE, "--learner-only"],
     "env_step.py": ["--config", SMOKE, "--steps", "3"],
     "model.py": ["--config", SMOKE, "--decisions", "3"],
     "planner.py": ["--scenes", "1", "--repeats", "1", "--reference-scenes", "1"],
