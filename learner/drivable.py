@@ -12,18 +12,20 @@ steps whose ground truth is on the map.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
+from numpy.typing import NDArray
 from torch import Tensor
 
 from common.layout import MAP_FEATURES
 from learner.geometry import to_global
+from learner.lookup import nearest_index
 
 MAP_COS_H, MAP_SIN_H = MAP_FEATURES.index("cos_h"), MAP_FEATURES.index("sin_h")
 
 LANE_HALF_WIDTH_M = 2.0
 OFFROAD_M = LANE_HALF_WIDTH_M + 0.5
-MISSING_M = 1e4
-"""Where `centreline_distance` places a missing waypoint: farther than any observed one."""
 OFFROAD_EVERY = 10
 """Steps between the points the off-road terms and the map prior score (a smooth path cannot
 leave the road between them)."""
@@ -66,12 +68,16 @@ def centreline_distance(points: Tensor, waypoints: Tensor, valid: Tensor) -> Ten
     infinite where an agent sees no waypoint. Differentiable in `points`: the nearest waypoint is
     found without a graph, then the distance to it is taken with one."""
     pts, wps, ok = points.flatten(0, 1), waypoints.flatten(0, 1), valid.flatten(0, 1)  # one row per agent
-    with torch.no_grad():
-        # a missing waypoint placed far away rather than its distances masked: W values, not K x W
-        _, idx = torch.cdist(pts, torch.where(ok[..., None], wps, MISSING_M)).min(-1)  # (B*A, K)
+    idx = torch.from_numpy(nearest_index(*(as_numpy(t) for t in (pts, wps, ok))))  # (B*A, K), no graph
     nearest = wps.gather(1, idx[..., None].expand(-1, -1, 2))
     dist = (pts - nearest).norm(dim=-1)
     return torch.where(ok.any(-1, keepdim=True), dist, torch.inf).view(points.shape[:-1])
+
+
+def as_numpy(t: Tensor) -> NDArray[Any]:
+    """A tensor's values as a contiguous array for a compiled lookup (no graph, float32 or bool)."""
+    t = t.detach()
+    return (t if t.dtype == torch.bool else t.float()).contiguous().numpy()
 
 
 def on_map(target: Tensor, valid: Tensor, waypoints: Tensor, wp_valid: Tensor) -> Tensor:

@@ -21,6 +21,7 @@ from learner.hindsight import hindsight_predictions
 from learner.models.anchor import ANCHORS_PER_AGENT, anchor_times
 from learner.models.gmm import GMMOutput
 from learner.models.lane_refine import (
+    COARSE_EVERY,
     FAR_M,
     FEATURES,
     POLYLINES,
@@ -28,7 +29,6 @@ from learner.models.lane_refine import (
     LaneRefinement,
     Lanes,
     lane_features,
-    smallest,
 )
 from learner.models.networks import Networks
 from learner.offline import offline_losses
@@ -99,10 +99,30 @@ def test_an_agent_without_waypoints_reads_as_far_at_every_point(valid: bool) -> 
         torch.testing.assert_close(feats, torch.tensor([[0, 0, 0, 0, FAR_M / 5]] * 2), atol=0, rtol=0)
 
 
-@pytest.mark.parametrize("k", [1, 2, 3])
-def test_the_k_smallest_are_topks(k: int) -> None:
-    x = torch.randn(7, 11, 50, generator=torch.Generator().manual_seed(k))
-    assert torch.equal(smallest(x, k), x.topk(k, dim=-1, largest=False).indices)
+def reference_features(points: torch.Tensor, lane: Lanes) -> torch.Tensor:
+    """`lane_features` written out in torch for agents that all see a lane: the nearest polylines
+    on the coarse waypoints, then the softmax over their waypoints."""
+    b, a, m, p, _ = points.shape
+    q = points.reshape(b * a, m * p, 2)
+    table = lane.table.flatten(0, 1)
+    coarse = ((table[:, None, :, ::COARSE_EVERY, :2] - q[:, :, None, None]) ** 2).sum(-1).amin(-1)
+    lines = coarse.topk(POLYLINES, dim=-1, largest=False).indices  # (R, Q, k)
+    cand = table[torch.arange(len(q))[:, None, None], lines].flatten(2, 3)
+    d2 = ((cand[..., :2] - q[:, :, None]) ** 2).sum(-1)
+    w = torch.softmax(d2 / (-2 * SIGMA_M**2), dim=-1)
+    mixed = (w[..., None] * cand).sum(-2)
+    near = d2.amin(-1, keepdim=True).sqrt().clamp(max=FAR_M)
+    feats = torch.cat([(mixed[..., :2] - q).clamp(-FAR_M, FAR_M) / 5, mixed[..., 2:], near / 5], -1)
+    return feats.view(b, a, m, p, FEATURES)
+
+
+def test_the_lookup_is_its_torch_reference_on_many_lanes() -> None:
+    g = torch.Generator().manual_seed(1)
+    points = torch.randn(2, 3, 50, N_W, 2, generator=g) * 30
+    valid = torch.rand(2, 3, 50, N_W, generator=g) > 0.3
+    lane = Lanes.of_points(points, valid, torch.randn(2, 3, 50, N_W, generator=g))
+    pts = torch.randn(2, 3, 6, 8, 2, generator=g) * 30
+    torch.testing.assert_close(lane_features(pts, lane), reference_features(pts, lane), atol=1e-5, rtol=0)
 
 
 def test_agents_with_and_without_lanes_read_each_their_own() -> None:

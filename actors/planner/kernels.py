@@ -15,25 +15,17 @@ x, y, dir_x, dir_y, s_start, heading, curvature, speed_limit, l_min, l_max.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from common.jit import jit
 
 F = NDArray[np.float64]
 ROLLOUT_FIELDS = ("s", "l", "v", "acc", "x", "y", "heading", "curvature", "speed_limit", "offroad")
 """Rows of `rollout_states`' output, in order (offroad as 0.0 / 1.0)."""
 COSTS = 5
 """Node cost terms: acceleration, jerk, lateral acceleration, route deviation, speed - limit."""
-
-_Fn = TypeVar("_Fn", bound=Callable[..., Any])
-
-
-def jit(fn: _Fn) -> _Fn:
-    """Compiled on first call and cached on disk; typed as the Python function it compiles."""
-    return cast(_Fn, numba.njit(cache=True, nogil=True, error_model="numpy")(fn))
 
 
 @jit

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from learner.drivable import headings_of, waypoints_of
+from learner.lookup import point_features
 from learner.losses import change_frame
 from learner.models.decoder import RESIDUAL_SCALE, TrajectoryBasis
 from learner.models.encoder import POSE_SCALE, mlp
@@ -92,42 +93,12 @@ def lane_features(points: Tensor, lanes: Lanes) -> Tensor:
     which cuts the distances computed about fivefold. An agent with no waypoint (or not present)
     reads as `FAR_M` away at every point."""
     b, a, m, p, _ = points.shape
-    n_m = lanes.table.shape[2]
-    out = points.new_zeros(b * a, m * p, FEATURES)
-    out[..., 4] = FAR_M / 5
-    rows = lanes.seen.flatten().nonzero().squeeze(-1)  # only agents that see a lane cost anything
-    if not len(rows):
-        return out.view(b, a, m, p, FEATURES)
-    every = len(rows) == b * a  # as in hindsight: no copies of the points and tables
-    q = points.reshape(b * a, m * p, 2)
-    table = lanes.table.flatten(0, 1)  # (R, N_m, N_w, 4)
-    q, table = (q, table) if every else (q[rows], table[rows])
-    coarse = torch.cdist(q, table[:, :, ::COARSE_EVERY, :2].flatten(1, 2))  # (R, Q, N_m * C)
-    lines = smallest(coarse.unflatten(-1, (n_m, -1)).amin(-1), min(POLYLINES, n_m))  # (R, Q, k)
-    # whole polylines gathered as rows of one flat table
-    at = (lines + n_m * torch.arange(len(q))[:, None, None]).flatten()
-    cand = table.flatten(0, 1).flatten(1).index_select(0, at).view(*q.shape[:2], -1, 4)  # (R, Q, k * N_w, 4)
-    d2 = (cand[..., 0] - q[..., 0, None]).square_() + (cand[..., 1] - q[..., 1, None]).square_()
-    w = torch.softmax(d2 / (-2 * SIGMA_M**2), dim=-1)
-    mixed = (w[..., None, :] @ cand).squeeze(-2)  # (R, Q, 4): weighted position and direction
-    offset = (mixed[..., :2] - q).clamp_(-FAR_M, FAR_M)
-    near = d2.amin(-1, keepdim=True).sqrt_().clamp_(max=FAR_M)
-    feats = torch.cat([offset / 5, mixed[..., 2:], near / 5], -1)
-    if every:
-        return feats.view(b, a, m, p, FEATURES)
-    out[rows] = feats
-    return out.view(b, a, m, p, FEATURES)
-
-
-def smallest(x: Tensor, k: int) -> Tensor:
-    """Indices of the `k` smallest of `x` along its last dimension, smallest first: `topk`'s, by
-    `k` passes of `argmin`, which for a k this small take about two thirds of its time."""
-    x, out = x.clone(), []
-    for _ in range(k):
-        i = x.argmin(-1, keepdim=True)
-        out.append(i)
-        x.scatter_(-1, i, torch.inf)
-    return torch.cat(out, -1)
+    n_m, n_w = lanes.table.shape[2:4]
+    q = points.detach().reshape(b * a, m * p, 2).float().contiguous().numpy()
+    table = lanes.table.reshape(b * a, n_m, n_w, 4).float().contiguous().numpy()
+    seen = lanes.seen.reshape(b * a).contiguous().numpy()
+    out = point_features(q, table, seen, COARSE_EVERY, min(POLYLINES, n_m), SIGMA_M, FAR_M)
+    return torch.from_numpy(out).view(b, a, m, p, FEATURES)
 
 
 class LaneRefinement(nn.Module):

@@ -1,0 +1,120 @@
+"""Lookups of points among the observed waypoints, compiled: the lane refinement's features
+(`learner.models.lane_refine.lane_features`) and the nearest waypoint (`learner.drivable`).
+
+Why compiled: each point ranks its polylines on their coarse waypoints, then weighs the waypoints
+of the nearest few. In torch that is a dozen tensor operations, each materialising (rows, points,
+candidates) intermediates, so an actor's decision (8 agents x 48 points) paid their per-call
+overhead and the learner's hindsight (thousands of rows) their memory traffic. The lookup carries
+no gradient, so it needs nothing from autograd: one loop per point does the same arithmetic in
+registers. The nearest waypoint is found the same way (the distance to it is then taken in torch,
+with a graph). Distances are exact squared differences (not cdist's matrix-product form), ties
+go to the lower index, and sums are taken in float64.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.jit import jit
+
+F32 = NDArray[np.float32]
+NEGLIGIBLE = -40.0
+"""A waypoint whose softmax logit is this far below the best one's weighs under 5e-18 of it:
+below float32's resolution of the result, so its exponential is not taken."""
+
+
+@jit
+def point_features(
+    q: F32, table: F32, seen: NDArray[np.bool_], coarse_every: int, k: int, sigma: float, far: float
+) -> F32:
+    """(R, Q, 2) points, (R, N_m, N_w, 4) tables (x, y, cos, sin; a missing waypoint far away),
+    (R,) which rows see a lane -> (R, Q, 5): offset to the Gaussian-weighted waypoints of the `k`
+    polylines whose every `coarse_every`-th waypoint comes nearest, their weighted direction, and
+    the nearest of those waypoints' distance; metres / 5, distances clamped at `far`."""
+    r_n, q_n = q.shape[0], q.shape[1]
+    n_m, n_w = table.shape[1], table.shape[2]
+    n_c = (n_w + coarse_every - 1) // coarse_every
+    out = np.zeros((r_n, q_n, 5), np.float32)
+    inv = -1.0 / (2.0 * sigma * sigma)
+    lines = np.empty(k, np.int64)
+    best = np.empty(k)
+    d2 = np.empty(k * n_w)
+    coarse = np.empty((n_m * n_c, 2))
+    for r in range(r_n):
+        if not seen[r]:
+            for i in range(q_n):
+                out[r, i, 4] = far / 5.0
+            continue
+        for m in range(n_m):  # the row's coarse waypoints, contiguous for every point's scan
+            for c in range(n_c):
+                coarse[m * n_c + c, 0] = table[r, m, c * coarse_every, 0]
+                coarse[m * n_c + c, 1] = table[r, m, c * coarse_every, 1]
+        for i in range(q_n):
+            px, py = float(q[r, i, 0]), float(q[r, i, 1])
+            for j in range(k):
+                best[j], lines[j] = np.inf, -1
+            for m in range(n_m):
+                d = np.inf
+                for c in range(m * n_c, (m + 1) * n_c):
+                    dx, dy = coarse[c, 0] - px, coarse[c, 1] - py
+                    d = min(d, dx * dx + dy * dy)
+                if d < best[k - 1]:  # insert, keeping the k best ascending (ties: lower index first)
+                    j = k - 1
+                    while j > 0 and d < best[j - 1]:
+                        best[j], lines[j] = best[j - 1], lines[j - 1]
+                        j -= 1
+                    best[j], lines[j] = d, m
+            near = np.inf
+            n = 0
+            for j in range(k):
+                if lines[j] < 0:
+                    continue
+                for w in range(n_w):
+                    dx, dy = float(table[r, lines[j], w, 0]) - px, float(table[r, lines[j], w, 1]) - py
+                    d2[n] = dx * dx + dy * dy
+                    near = min(near, d2[n])
+                    n += 1
+            total = mx = my = mc = ms = 0.0
+            n = 0
+            for j in range(k):
+                if lines[j] < 0:
+                    continue
+                for w in range(n_w):
+                    x = (d2[n] - near) * inv
+                    n += 1
+                    if x < NEGLIGIBLE:
+                        continue
+                    e = math.exp(x)
+                    total += e
+                    mx += e * float(table[r, lines[j], w, 0])
+                    my += e * float(table[r, lines[j], w, 1])
+                    mc += e * float(table[r, lines[j], w, 2])
+                    ms += e * float(table[r, lines[j], w, 3])
+            out[r, i, 0] = min(max(mx / total - px, -far), far) / 5.0
+            out[r, i, 1] = min(max(my / total - py, -far), far) / 5.0
+            out[r, i, 2] = mc / total
+            out[r, i, 3] = ms / total
+            out[r, i, 4] = min(math.sqrt(near), far) / 5.0
+    return out
+
+
+@jit
+def nearest_index(points: F32, waypoints: F32, valid: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """(N, K, 2) points, (N, W, 2) waypoints and their validity (N, W) -> (N, K): the index of
+    each point's nearest valid waypoint of its row (0 where the row has none)."""
+    n_r, n_k, n_w = points.shape[0], points.shape[1], waypoints.shape[1]
+    out = np.zeros((n_r, n_k), np.int64)
+    for r in range(n_r):
+        for i in range(n_k):
+            px, py = float(points[r, i, 0]), float(points[r, i, 1])
+            best = np.inf
+            for w in range(n_w):
+                if valid[r, w]:
+                    dx, dy = float(waypoints[r, w, 0]) - px, float(waypoints[r, w, 1]) - py
+                    d = dx * dx + dy * dy
+                    if d < best:
+                        best, out[r, i] = d, w
+    return out
