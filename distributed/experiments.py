@@ -213,10 +213,12 @@ def tuned_up_to_date(run: Path) -> bool:
     return tuned.is_file() and last.is_file() and tuned.stat().st_mtime_ns >= last.stat().st_mtime_ns
 
 
-def tune_command(row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
+def tune_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
     run = train_dir(out, row.run, seed)
     cmd = [sys.executable, "-m", "distributed.tune_prior", "--checkpoint", str(run / "checkpoints" / "last.pt")]
     cmd += ["--out", str(tuned_checkpoint(run)), "--num-actors", str(args.num_actors)]
+    # under the spec's config, so the held-out scenarios follow its runs' training ones (as their series')
+    cmd += ["--config", str(spec.config)]
     return cmd + (["--address", args.address] if args.address else [])
 
 
@@ -313,7 +315,7 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
                 if tuned_checkpoint(run) in seen or tuned_up_to_date(run):
                     continue
                 seen.add(tuned_checkpoint(run))
-                todo.append((f"tune {row.run} seed {seed}", tune_command(row, seed, out, args), run))
+                todo.append((f"tune {row.run} seed {seed}", tune_command(spec, row, seed, out, args), run))
     # seed by seed, so that a partial set already holds every row once
     for seed in sorted({s for spec in specs for s in spec.seeds}):
         for spec in specs:

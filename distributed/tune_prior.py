@@ -71,7 +71,13 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint", type=Path, required=True, help="a trained checkpoint of a variant with the DQN prior"
     )
     p.add_argument("--out", type=Path, required=True, help="where the tuned copy of the checkpoint is written")
-    p.add_argument("--config", type=Path, default=None, help="YAML config (default: the checkpoint's)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="YAML config the sweep plays under, the held-out scenarios after its training.online_scenarios "
+        "(default: the built-in defaults; model keys are the checkpoint's either way)",
+    )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     p.add_argument("--temperatures", type=float, nargs="+", default=list(TEMPERATURES), help="candidate taus")
     p.add_argument("--episodes", type=int, default=30, help="held-out online scenarios per candidate")

@@ -163,6 +163,7 @@ def test_a_trained_dqn_prior_is_evaluated_at_the_tau_tuned_for_its_run_until_it_
     assert tune[tune.index("distributed.tune_prior") + 1 :][:4] == [
         "--checkpoint", str(run / "checkpoints" / "last.pt"), "--out", str(run / "checkpoints" / "tuned.pt"),
     ]  # fmt: skip
+    assert tune[tune.index("--config") + 1] == str(spec.config)  # held out after the runs' own scenarios
     assert evaluate[evaluate.index("--checkpoint") + 1] == str(run / "checkpoints" / "tuned.pt")
     belief = todo[2][1]
     assert belief[belief.index("--checkpoint") + 1].endswith("mcts-online-s3/checkpoints/last.pt")
