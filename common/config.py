@@ -164,6 +164,11 @@ class PlannerConfig:
     """Added to every predicted agent's covering circles (beyond the paper): highway-env crashes a
     contact it foresees one step ahead, and three circles leave about 0.3 m at the sides and none
     at the corners of a vehicle, so a plan that grazes the prediction collides."""
+    time_gap_s: float = bounded(0.5, 0.0, 3.0)
+    """Each predicted mode of an agent that crosses the route (not heading along it) also counts
+    this much sooner and later along its own path (beyond the paper; `world_rules.with_time_gaps`):
+    a gap in crossing traffic that the mean arrival leaves open is refused unless it holds against
+    that error; 0 adds nothing. Chosen on `online` (docs/MEASUREMENTS.md, Planner)."""
     lane_ends_merge: bool = True
     """Keep a predicted agent that drives along the ego's route on the road where it narrows
     (beyond the paper: a lane that ends forces its vehicles into the lanes that go on, whatever

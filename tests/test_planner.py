@@ -13,6 +13,7 @@ from actors.geometry import ReferencePath
 from actors.planner.agent import brakes, first_node_risk
 from actors.planner.costs import (
     CIRCLES,
+    EGO_SIZE,
     circle_centres,
     circle_geometry,
     collision_risk,
@@ -21,7 +22,7 @@ from actors.planner.costs import (
 )
 from actors.planner.macro_actions import NUM_OPTIONS, OPTIONS, option_trajectory, plan_trajectory, rollout
 from actors.planner.mcts import MCTS, EgoState
-from actors.planner.world_rules import OnRoute, followers, merged_at_lane_ends, with_cut_ins
+from actors.planner.world_rules import OnRoute, followers, merged_at_lane_ends, with_cut_ins, with_time_gaps
 from actors.vehicles import frenet_step
 from common.config import PlannerConfig
 from tests.planner_reference import fanned_trajectories, reference_plan
@@ -380,3 +381,38 @@ def test_a_plan_is_its_options_rolled_out_one_after_another() -> None:
     after = (float(seg.s[0, -1]), float(seg.l[0, -1]), float(seg.v[0, -1]))
     assert np.array_equal(plan[t_o : 2 * t_o], option_trajectory(STRAIGHT, *after, 9, t_o, dt))
     assert not np.array_equal(plan[t_o : 2 * t_o], plan[:t_o])
+
+
+def test_a_time_gap_adds_each_mode_sooner_and_later_along_its_own_path() -> None:
+    t = np.arange(1, 81, dtype=float)
+    traj = np.stack([np.stack([10.0 * t * 0.1, np.zeros_like(t)], -1), np.stack([np.zeros_like(t), t], -1)])[:, None]
+    probs = np.array([[1.0], [0.4]])
+    out, p = with_time_gaps(traj, probs, 5)
+    assert out.shape == (2, 3, 80, 2) and np.array_equal(p, np.repeat(probs, 3, axis=1))
+    assert np.array_equal(out[:, 0], traj[:, 0])
+    assert np.array_equal(out[:, 1, :75], traj[:, 0, 5:]) and np.array_equal(out[:, 1, 75:], np.repeat(traj[:, 0, -1:], 5, 1))
+    assert np.array_equal(out[:, 2, 5:], traj[:, 0, :75]) and np.array_equal(out[:, 2, :5], np.repeat(traj[:, 0, :1], 5, 1))
+    assert with_time_gaps(traj, probs, 0)[0] is traj
+    # only agents that cross the route are held to it: the others' copies weigh nothing
+    _, p = with_time_gaps(traj, probs, 5, np.array([True, False]))
+    assert np.array_equal(p, np.array([[1.0, 1.0, 1.0], [0.4, 0.0, 0.0]]))
+
+
+def test_a_crossing_gap_that_holds_only_on_the_mean_arrival_is_refused() -> None:
+    """The ego drives along x at 8 m/s: an agent crossing its path arrives 1.2 s after the ego has
+    passed. No contact on the mode itself; the mode 0.5 s sooner hits."""
+    cfg = dataclasses.replace(CFG, time_gap_s=0.5)
+    keep = int(np.flatnonzero((OPTIONS == 0.0).all(axis=1))[0])
+    seg = rollout(STRAIGHT, 0.0, 0.0, 8.0, OPTIONS[keep : keep + 1], 80, 0.1)
+    t = np.arange(1, 81) * 0.1
+    crossing_at = float(seg.x[0, 19])  # where the ego is at 2 s
+    y = -10.0 * (t - 3.2)  # the agent reaches y = 0 at 3.2 s, moving 10 m/s across the road
+    traj = np.stack([np.full_like(t, crossing_at), y], -1)[None, None]
+    probs = np.ones((1, 1))
+    sizes = np.array([[5.0, 2.0]])
+    risk = {}
+    for steps in (0, 5):
+        tr, p = with_time_gaps(traj, probs, steps)
+        obs = prepare_obstacles(tr, p, sizes, cfg, np.zeros(2), 200.0, np.array([-np.pi / 2]))
+        risk[steps] = float(collision_risk(seg, 0, obs, EGO_SIZE)[0])
+    assert risk[0] == 0.0 < risk[5]

@@ -6,7 +6,9 @@ whatever a predictor says (DESIGN.md, "Planner"):
   out of the collision risk, so the ego never flees a prediction that drives it into the ego;
 - a lane that ends forces its vehicles into the lanes that go on (`merged_at_lane_ends`);
 - a vehicle beside the ego may change lanes into it (`with_cut_ins`): `replay` vehicles change
-  lanes without checking for the ego.
+  lanes without checking for the ego;
+- a vehicle that crosses the route may come a little sooner or later than its modes say
+  (`with_time_gaps`): a gap in crossing traffic must hold against that error.
 Each is a `planner.*` key; `assumed` applies them for one decision, on the agents projected
 onto the route once (`OnRoute`).
 """
@@ -66,8 +68,23 @@ def assumed(scene: Scene, pred: Prediction, cfg: PlannerConfig) -> tuple[F, F, N
         traj, probs = with_cut_ins(
             scene.path, scene.s, scene.l, traj, probs, agents, speed, pred.sizes, cfg.cut_in_probability, scene.dt
         )
+    if cfg.time_gap_s > 0:
+        traj, probs = with_time_gaps(traj, probs, round(cfg.time_gap_s / scene.dt), ~agents.along)
     follows = followers(scene.s, scene.l, agents, pred.sizes[:, 1]) if cfg.followers_keep_distance else None
     return traj, probs, follows
+
+
+def with_time_gaps(traj: F, probs: F, steps: int, crossing: NDArray[np.bool_] | None = None) -> tuple[F, F]:
+    """Predictions (A, M, T, 2), (A, M) with every mode of the `crossing` agents (all if None) also
+    `steps` sooner and `steps` later along its own path, at its probability (the others' copies at
+    probability 0): a gap accepted on a mode's mean arrival must also hold if the agent comes that
+    much sooner or later (the error a mode makes along its path)."""
+    if steps <= 0 or traj.shape[2] <= steps:
+        return traj, probs
+    sooner = np.concatenate([traj[:, :, steps:], np.repeat(traj[:, :, -1:], steps, axis=2)], axis=2)
+    later = np.concatenate([np.repeat(traj[:, :, :1], steps, axis=2), traj[:, :, :-steps]], axis=2)
+    shifted = probs if crossing is None else probs * crossing[:, None]
+    return np.concatenate([traj, sooner, later], axis=1), np.concatenate([probs, shifted, shifted], axis=1)
 
 
 def followers(s: float, l: float, agents: OnRoute, width: F) -> NDArray[np.bool_]:

@@ -91,7 +91,7 @@ def lane_features(points: Tensor, lanes: Lanes) -> Tensor:
     weighted direction (a unit vector shortened where directions disagree, as at a merge), and the
     nearest distance; metres / 5. The polylines are chosen on every `COARSE_EVERY`-th waypoint,
     which cuts the distances computed about fivefold. An agent with no waypoint (or not present)
-    reads as `FAR_M` away at every point."""
+    reads as `FAR_M` away at every point. Compiled (`learner.lookup.point_features`); no graph."""
     b, a, m, p, _ = points.shape
     n_m, n_w = lanes.table.shape[2:4]
     q = points.detach().reshape(b * a, m * p, 2).float().contiguous().numpy()
