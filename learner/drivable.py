@@ -34,18 +34,22 @@ leave the road between them)."""
 def waypoints_of(batch: dict[str, Tensor], tokens: Tensor) -> tuple[Tensor, Tensor]:
     """Every observed waypoint in the frame of each agent token of `tokens` (A,): (B, A, N_m,
     N_w, 2) positions and (B, A, N_m, N_w) validity."""
-    na = batch["agents"].shape[1]
-    pose = batch["rel_pose"][:, tokens, na:]  # (B, A, N_m, 3): polyline origins in agent frames
+    pose = polyline_poses(batch, tokens)
     local = batch["polylines"][..., :2]  # (B, N_m, N_w, 2) in each polyline's own frame
     points = to_global(local[:, None], pose[..., None, :])
     return points, batch["polylines_mask"][:, None].expand(-1, len(tokens), -1, -1)
 
 
+def polyline_poses(batch: dict[str, Tensor], tokens: Tensor) -> Tensor:
+    """(B, A, N_m, 3) each polyline's origin (its own frame) in the frame of each agent token of
+    `tokens` (A,)."""
+    return batch["rel_pose"][:, tokens, batch["agents"].shape[1] :]
+
+
 def headings_of(batch: dict[str, Tensor], tokens: Tensor) -> Tensor:
     """The lane direction at every observed waypoint in the frame of each agent token of
     `tokens` (A,): (B, A, N_m, N_w) radians."""
-    na = batch["agents"].shape[1]
-    pose = batch["rel_pose"][:, tokens, na:]  # (B, A, N_m, 3)
+    pose = polyline_poses(batch, tokens)
     local = batch["polylines"]
     heading = torch.atan2(local[..., MAP_SIN_H], local[..., MAP_COS_H])  # (B, N_m, N_w)
     return pose[..., 2:3] + heading[:, None]

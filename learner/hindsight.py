@@ -34,13 +34,6 @@ def filled_rows(episodes: list[EpisodeBuffer], name: str) -> Tensor:
     return torch.cat([torch.from_numpy(getattr(ep, name))[torch.from_numpy(ep.ids >= 0)] for ep in episodes])
 
 
-def filled_steps(episodes: list[EpisodeBuffer], name: str) -> Tensor:
-    """A per-step field (T, ...) of the episodes at every filled (episode, step, slot): the step's
-    value repeated for each of its filled slots, in `filled_rows`' order."""
-    steps = [torch.from_numpy(getattr(ep, name))[torch.nonzero(torch.from_numpy(ep.ids >= 0))[:, 0]] for ep in episodes]
-    return torch.cat(steps)
-
-
 def episodes_beliefs(
     net: Networks, episodes: list[EpisodeBuffer], use_ego: bool, bptt_steps: int = 0
 ) -> tuple[Tensor, Tensor]:
@@ -130,10 +123,6 @@ def hindsight_predictions(
     return Hindsight(pred, futures, valid, pose, consecutive_pairs(episodes))
 
 
-REFINE_ROWS = 1024
-"""Rows refined at once in hindsight: bounds the lane lookup's memory (about 0.1 GB a chunk)."""
-
-
 def refined_in_hindsight(
     net: Networks, pred: GMMOutput, latent: Tensor, episodes: list[EpisodeBuffer], pose: Tensor
 ) -> GMMOutput:
@@ -141,7 +130,8 @@ def refined_in_hindsight(
     lanes their agents were seen with, as the actor refined its modes (`Networks.with_map`; not
     its map prior, which is never trained through: `learner.drivable.map_prior`). The refinement
     is frozen online; the loss's gradient reaches the beliefs through its residual's latent input
-    and through the modes it moves (the lookup at the modes' points carries none)."""
+    and through the modes it moves (the lookup at the modes' points carries none). Each step's
+    lanes are one table, which every agent of that step reads from its own pose."""
     if net.refine is None or not len(latent):
         return pred
     if any(ep.lanes.shape[1] == 0 for ep in episodes):
@@ -149,14 +139,15 @@ def refined_in_hindsight(
             "an episode buffer carries no lanes (recorded by a model with model.lane_refinement=0), so the "
             "lane refinement cannot be re-run in hindsight: train a refined model's belief on its own episodes"
         )
-    lanes, lanes_valid = filled_steps(episodes, "lanes"), filled_steps(episodes, "lanes_valid")
-    means, logits = [], []
-    for rows in torch.split(torch.arange(len(latent)), REFINE_ROWS):
-        p = GMMOutput(pred.mean[rows, None], pred.sigma[rows, None], pred.logits[rows, None])
-        out = net.refine(p, latent[rows, None], Lanes.of_world(lanes[rows], lanes_valid[rows], pose[rows]))[-1]
-        means.append(out.mean[:, 0])
-        logits.append(out.logits[:, 0])
-    return GMMOutput(torch.cat(means), pred.sigma, torch.cat(logits))
+    lanes = torch.cat([torch.from_numpy(ep.lanes) for ep in episodes])
+    valid = torch.cat([torch.from_numpy(ep.lanes_valid) for ep in episodes])
+    starts = np.cumsum([0, *(len(ep) for ep in episodes[:-1])])
+    step = [
+        torch.nonzero(torch.from_numpy(ep.ids >= 0))[:, 0] + int(t0) for ep, t0 in zip(episodes, starts, strict=True)
+    ]
+    p = GMMOutput(pred.mean[:, None], pred.sigma[:, None], pred.logits[:, None])
+    out = net.refine(p, latent[:, None], Lanes.of_world(lanes, valid, torch.cat(step), pose))[-1]
+    return GMMOutput(out.mean[:, 0], pred.sigma, out.logits[:, 0])
 
 
 def hindsight_belief_loss(

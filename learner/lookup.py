@@ -28,38 +28,72 @@ below float32's resolution of the result, so its exponential is not taken."""
 
 @jit
 def point_features(
-    q: F32, table: F32, seen: NDArray[np.bool_], coarse_every: int, k: int, sigma: float, far: float
+    q: F32,
+    local: F32,
+    valid: NDArray[np.bool_],
+    source: NDArray[np.int64],
+    frame: F32,
+    present: NDArray[np.bool_],
+    coarse_every: int,
+    k: int,
+    sigma: float,
+    far: float,
+    away: float,
 ) -> F32:
-    """(R, Q, 2) points, (R, N_m, N_w, 4) tables (x, y, cos, sin; a missing waypoint far away),
-    (R,) which rows see a lane -> (R, Q, 5): offset to the Gaussian-weighted waypoints of the `k`
-    polylines whose every `coarse_every`-th waypoint comes nearest, their weighted direction, and
-    the nearest of those waypoints' distance; metres / 5, distances clamped at `far`."""
+    """(R, Q, 2) points of R agents in their frames -> (R, Q, 5): offset to the Gaussian-weighted
+    waypoints of the `k` polylines whose every `coarse_every`-th waypoint comes nearest, their
+    weighted direction, and the nearest of those waypoints' distance; metres / 5, distances
+    clamped at `far`. Waypoints: tables `local` (S, N_m, N_w, 4: x, y, direction cos, sin) each in
+    a source frame, their validity (S, N_m, N_w); agent r reads table `source[r]`, each polyline
+    m of it moved into its frame by the pose `frame[r, m]` (x, y, heading) of that polyline's
+    source frame in it. A missing waypoint stands `away` (its weight is then 0); an agent not
+    `present`, or whose table has no waypoint, reads as `far` at every point."""
     r_n, q_n = q.shape[0], q.shape[1]
-    n_m, n_w = table.shape[1], table.shape[2]
+    n_m, n_w = local.shape[1], local.shape[2]
     n_c = (n_w + coarse_every - 1) // coarse_every
     out = np.zeros((r_n, q_n, 5), np.float32)
     inv = -1.0 / (2.0 * sigma * sigma)
     lines = np.empty(k, np.int64)
     best = np.empty(k)
     d2 = np.empty(k * n_w)
+    tab = np.empty((n_m, n_w, 4))  # the agent's table, in its frame
     coarse = np.empty((n_m * n_c, 2))
     for r in range(r_n):
-        if not seen[r]:
+        t = source[r]
+        seen = False
+        if present[r]:
+            for m in range(n_m):
+                for w in range(n_w):
+                    seen = seen or valid[t, m, w]
+        if not seen:
             for i in range(q_n):
                 out[r, i, 4] = far / 5.0
             continue
-        for m in range(n_m):  # the row's coarse waypoints, contiguous for every point's scan
-            for c in range(n_c):
-                coarse[m * n_c + c, 0] = table[r, m, c * coarse_every, 0]
-                coarse[m * n_c + c, 1] = table[r, m, c * coarse_every, 1]
+        for m in range(n_m):
+            c, s = math.cos(float(frame[r, m, 2])), math.sin(float(frame[r, m, 2]))
+            ox, oy = float(frame[r, m, 0]), float(frame[r, m, 1])
+            for w in range(n_w):
+                x, y = float(local[t, m, w, 0]), float(local[t, m, w, 1])
+                dc, ds = float(local[t, m, w, 2]), float(local[t, m, w, 3])
+                norm = math.hypot(dc, ds)
+                if norm > 0.0:
+                    dc, ds = dc / norm, ds / norm
+                if valid[t, m, w]:
+                    tab[m, w, 0], tab[m, w, 1] = ox + c * x - s * y, oy + s * x + c * y
+                else:
+                    tab[m, w, 0], tab[m, w, 1] = away, away
+                tab[m, w, 2], tab[m, w, 3] = c * dc - s * ds, s * dc + c * ds
+            for j in range(n_c):  # the coarse waypoints, contiguous for every point's scan
+                coarse[m * n_c + j, 0] = tab[m, j * coarse_every, 0]
+                coarse[m * n_c + j, 1] = tab[m, j * coarse_every, 1]
         for i in range(q_n):
             px, py = float(q[r, i, 0]), float(q[r, i, 1])
             for j in range(k):
                 best[j], lines[j] = np.inf, -1
             for m in range(n_m):
                 d = np.inf
-                for c in range(m * n_c, (m + 1) * n_c):
-                    dx, dy = coarse[c, 0] - px, coarse[c, 1] - py
+                for j in range(m * n_c, (m + 1) * n_c):
+                    dx, dy = coarse[j, 0] - px, coarse[j, 1] - py
                     d = min(d, dx * dx + dy * dy)
                 if d < best[k - 1]:  # insert, keeping the k best ascending (ties: lower index first)
                     j = k - 1
@@ -73,7 +107,7 @@ def point_features(
                 if lines[j] < 0:
                     continue
                 for w in range(n_w):
-                    dx, dy = float(table[r, lines[j], w, 0]) - px, float(table[r, lines[j], w, 1]) - py
+                    dx, dy = tab[lines[j], w, 0] - px, tab[lines[j], w, 1] - py
                     d2[n] = dx * dx + dy * dy
                     near = min(near, d2[n])
                     n += 1
@@ -89,10 +123,10 @@ def point_features(
                         continue
                     e = math.exp(x)
                     total += e
-                    mx += e * float(table[r, lines[j], w, 0])
-                    my += e * float(table[r, lines[j], w, 1])
-                    mc += e * float(table[r, lines[j], w, 2])
-                    ms += e * float(table[r, lines[j], w, 3])
+                    mx += e * tab[lines[j], w, 0]
+                    my += e * tab[lines[j], w, 1]
+                    mc += e * tab[lines[j], w, 2]
+                    ms += e * tab[lines[j], w, 3]
             out[r, i, 0] = min(max(mx / total - px, -far), far) / 5.0
             out[r, i, 1] = min(max(my / total - py, -far), far) / 5.0
             out[r, i, 2] = mc / total

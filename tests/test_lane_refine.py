@@ -17,10 +17,13 @@ from actors.scenarios import Scenario
 from common.config import Config
 from common.variants import get_variant
 from learner.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from learner.drivable import headings_of, waypoints_of
 from learner.hindsight import hindsight_predictions
+from learner.losses import change_frame
 from learner.models.anchor import ANCHORS_PER_AGENT, anchor_times
 from learner.models.gmm import GMMOutput
 from learner.models.lane_refine import (
+    AWAY,
     COARSE_EVERY,
     FAR_M,
     FEATURES,
@@ -54,7 +57,7 @@ def at(*points: tuple[float, float]) -> torch.Tensor:
 
 def softmax_over_all(point: torch.Tensor, lane: Lanes) -> torch.Tensor:
     """The features written out for one point over every waypoint (what the lookup approximates)."""
-    wp, direction = lane.table[..., :2].reshape(-1, 2), lane.table[..., 2:].reshape(-1, 2)
+    wp, direction = lane.local[..., :2].reshape(-1, 2), lane.local[..., 2:].reshape(-1, 2)  # one agent, own frame
     d2 = ((wp - point) ** 2).sum(-1)
     w = torch.softmax(-d2 / (2 * SIGMA_M**2), 0)
     offset = (w[:, None] * wp).sum(0) - point
@@ -104,7 +107,8 @@ def reference_features(points: torch.Tensor, lane: Lanes) -> torch.Tensor:
     on the coarse waypoints, then the softmax over their waypoints."""
     b, a, m, p, _ = points.shape
     q = points.reshape(b * a, m * p, 2)
-    table = lane.table.flatten(0, 1)
+    # `of_points` lanes: each agent's own table, already in its frame; a missing waypoint far away
+    table = torch.cat([torch.where(lane.valid[..., None], lane.local[..., :2], AWAY), lane.local[..., 2:]], -1)
     coarse = ((table[:, None, :, ::COARSE_EVERY, :2] - q[:, :, None, None]) ** 2).sum(-1).amin(-1)
     lines = coarse.topk(POLYLINES, dim=-1, largest=False).indices  # (R, Q, k)
     cand = table[torch.arange(len(q))[:, None, None], lines].flatten(2, 3)
@@ -148,8 +152,38 @@ def test_lanes_of_a_batch_drop_agents_not_present(smoke_cfg: Config) -> None:
     ds_batch = make_batch(cfg)
     ds_batch["agents_mask"][0, 2, -1] = False
     lane = Lanes.of(ds_batch, torch.arange(1, 4))
-    assert lane.table.shape == (2, 3, cfg.observation.num_polylines, cfg.observation.waypoints, 4)
-    assert lane.seen[0, 0] and not lane.seen[0, 1] and lane.seen[1].all()
+    assert lane.local.shape == (2, cfg.observation.num_polylines, cfg.observation.waypoints, 4)
+    assert lane.source.tolist() == [0, 0, 0, 1, 1, 1] and lane.frame.shape == (6, cfg.observation.num_polylines, 3)
+    assert lane.present.tolist() == [True, False, True, True, True, True]
+    feats = lane_features(torch.zeros(2, 3, 1, 2, 2), lane)
+    assert torch.equal(feats[0, 1], torch.tensor([[[0, 0, 0, 0, FAR_M / 5]] * 2]))  # not present: far
+    assert (feats[0, 0, ..., 4] < FAR_M / 5).all()
+
+
+def test_the_lookup_moves_each_polyline_into_the_agents_frame_as_torch_does(smoke_cfg: Config) -> None:
+    # an observation's polylines each in their own frame, an episode's in the world's: both as if
+    # every agent's table had been built in its frame first
+    batch, tokens = make_batch(smoke_cfg), torch.arange(1, 4)
+    points, valid = waypoints_of(batch, tokens)
+    valid = valid & batch["agents_mask"][:, tokens, -1].bool()[..., None, None]
+    built = Lanes.of_points(points, valid, headings_of(batch, tokens))
+    g = torch.Generator().manual_seed(2)
+    pts = torch.randn(2, 3, 4, 8, 2, generator=g) * 20
+    torch.testing.assert_close(
+        lane_features(pts, Lanes.of(batch, tokens)), lane_features(pts, built), atol=1e-5, rtol=0
+    )
+    world = torch.randn(2, 6, N_W, 3, generator=g) * torch.tensor([80.0, 80.0, 3.0])
+    world_valid = torch.rand(2, 6, N_W, generator=g) > 0.2
+    pose = torch.randn(3, 3, generator=g) * torch.tensor([80.0, 80.0, 3.0])
+    source = torch.tensor([0, 1, 1])
+    rows = change_frame(world[source, ..., :2].double(), torch.zeros(3, 3).double(), pose.double()).float()
+    heading = world[source, ..., 2] - pose[:, 2, None, None]
+    own = Lanes.of_points(rows[:, None], world_valid[source][:, None], heading[:, None])
+    q = torch.randn(3, 1, 4, 8, 2, generator=g) * 20
+    # the reference rounds each agent's table to float32 first; the lookup moves world metres in float64
+    torch.testing.assert_close(
+        lane_features(q, Lanes.of_world(world, world_valid, source, pose)), lane_features(q, own), atol=1e-4, rtol=0
+    )
 
 
 def prediction(modes: int = 3, steps: int = 80) -> GMMOutput:

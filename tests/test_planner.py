@@ -390,8 +390,12 @@ def test_a_time_gap_adds_each_mode_sooner_and_later_along_its_own_path() -> None
     out, p = with_time_gaps(traj, probs, 5)
     assert out.shape == (2, 3, 80, 2) and np.array_equal(p, np.repeat(probs, 3, axis=1))
     assert np.array_equal(out[:, 0], traj[:, 0])
-    assert np.array_equal(out[:, 1, :75], traj[:, 0, 5:]) and np.array_equal(out[:, 1, 75:], np.repeat(traj[:, 0, -1:], 5, 1))
-    assert np.array_equal(out[:, 2, 5:], traj[:, 0, :75]) and np.array_equal(out[:, 2, :5], np.repeat(traj[:, 0, :1], 5, 1))
+    assert np.array_equal(out[:, 1, :75], traj[:, 0, 5:]) and np.array_equal(
+        out[:, 1, 75:], np.repeat(traj[:, 0, -1:], 5, 1)
+    )
+    assert np.array_equal(out[:, 2, 5:], traj[:, 0, :75]) and np.array_equal(
+        out[:, 2, :5], np.repeat(traj[:, 0, :1], 5, 1)
+    )
     assert with_time_gaps(traj, probs, 0)[0] is traj
     # only agents that cross the route are held to it: the others' copies weigh nothing
     _, p = with_time_gaps(traj, probs, 5, np.array([True, False]))

@@ -25,9 +25,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from learner.drivable import headings_of, waypoints_of
+from learner.drivable import MAP_COS_H, MAP_SIN_H, as_numpy, polyline_poses
 from learner.lookup import point_features
-from learner.losses import change_frame
 from learner.models.decoder import RESIDUAL_SCALE, TrajectoryBasis
 from learner.models.encoder import POSE_SCALE, mlp
 from learner.models.gmm import GMMOutput
@@ -50,38 +49,59 @@ FEATURES = 5
 
 @dataclass
 class Lanes:
-    """The observed centreline waypoints in the frame of each of some agents, as one table a
-    lookup gathers from once: position and lane direction, a missing waypoint placed `AWAY`, so
-    that no distance needs a mask and its weight is exactly 0."""
+    """The observed centreline waypoints of some agents, as the compiled lookup reads them: tables
+    of waypoints each in a source frame, and per agent which table it sees and where each of its
+    polylines' source frames lies in the agent's frame. The lookup moves the waypoints into each
+    agent's frame itself, so no table per agent is built here (an observation's polylines are each
+    in their own frame, an episode buffer's in the world's, shared by every agent of a step)."""
 
-    table: Tensor  # (B, A, N_m, N_w, 4): x, y, cos, sin
-    seen: Tensor  # (B, A): agents with at least one waypoint
+    local: Tensor  # (S, N_m, N_w, 4): x, y, direction cos, sin, in each polyline's source frame
+    valid: Tensor  # (S, N_m, N_w)
+    source: Tensor  # (R,) int64: the table each agent sees
+    frame: Tensor  # (R, N_m, 3): each polyline's source frame (x, y, heading) in the agent's frame
+    present: Tensor  # (R,) bool: agents not present read as far from every lane
 
     @classmethod
     def of(cls, batch: dict[str, Tensor], tokens: Tensor) -> Lanes:
-        """The lanes of agent tokens `tokens` (A,) of every sample of `batch`; none for an agent
-        not present now (a padding token has no prediction anyone reads)."""
-        points, valid = waypoints_of(batch, tokens)
-        heading = headings_of(batch, tokens)
-        valid = valid & batch["agents_mask"][:, tokens, -1].bool()[..., None, None]
-        return cls.of_points(points, valid, heading)
+        """The lanes of agent tokens `tokens` (A,) of every sample of `batch`, agents in (sample,
+        token) order; none for an agent not present now (a padding token has no prediction anyone
+        reads)."""
+        polylines, (b, a) = batch["polylines"], (batch["agents"].shape[0], len(tokens))
+        local = torch.cat([polylines[..., :2], polylines[..., MAP_COS_H, None], polylines[..., MAP_SIN_H, None]], -1)
+        return cls(
+            local,
+            batch["polylines_mask"].bool(),
+            torch.arange(b).repeat_interleave(a),
+            polyline_poses(batch, tokens).reshape(b * a, -1, 3),
+            batch["agents_mask"][:, tokens, -1].bool().reshape(b * a),
+        )
 
     @classmethod
-    def of_world(cls, lanes: Tensor, valid: Tensor, pose: Tensor) -> Lanes:
-        """From world waypoints (R, L, N_w, 3: x, y, lane heading) and their validity (R, L, N_w),
-        each row in the frame of its own agent at world pose (R, 3): R samples of one agent each
-        (what an episode buffer carries, `actors.predictors.observed_lanes`)."""
-        lanes, pose = lanes.double(), pose.double()  # world metres: relative first, then float32
-        points = change_frame(lanes[..., :2], torch.zeros_like(pose), pose).float()
-        heading = (lanes[..., 2] - pose[:, 2, None, None]).float()
-        return cls.of_points(points[:, None], valid[:, None], heading[:, None])
+    def of_world(cls, lanes: Tensor, valid: Tensor, source: Tensor, pose: Tensor) -> Lanes:
+        """From world waypoints (S, L, N_w, 3: x, y, lane heading) and their validity (S, L, N_w),
+        agent r seeing table `source[r]` from its world pose `pose[r]` (what episode buffers carry
+        per step, `actors.predictors.observed_lanes`)."""
+        local = torch.stack([lanes[..., 0], lanes[..., 1], torch.cos(lanes[..., 2]), torch.sin(lanes[..., 2])], -1)
+        pose = pose.double()  # the world origin seen from each agent: world metres, so in float64
+        c, s = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
+        x, y = pose[:, 0], pose[:, 1]
+        origin = torch.stack([-(c * x + s * y), s * x - c * y, -pose[:, 2]], -1)
+        frame = origin[:, None].expand(-1, lanes.shape[1], -1)
+        return cls(local, valid.bool(), source, frame, torch.ones(len(source), dtype=torch.bool))
 
     @classmethod
     def of_points(cls, points: Tensor, valid: Tensor, heading: Tensor) -> Lanes:
-        """From waypoints (B, A, N_m, N_w, 2), their validity and lane direction (radians)."""
-        xy = torch.where(valid[..., None], points, torch.full_like(points, AWAY))
-        table = torch.cat([xy, torch.cos(heading)[..., None], torch.sin(heading)[..., None]], -1)
-        return cls(table, valid.flatten(2).any(-1))
+        """From waypoints (B, A, N_m, N_w, 2) already in each agent's frame, their validity and
+        lane direction (radians)."""
+        b, a, n_m = points.shape[:3]
+        local = torch.cat([points, torch.cos(heading)[..., None], torch.sin(heading)[..., None]], -1)
+        return cls(
+            local.flatten(0, 1),
+            valid.flatten(0, 1),
+            torch.arange(b * a),
+            points.new_zeros(b * a, n_m, 3),
+            torch.ones(b * a, dtype=torch.bool),
+        )
 
 
 def lane_features(points: Tensor, lanes: Lanes) -> Tensor:
@@ -93,11 +113,19 @@ def lane_features(points: Tensor, lanes: Lanes) -> Tensor:
     which cuts the distances computed about fivefold. An agent with no waypoint (or not present)
     reads as `FAR_M` away at every point. Compiled (`learner.lookup.point_features`); no graph."""
     b, a, m, p, _ = points.shape
-    n_m, n_w = lanes.table.shape[2:4]
-    q = points.detach().reshape(b * a, m * p, 2).float().contiguous().numpy()
-    table = lanes.table.reshape(b * a, n_m, n_w, 4).float().contiguous().numpy()
-    seen = lanes.seen.reshape(b * a).contiguous().numpy()
-    out = point_features(q, table, seen, COARSE_EVERY, min(POLYLINES, n_m), SIGMA_M, FAR_M)
+    q = points.detach().reshape(b * a, m * p, 2)
+    n_m = lanes.local.shape[1]
+    out = point_features(
+        *(as_numpy(t) for t in (q, lanes.local, lanes.valid)),
+        lanes.source.contiguous().numpy(),
+        lanes.frame.detach().double().contiguous().numpy(),  # world metres from hindsight
+        as_numpy(lanes.present),
+        COARSE_EVERY,
+        min(POLYLINES, n_m),
+        SIGMA_M,
+        FAR_M,
+        AWAY,
+    )
     return torch.from_numpy(out).view(b, a, m, p, FEATURES)
 
 
