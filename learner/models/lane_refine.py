@@ -116,7 +116,9 @@ def lane_features(points: Tensor, lanes: Lanes) -> Tensor:
     q = points.detach().reshape(b * a, m * p, 2)
     n_m = lanes.local.shape[1]
     out = point_features(
-        *(as_numpy(t) for t in (q, lanes.local, lanes.valid)),
+        as_numpy(q),
+        as_numpy(lanes.local),
+        as_numpy(lanes.valid),
         lanes.source.contiguous().numpy(),
         lanes.frame.detach().double().contiguous().numpy(),  # world metres from hindsight
         as_numpy(lanes.present),
