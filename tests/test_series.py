@@ -16,9 +16,10 @@ from common.config import Config
 from common.variants import get_variant
 from distributed.local import LocalRunner
 from distributed.series import main as series_main
-from distributed.series import markdown_over_seeds, over_seeds, to_evaluate
+from distributed.series import markdown_over_seeds, over_seeds, read_run, to_evaluate
 from distributed.tune_prior import best
 from learner.checkpoint import load_checkpoint
+from tests.conftest import ROOT
 
 VARIANT = get_variant("mcts-dqn-online-ego")
 KEPT = (0, 50, 100)
@@ -153,3 +154,14 @@ def test_seeds_are_pooled_scenario_by_scenario_against_each_runs_own_start() -> 
     assert last["reward_vs_start"]["difference"] == pytest.approx(np.mean([0.5, 1.0, 1.0]))
     assert last["reward_vs_control"]["difference"] == pytest.approx(np.mean([2.5, 3.5, 4.0]))
     assert "| last | 90–95 |" in markdown_over_seeds({"row": [first, last]})
+
+
+LONG_RUNS = ROOT / "docs" / "results" / "replay" / "long-runs"
+
+
+@pytest.mark.parametrize("run", sorted(p.name for p in LONG_RUNS.glob("*-s*")))
+def test_the_committed_long_runs_tables_follow_from_their_raw_reports(run: str) -> None:
+    control = json.loads((LONG_RUNS / "control" / "report.json").read_text())
+    text = (LONG_RUNS / run / "series.md").read_text()
+    title = text.split("**")[1]  # the policy and run the table was written for
+    assert markdown_over_seeds({title: over_seeds([read_run(LONG_RUNS / run)], control)}) == text
