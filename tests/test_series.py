@@ -156,12 +156,14 @@ def test_seeds_are_pooled_scenario_by_scenario_against_each_runs_own_start() -> 
     assert "| last | 90–95 |" in markdown_over_seeds({"row": [first, last]})
 
 
-LONG_RUNS = ROOT / "docs" / "results" / "replay" / "long-runs"
+RESULTS = ROOT / "docs" / "results" / "replay"
+LONG_RUNS = sorted(str(p.relative_to(RESULTS)) for p in RESULTS.glob("long-runs*/*-s*"))
 
 
-@pytest.mark.parametrize("run", sorted(p.name for p in LONG_RUNS.glob("*-s*")))
+@pytest.mark.parametrize("run", LONG_RUNS)
 def test_the_committed_long_runs_tables_follow_from_their_raw_reports(run: str) -> None:
-    control = json.loads((LONG_RUNS / "control" / "report.json").read_text())
-    text = (LONG_RUNS / run / "series.md").read_text()
+    folder = RESULTS / run
+    control = json.loads((folder.parent / "control" / "report.json").read_text())
+    text = (folder / "series.md").read_text()
     title = text.split("**")[1]  # the policy and run the table was written for
-    assert markdown_over_seeds({title: over_seeds([read_run(LONG_RUNS / run)], control)}) == text
+    assert markdown_over_seeds({title: over_seeds([read_run(folder)], control)}) == text
