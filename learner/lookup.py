@@ -32,7 +32,7 @@ def point_features(
     local: F32,
     valid: NDArray[np.bool_],
     source: NDArray[np.int64],
-    frame: F32,
+    frame: NDArray[np.float64],
     present: NDArray[np.bool_],
     coarse_every: int,
     k: int,
@@ -58,14 +58,21 @@ def point_features(
     d2 = np.empty(k * n_w)
     tab = np.empty((n_m, n_w, 4))  # the agent's table, in its frame
     coarse = np.empty((n_m * n_c, 2))
+    # per table, not per agent: its directions as unit vectors, and whether it has any waypoint
+    unit = np.empty((local.shape[0], n_m, n_w, 2))
+    seen = np.zeros(local.shape[0], np.bool_)
+    for t in range(local.shape[0]):
+        for m in range(n_m):
+            for w in range(n_w):
+                dc, ds = float(local[t, m, w, 2]), float(local[t, m, w, 3])
+                norm = math.hypot(dc, ds)
+                if norm > 0.0:
+                    dc, ds = dc / norm, ds / norm
+                unit[t, m, w, 0], unit[t, m, w, 1] = dc, ds
+                seen[t] = seen[t] or valid[t, m, w]
     for r in range(r_n):
         t = source[r]
-        seen = False
-        if present[r]:
-            for m in range(n_m):
-                for w in range(n_w):
-                    seen = seen or valid[t, m, w]
-        if not seen:
+        if not (present[r] and seen[t]):
             for i in range(q_n):
                 out[r, i, 4] = far / 5.0
             continue
@@ -74,10 +81,7 @@ def point_features(
             ox, oy = float(frame[r, m, 0]), float(frame[r, m, 1])
             for w in range(n_w):
                 x, y = float(local[t, m, w, 0]), float(local[t, m, w, 1])
-                dc, ds = float(local[t, m, w, 2]), float(local[t, m, w, 3])
-                norm = math.hypot(dc, ds)
-                if norm > 0.0:
-                    dc, ds = dc / norm, ds / norm
+                dc, ds = unit[t, m, w, 0], unit[t, m, w, 1]
                 if valid[t, m, w]:
                     tab[m, w, 0], tab[m, w, 1] = ox + c * x - s * y, oy + s * x + c * y
                 else:
