@@ -79,7 +79,8 @@ def test_a_time_gap_adds_each_mode_sooner_and_later_along_its_own_path() -> None
     t = np.arange(1, 81, dtype=float)
     traj = np.stack([np.stack([10.0 * t * 0.1, np.zeros_like(t)], -1), np.stack([np.zeros_like(t), t], -1)])[:, None]
     probs = np.array([[1.0], [0.4]])
-    out, p = with_time_gaps(traj, probs, 5)
+    both = np.ones(2, dtype=bool)
+    out, p = with_time_gaps(traj, probs, 5, both)
     assert out.shape == (2, 3, 80, 2) and np.array_equal(p, np.repeat(probs, 3, axis=1))
     assert np.array_equal(out[:, 0], traj[:, 0])
     assert np.array_equal(out[:, 1, :75], traj[:, 0, 5:]) and np.array_equal(
@@ -88,7 +89,7 @@ def test_a_time_gap_adds_each_mode_sooner_and_later_along_its_own_path() -> None
     assert np.array_equal(out[:, 2, 5:], traj[:, 0, :75]) and np.array_equal(
         out[:, 2, :5], np.repeat(traj[:, 0, :1], 5, 1)
     )
-    assert with_time_gaps(traj, probs, 0)[0] is traj
+    assert with_time_gaps(traj, probs, 0, both)[0] is traj
     # only agents that cross the route are held to it: the others' copies weigh nothing
     _, p = with_time_gaps(traj, probs, 5, np.array([True, False]))
     assert np.array_equal(p, np.array([[1.0, 1.0, 1.0], [0.4, 0.0, 0.0]]))
@@ -108,7 +109,7 @@ def test_a_crossing_gap_that_holds_only_on_the_mean_arrival_is_refused() -> None
     sizes = np.array([[5.0, 2.0]])
     risk = {}
     for steps in (0, 5):
-        tr, p = with_time_gaps(traj, probs, steps)
+        tr, p = with_time_gaps(traj, probs, steps, np.ones(1, dtype=bool))
         obs = prepare_obstacles(tr, p, sizes, cfg, np.zeros(2), 200.0, np.array([-np.pi / 2]))
         risk[steps] = float(collision_risk(seg, 0, obs, EGO_SIZE)[0])
     assert risk[0] == 0.0 < risk[5]

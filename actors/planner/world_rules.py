@@ -74,16 +74,16 @@ def assumed(scene: Scene, pred: Prediction, cfg: PlannerConfig) -> tuple[F, F, N
     return traj, probs, follows
 
 
-def with_time_gaps(traj: F, probs: F, steps: int, crossing: NDArray[np.bool_] | None = None) -> tuple[F, F]:
-    """Predictions (A, M, T, 2), (A, M) with every mode of the `crossing` agents (all if None) also
-    `steps` sooner and `steps` later along its own path, at its probability (the others' copies at
+def with_time_gaps(traj: F, probs: F, steps: int, crossing: NDArray[np.bool_]) -> tuple[F, F]:
+    """Predictions (A, M, T, 2), (A, M) with every mode of the `crossing` agents (A,) also `steps`
+    sooner and `steps` later along its own path, at its probability (the others' copies at
     probability 0): a gap accepted on a mode's mean arrival must also hold if the agent comes that
     much sooner or later (the error a mode makes along its path)."""
     if steps <= 0 or traj.shape[2] <= steps:
         return traj, probs
     sooner = np.concatenate([traj[:, :, steps:], np.repeat(traj[:, :, -1:], steps, axis=2)], axis=2)
     later = np.concatenate([np.repeat(traj[:, :, :1], steps, axis=2), traj[:, :, :-steps]], axis=2)
-    shifted = probs if crossing is None else probs * crossing[:, None]
+    shifted = probs * crossing[:, None]
     return np.concatenate([traj, sooner, later], axis=1), np.concatenate([probs, shifted, shifted], axis=1)
 
 
