@@ -168,6 +168,18 @@ def learner_capacity(cfg: Config, steps_per_episode: int = 100) -> dict[str, flo
     return {"q_update_ms": q_ms, "belief_update_ms": belief_ms, "steps_per_s": 1e3 / per_step_ms}
 
 
+def ingest_line(per_s: float) -> str:
+    return f"learner ingest in process: {per_s:,.0f} transitions/s (decode, validate, stage, commit)"
+
+
+def capacity_line(cfg: Config, cap: dict[str, float]) -> str:
+    return (
+        f"learner training capacity: Q update {cap['q_update_ms']:.2f} ms (batch {cfg.training.batch_size}), "
+        f"belief update {cap['belief_update_ms']:.0f} ms per 100-step episode -> {cap['steps_per_s']:.0f} env "
+        f"steps/s at update-to-data {cfg.training.update_to_data}"
+    )
+
+
 def ingest_over_ray(cfg: Config, chunks_n: int) -> float:
     """Transitions/s of chunks sent by this driver to a learner actor (max_in_flight outstanding)."""
     from distributed.ray_learner import LearnerActor
@@ -204,12 +216,8 @@ def main() -> None:
     )
     if args.learner_only:
         local, cap = ingest_in_process(cfg, 20), learner_capacity(cfg)
-        print(f"learner ingest in process: {local:,.0f} transitions/s (decode, validate, stage, commit)")
-        print(
-            f"learner training capacity: Q update {cap['q_update_ms']:.2f} ms (batch {cfg.training.batch_size}), "
-            f"belief update {cap['belief_update_ms']:.0f} ms per 100-step episode -> {cap['steps_per_s']:.0f} env "
-            f"steps/s at update-to-data {cfg.training.update_to_data}"
-        )
+        print(ingest_line(local))
+        print(capacity_line(cfg, cap))
         print(json.dumps({"ingest_per_s": local, **cap}))
         return
     connect(None, args.cpus)
@@ -233,18 +241,14 @@ def main() -> None:
             f"without training: 1 actor {bare[1]:.1f}, 2 actors {bare[2]:.1f} env steps/s = {bare[2] / bare[1]:.2f} x"
         )
         local = ingest_in_process(cfg, 20)
-        print(f"learner ingest in process: {local:,.0f} transitions/s (decode, validate, stage, commit)")
+        print(ingest_line(local))
         pub = publish_cost_ms(cfg)
         print(f"publishing one weight version (state_dict copy + msgpack encoding): {pub:.1f} ms")
         remote = ingest_over_ray(cfg, 2000)
         print(f"learner ingest over Ray: {remote:,.0f} transitions/s (chunks of {cfg.distributed.chunk_size})")
         cap = learner_capacity(cfg)
         serves = cap["steps_per_s"] / (one["steps_per_s"])
-        print(
-            f"learner training capacity: Q update {cap['q_update_ms']:.2f} ms (batch {cfg.training.batch_size}), "
-            f"belief update {cap['belief_update_ms']:.0f} ms per 100-step episode -> {cap['steps_per_s']:.0f} env "
-            f"steps/s at update-to-data {cfg.training.update_to_data}: about {serves:.0f} actors of the speed above"
-        )
+        print(f"{capacity_line(cfg, cap)}: about {serves:.0f} actors of the speed above")
     finally:
         ray.shutdown()
     print(
