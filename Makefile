@@ -33,12 +33,13 @@ run: $(STAMP)
 eval: $(STAMP)
 	$(PY) -m distributed.evaluate --config configs/experiments/results.yaml --policy mcts-dqn-online-ego --checkpoint checkpoints/full_method.pt --suite test --episodes 50 --num-actors 2 --out runs/eval-full-method
 
-# docs/RESULTS.md, Part 1 (replay traffic): 33 training runs of 30,000 steps, the DQN prior's tau
-# tuned for each run that learns one (held-out online scenarios), 52 evaluations on 100
-# scenarios, and the kept weights of three Table I rows as paired series (9 runs, each its
-# step-0, 10,000, 30,000 and last weights, each at its own tuned tau); re-running resumes what
-# stopped and skips what is done (the reactive run of Part 2, at a third of the steps and half the scenarios, took about
-# three hours on 2 cores).
+# docs/RESULTS.md, Part 1 (replay traffic): 33 training runs, the DQN prior's tau tuned for each
+# run that learns one (held-out online scenarios), 52 evaluations on 100 scenarios, and the kept
+# weights of three Table I rows as paired series. Those three rows' 9 runs train for 100,000 steps
+# (24-42 min each here) and their series evaluate the step-0, 10,000, 30,000, 100,000 and last
+# weights, each at its own tuned tau; the other 24 runs train for 30,000 steps. Re-running resumes
+# what stopped and skips what is done (the reactive run of Part 2, at a third of the steps and
+# half the scenarios, took about three hours on 2 cores).
 # RESULTS_ARGS=--address auto uses a cluster.
 SPECS := configs/experiments/table1.yaml configs/experiments/table2.yaml configs/experiments/table3.yaml
 RESULTS_RUNS := runs/results

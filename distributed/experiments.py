@@ -21,9 +21,12 @@ A trained row whose search has the DQN prior is evaluated at the tau `distribute
 chooses for its run on held-out `online` scenarios (TRAIN_RUN/checkpoints/tuned.pt, tuned again
 when the run has trained further), never at the trained tau.
 
-A spec's `series: {rows: [...], control: ROW}` also evaluates the weights those rows' runs kept
-(`training.keep_steps`) on the same scenarios, each paired with the run's start and with the
-control row's evaluation (`python -m distributed.series`), into TRAIN_RUN/series/.
+A spec's `series: {rows: [...], control: ROW, steps: N}` also evaluates the weights those rows'
+runs kept (`training.keep_steps`) on the same scenarios, each paired with the run's start and with
+the control row's evaluation (`python -m distributed.series`), into TRAIN_RUN/series/. With
+`steps`, those runs train for N env steps (a longer schedule than the config's, for every table
+that names the run) without greedy probes: their kept weights, evaluated on the suite, are what
+the probes would have measured on fewer scenarios.
 
 `python -m distributed.results` turns the reports into docs/results/ (tables, findings, plots).
 """
@@ -101,11 +104,14 @@ class Spec:
     """Rows whose training runs' kept weights are evaluated as a paired series (`distributed.series`)."""
     control: str | None = None
     """The row that learns nothing whose evaluation the series are paired with."""
+    series_steps: int | None = None
+    """Env steps the series rows' runs train for (None: the config's `training.online_steps`)."""
 
 
 ROW_KEYS = {"row", "policy", "set", "predictor", "train_set"}
 SPEC_KEYS = {"config", "seeds", "rows", "paper", "curves", "series"}
 SERIES_KEYS = {"rows", "control"}
+SERIES_OPTIONAL = {"steps"}
 
 
 def load_spec(path: Path) -> Spec:
@@ -152,19 +158,25 @@ def load_spec(path: Path) -> Spec:
     curves = tuple(str(c) for c in data.get("curves") or ())
     if bad := [c for c in curves if c not in VARIANTS]:
         raise ConfigError(f"{path}: curves: unknown variant(s) {bad} (known: {', '.join(VARIANTS)})")
-    series, control = load_series(path, data.get("series"), rows)
+    series, control, steps = load_series(path, data.get("series"), rows)
     config = Path(data.get("config", "configs/experiments/results.yaml"))
     config = config if config.is_absolute() else ROOT / config
-    return Spec(path.stem, config, seeds, tuple(rows), paper, curves, series, control)
+    return Spec(path.stem, config, seeds, tuple(rows), paper, curves, series, control, steps)
 
 
-def load_series(path: Path, data: object, rows: list[Row]) -> tuple[tuple[str, ...], str | None]:
-    """A spec's `series: {rows: [...], control: ROW}`: rows that train, evaluated as trained (no
-    `set`), and a row that learns nothing."""
+def load_series(path: Path, data: object, rows: list[Row]) -> tuple[tuple[str, ...], str | None, int | None]:
+    """A spec's `series: {rows: [...], control: ROW, steps: N}`: rows that train, evaluated as
+    trained (no `set`), a row that learns nothing, and optionally the series runs' env steps."""
     if data is None:
-        return (), None
-    if not isinstance(data, dict) or set(data) != SERIES_KEYS:
-        raise ConfigError(f"{path}: series is a mapping with keys {sorted(SERIES_KEYS)}, got {data!r}")
+        return (), None, None
+    if not isinstance(data, dict) or not SERIES_KEYS <= set(data) <= SERIES_KEYS | SERIES_OPTIONAL:
+        raise ConfigError(
+            f"{path}: series is a mapping with keys {sorted(SERIES_KEYS)} (and optionally "
+            f"{sorted(SERIES_OPTIONAL)}), got {data!r}"
+        )
+    steps = data.get("steps")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0):
+        raise ConfigError(f"{path}: series: steps is a positive number of env steps, got {steps!r}")
     by_name = {r.name: r for r in rows}
     names = tuple(str(n) for n in data["rows"] or ())
     for name in names:
@@ -174,7 +186,7 @@ def load_series(path: Path, data: object, rows: list[Row]) -> tuple[tuple[str, .
     control = by_name.get(str(data["control"]))
     if control is None or control.trains:
         raise ConfigError(f"{path}: series: control {data['control']!r} is not a row that learns nothing")
-    return names, control.name
+    return names, control.name, steps
 
 
 def spec_config(spec: Spec) -> Config:
@@ -246,17 +258,31 @@ def trained_steps(run: Path) -> int:
     return int(json.loads(status.read_text()).get("env_steps", 0))
 
 
-def train_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace) -> list[str]:
+def schedules(specs: list[Spec]) -> dict[str, int]:
+    """Env steps per training run name where a spec's series sets them (the longest, where two do)."""
+    out: dict[str, int] = {}
+    for spec in specs:
+        for row in (r for r in spec.rows if r.name in spec.series and spec.series_steps):
+            out[row.run] = max(out.get(row.run, 0), int(spec.series_steps or 0))
+    return out
+
+
+def train_command(
+    spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace, steps: int | None = None
+) -> list[str]:
+    """The launcher's command for the row's run: fresh, or resumed where it stopped; `steps`, a
+    series' schedule, sets its length (a resumed run trains on to it) and turns its probes off."""
     run = train_dir(out, row.run, seed)
     cluster = ["--address", args.address] if args.address else ["--num-cpus", str(args.num_cpus)]
     common = ["--num-actors", str(args.num_actors), *cluster, "--no-progress"]
+    schedule = ["--set", f"training.online_steps={steps}", "--set", "training.probe_every_steps=0"] if steps else []
     if (run / "checkpoints" / "last.pt").is_file():
-        return [sys.executable, "-m", "distributed.launch", "--resume", str(run), *common]
+        return [sys.executable, "-m", "distributed.launch", "--resume", str(run), *schedule, *common]
     model = ["--set", f"model.predictor={row.predictor}", "--init", str(require_offline(row))] if row.predictor else []
     sets = [a for s in row.train_set for a in ("--set", s)]
     return [
         sys.executable, "-m", "distributed.launch", "--config", str(spec.config), "--variant", row.policy,
-        "--set", f"seed={seed}", *sets, *model, "--out", str(run), *common,
+        "--set", f"seed={seed}", *sets, *schedule, *model, "--out", str(run), *common,
     ]  # fmt: skip
 
 
@@ -298,15 +324,17 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
     """The commands still to run, in order (all training first, seed by seed), without duplicates."""
     todo: list[tuple[str, list[str], Path]] = []
     seen: set[Path] = set()
+    long = schedules(specs)
     for seed in sorted({s for spec in specs for s in spec.seeds}):
         for spec in specs:
-            target = spec_config(spec).training.online_steps
             for row in trainings(spec):
                 run = train_dir(out, row.run, seed)
+                target = long.get(row.run, spec_config(spec).training.online_steps)
                 if seed not in spec.seeds or run in seen or trained_steps(run) >= target:
                     continue
                 seen.add(run)
-                todo.append((f"train {row.run} seed {seed}", train_command(spec, row, seed, out, args), run))
+                command = train_command(spec, row, seed, out, args, long.get(row.run))
+                todo.append((f"train {row.run} seed {seed}", command, run))
     # each trained DQN prior's tau, before anything evaluates the run
     for seed in sorted({s for spec in specs for s in spec.seeds}):
         for spec in specs:

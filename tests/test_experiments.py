@@ -67,6 +67,15 @@ def test_shipped_specs_load_and_name_the_paper_numbers(spec: Path) -> None:
             {"rows": [{"row": "a", "policy": "dqn"}], "series": {"rows": ["a"], "control": "a"}},
             "control 'a' is not a row that learns nothing",
         ),
+        (
+            {"rows": [{"row": "a", "policy": "idm"}, {"row": "b", "policy": "dqn"}]}
+            | {"series": {"rows": ["b"], "control": "a", "steps": 0}},
+            "steps is a positive number of env steps, got 0",
+        ),
+        (
+            {"rows": [{"row": "a", "policy": "idm"}], "series": {"rows": [], "control": "a", "step": 5}},
+            "series is a mapping with keys ['control', 'rows'] (and optionally ['steps'])",
+        ),
     ],
 )
 def test_bad_specs_are_clear_errors(tmp_path: Path, data: dict[str, Any], needle: str) -> None:
@@ -101,6 +110,10 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     assert len(trains) == (10 + 1) * 3 - 1
     resumed = [cmd for cmd in trains if "--resume" in cmd]
     assert len(resumed) == 1 and resumed[0][resumed[0].index("--resume") + 1].endswith("mcts-online-s0")
+    # Table I's series rows train for its series' 100,000 steps (the stopped one resumes to them)
+    long = [cmd for cmd in trains if "training.online_steps=100000" in cmd]
+    names = {Path(cmd[cmd.index("--out" if "--out" in cmd else "--resume") + 1]).name for cmd in long}
+    assert names == {f"{p}-s{k}" for p in ("mcts-dqn-online-ego", "mcts-dqn-offline", "mcts-online") for k in range(3)}
     evals = [target for what, _, target in todo if what.startswith("evaluate")]
     assert len(evals) == len(set(evals))
     # Table I: 4 fixed rows once + 10 learning rows x 3 seeds; Tables II and III add their
@@ -142,6 +155,36 @@ def test_a_series_row_is_evaluated_after_its_training_and_its_control_until_up_t
     (run / "checkpoints" / "last.pt").write_bytes(b"trained further")  # a new last checkpoint
     os.utime(run / "checkpoints" / "last.pt", ns=(1, 1))
     assert [what for what, _, _ in plan([spec], out, runner_args())][-1] == "series spec 'DQN' seed 3"
+
+
+def test_a_series_schedule_trains_its_runs_longer_without_probes_in_every_table_that_names_them(
+    tmp_path: Path,
+) -> None:
+    rows = [{"row": "IDM", "policy": "idm"}, {"row": "DQN", "policy": "dqn"}, {"row": "B", "policy": "mcts-online"}]
+    long = load_spec(
+        write_spec(
+            tmp_path, {"seeds": [0], "rows": rows, "series": {"rows": ["DQN"], "control": "IDM", "steps": 70000}}
+        )
+    )
+    (tmp_path / "other").mkdir()
+    other = load_spec(write_spec(tmp_path / "other", {"seeds": [0], "rows": [{"row": "DQN again", "policy": "dqn"}]}))
+    out = tmp_path / "runs"
+    base = experiments.spec_config(long).training.online_steps
+    assert base < 70000
+    # the run is done at the config's steps, so a table without the series would skip it
+    fake_finished_run(experiments.train_dir(out, "dqn", 0), base)
+    assert not [w for w, _, _ in plan([other], out, runner_args()) if w.startswith("train")]
+    for specs in ([long, other], [other, long]):
+        trains = {target.name: cmd for what, cmd, target in plan(specs, out, runner_args()) if what.startswith("train")}
+        assert set(trains) == {"dqn-s0", "mcts-online-s0"}
+        resumed, fresh = trains["dqn-s0"], trains["mcts-online-s0"]
+        assert "--resume" in resumed and "training.online_steps=70000" in resumed
+        assert "training.probe_every_steps=0" in resumed
+        assert "--resume" not in fresh and not any("online_steps" in a or "probe_every" in a for a in fresh)
+    (out / "train" / "dqn-s0" / "status.json").write_text(json.dumps({"env_steps": 70000}))
+    assert [w for w, _, _ in plan([long, other], out, runner_args()) if w.startswith("train")] == [
+        "train mcts-online seed 0"
+    ]
 
 
 def test_a_trained_dqn_prior_is_evaluated_at_the_tau_tuned_for_its_run_until_it_trains_further(tmp_path: Path) -> None:

@@ -26,9 +26,12 @@ rows:
 curves: [mcts-offline]
 # What learning changes, measured on the same scenarios: the weights these runs kept at
 # training.keep_steps, each evaluated and paired with the run's start and with the control row.
+# These three runs train for 100,000 env steps (the others for the config's 30,000), without
+# probes: their series are Fig. 4. Tables II and III evaluate the same full-method runs.
 series:
   rows: [MCTS + DQN + Online update (w/ ego), MCTS + DQN + Offline model, MCTS + Online update]
   control: MCTS + Offline model
+  steps: 100000
 paper:
   IDM Agent: {success_rate: 0.91, task_time: 132.18, log_divergence: 11.80, episode_reward: 38.59}
   DIPP: {success_rate: 0.94, task_time: 125.65, log_divergence: 10.35, episode_reward: 43.88, minADE: 0.902, consistency: 1.631, score_accuracy: 0.260}
