@@ -1,11 +1,12 @@
 """Two evaluation reports paired on their common scenarios: what one adds or removes, by failure class.
 
-    python -m distributed.compare BASE/report.json OTHER/report.json [--out DIR]
+    python -m distributed.compare BASE/report.json OTHER/report.json [--first N] [--out DIR]
 
 Success and reward on the same scenarios, their paired differences (OTHER - BASE) with standard
 errors, the scenarios OTHER wins and loses and, for each template, the failure classes of both
-(`actors.failures`) on the scenarios where they differ. Writes DIR/compare.json and DIR/compare.md
-with --out; prints the markdown.
+(`actors.failures`) on the scenarios where they differ. `--first N` pairs only the first N common
+scenarios in BASE's order (a 100-scenario series checkpoint against a 50-scenario acceptance set).
+Writes DIR/compare.json and DIR/compare.md with --out; prints the markdown.
 """
 
 from __future__ import annotations
@@ -20,11 +21,12 @@ from typing import Any
 import numpy as np
 
 
-def paired(base: dict[str, Any], other: dict[str, Any]) -> dict[str, Any]:
-    """The paired comparison of two reports' rows on the scenarios both played."""
+def paired(base: dict[str, Any], other: dict[str, Any], first: int | None = None) -> dict[str, Any]:
+    """The paired comparison of two reports' rows on the scenarios both played (the first `first`
+    of them in `base`'s order)."""
     a = {r["scenario"]: r for r in base["scenarios"]}
     b = {r["scenario"]: r for r in other["scenarios"]}
-    common = [s for s in a if s in b]
+    common = [s for s in a if s in b][:first]
     if not common:
         raise ValueError("the two reports share no scenario")
     out: dict[str, Any] = {"base": base["policy"], "other": other["policy"], "scenarios": len(common)}
@@ -71,11 +73,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m distributed.compare", description=__doc__)
     p.add_argument("base", type=Path, help="the report compared against (report.json)")
     p.add_argument("other", type=Path, help="the report compared (report.json)")
+    p.add_argument("--first", type=int, default=None, help="pair only the first N common scenarios")
     p.add_argument("--out", type=Path, default=None, help="write compare.json and compare.md here")
     args = p.parse_args(argv)
+    if args.first is not None and args.first < 1:
+        p.error("--first is at least 1")
     try:
         reports = [json.loads(path.read_text()) for path in (args.base, args.other)]
-        c = paired(*reports)
+        c = paired(*reports, first=args.first)
     except (OSError, ValueError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

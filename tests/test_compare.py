@@ -52,6 +52,12 @@ def test_reports_are_paired_on_their_common_scenarios_with_failures_by_class() -
     assert c["failures_by_template"]["roundabout"] == {"base": {}, "other": {"crossing": 1}}
 
 
+def test_first_pairs_only_the_first_common_scenarios_in_the_base_order() -> None:
+    c = paired(BASE, OTHER, first=2)
+    assert c["scenarios"] == 2 and c["won"] == [{"scenario": "merge:2", "base_failure": "cut_in"}] and c["lost"] == []
+    assert c["reward"]["difference"] == pytest.approx((2 + 7) / 2)
+
+
 def test_the_command_writes_both_files_and_refuses_reports_with_nothing_in_common(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -61,6 +67,8 @@ def test_the_command_writes_both_files_and_refuses_reports_with_nothing_in_commo
     assert main([str(a), str(b), "--out", str(tmp_path / "c")]) == 0
     assert "Lost (1): roundabout:3 (crossing)" in (tmp_path / "c" / "compare.md").read_text()
     assert json.loads((tmp_path / "c" / "compare.json").read_text())["scenarios"] == 3
+    assert main([str(a), str(b), "--first", "1", "--out", str(tmp_path / "d")]) == 0
+    assert json.loads((tmp_path / "d" / "compare.json").read_text())["scenarios"] == 1
     b.write_text(json.dumps({**OTHER, "scenarios": OTHER["scenarios"][3:]}))
     capsys.readouterr()
     assert main([str(a), str(b)]) == 2
