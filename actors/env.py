@@ -92,6 +92,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         self.scenario: Scenario | None = None
         self.expert: ExpertLog | None = None
         self._tracked_ids: list[NDArray[np.int64]] = []
+        self._polylines: list[NDArray[np.intp]] = []
         self._t = 0
 
     # ---- gymnasium API -------------------------------------------------------------------
@@ -112,6 +113,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         self.log.reset()
         self.lane_log.reset()
         self._tracked_ids = []
+        self._polylines = []
         self._t = 0
         obs = self._observe()
         info = {"scenario": scenario, "expert_state": self.expert.state_at(0), "scene": self.scene()}
@@ -176,6 +178,7 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         obs = self.builder.build()
         ids = obs["agent_ids"][obs["tracked"][obs["tracked"] >= 0]]
         self._tracked_ids.append(ids)
+        self._polylines.append(self.builder.near)
         return obs
 
     def scene(self) -> Scene:
@@ -211,7 +214,9 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
         return self.lane_log.manoeuvres(self.sim.env.road.network)
 
     def hindsight_futures(self) -> dict[str, NDArray[Any]]:
-        """Ground truth for every step so far: tracked ids and their futures in their own frames."""
+        """Ground truth for every step so far: tracked ids and their futures in their own frames;
+        and the lanes each observation held, as `EpisodeBuffer` carries them (the episode's
+        distinct polylines in the world frame, and which filled each step's slots)."""
         n, tf = self.cfg.observation.num_tracked, self.cfg.observation.future_steps
         steps = len(self._tracked_ids)
         ids = np.full((steps, n), -1, dtype=np.int64)
@@ -221,4 +226,20 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
             ids[t, : len(tracked)] = tracked
             f, v = self.log.futures(t, ids[t], tf)
             fut[t], valid[t] = f, v
-        return {"ids": ids, "futures": fut, "valid": valid}
+        return {"ids": ids, "futures": fut, "valid": valid, **self.episode_lanes()}
+
+    def episode_lanes(self) -> dict[str, NDArray[Any]]:
+        """lanes (U, N_w, 3) world x, y, heading of the distinct polylines the episode's
+        observations held (zeros where a waypoint does not exist), lanes_valid (U, N_w), and
+        lane_index (T, L): which of them filled each step's polyline slots, -1 where none did."""
+        lane_map = self.builder.lane_map
+        assert lane_map is not None, "reset() gives the builder its lane map"
+        seen = [near for near in self._polylines if len(near)]
+        used = np.unique(np.concatenate(seen)) if seen else np.zeros(0, dtype=np.intp)
+        index = np.full((len(self._polylines), self.cfg.observation.num_polylines), -1, dtype=np.int32)
+        for t, near in enumerate(self._polylines):
+            index[t, : len(near)] = np.searchsorted(used, near)
+        valid = lane_map.mask[used]
+        points = np.concatenate([lane_map.xy[used], lane_map.heading[used][..., None]], axis=-1)
+        lanes = np.where(valid[..., None], points, 0.0).astype(np.float32)
+        return {"lanes": lanes, "lanes_valid": valid, "lane_index": index}

@@ -25,7 +25,6 @@ from actors.predictors import (
     Prediction,
     decode_prediction,
     encode_observation,
-    observed_lanes,
 )
 from common.config import Config
 from common.variants import Variant
@@ -179,8 +178,6 @@ class LearnedAgent:
             "anchor": anchor[rows].numpy().copy(),
             "q": pred.q_values,
         }
-        assert ctx.inputs is not None
-        self.last["lanes"], self.last["lanes_valid"] = observed_lanes(self.net, ctx.inputs, scene.agents.pose[0])
         return pred
 
     def select_action(self, obs: dict[str, NDArray[Any]], info: dict[str, Any]) -> NDArray[np.float32]:

@@ -84,6 +84,7 @@ class ObservationBuilder:
         self._t = -1
         self.current: AgentStates | None = None
         self.picked = np.zeros(0, dtype=np.intp)
+        self.near = np.zeros(0, dtype=np.intp)
 
     @property
     def num_tokens(self) -> int:
@@ -167,6 +168,7 @@ class ObservationBuilder:
         near = np.argpartition(pl_dist, k - 1)[:k] if k < len(pl_dist) else np.arange(len(pl_dist))
         near = near[np.argsort(pl_dist[near], kind="stable")]
         near = near[pl_dist[near] <= cfg.radius_m]
+        self.near = near  # the lane map's polylines in polyline-token order
         porigin = lanes.pose[near]
         pxy = to_local(lanes.xy[near], porigin[:, None, :])
         ph = wrap_angle(lanes.heading[near] - porigin[:, None, 2])

@@ -100,7 +100,7 @@ def prediction_buffer(
     cfg: Config, steps: list[dict[str, Any]], truth: dict[str, Any], scenario: str, version: int
 ) -> EpisodeBuffer:
     """An episode's prediction buffer from the learned agent's per-decision records (`LearnedAgent.last`:
-    tracked latents, ids, ego plans, anchors, lanes) and the environment's hindsight futures."""
+    tracked latents, ids, ego plans, anchors) and the environment's hindsight (futures, lanes)."""
     o, m = cfg.observation, cfg.model
     t, n = len(steps), o.num_tracked
     z = np.zeros((t, n, m.hidden_dim), np.float32)
@@ -114,7 +114,6 @@ def prediction_buffer(
         pose[k, :a] = rec["poses"]
     if not np.array_equal(truth["ids"][:t], ids):
         raise RuntimeError("tracked ids in the prediction buffer differ from the environment's hindsight ids")
-    lanes = np.stack([rec["lanes"] for rec in steps])
-    lanes_valid = np.stack([rec["lanes_valid"] for rec in steps])
     futures, valid = truth["futures"][:t], truth["valid"][:t]
-    return EpisodeBuffer(z, ids, plan, anchor, pose, futures, valid, lanes, lanes_valid, version, scenario)
+    lanes = (truth["lane_index"][:t], truth["lanes"], truth["lanes_valid"])
+    return EpisodeBuffer(z, ids, plan, anchor, pose, futures, valid, *lanes, version, scenario)

@@ -18,9 +18,8 @@ from numpy.typing import NDArray
 
 from actors.env import DrivingEnv, Scene
 from actors.expert import privileged_futures
-from actors.geometry import to_global, to_local, wrap_angle
+from actors.geometry import to_global, to_local
 from actors.scenario_log import LogCache, ScenarioLog
-from learner.drivable import headings_of, waypoints_of
 from learner.models.belief import held_prediction
 from learner.models.context import SceneContext
 from learner.models.gmm import GMMOutput
@@ -179,22 +178,6 @@ def encode_observation(
     z, (1, T, D)) and every agent token's anchors (T_a, R, K, 2)."""
     batch = obs_to_batch([obs])
     return tracked_rows(obs), net.context(batch), net.anchors(batch)[0]
-
-
-def observed_lanes(
-    net: Networks, batch: dict[str, torch.Tensor], ego_pose: F
-) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
-    """The observation's centreline waypoints in the world frame, (L, N_w, 3) x, y and lane
-    heading, and which exist: what the lane refinement reads, as the episode buffer carries it so
-    the learner can re-run the refinement in hindsight; none (L = 0) for a model without one."""
-    if net.refine is None:
-        w = batch["polylines"].shape[2]
-        return np.zeros((0, w, 3), np.float32), np.zeros((0, w), np.bool_)
-    ego = torch.zeros(1, dtype=torch.long)
-    points, valid = waypoints_of(batch, ego)  # in the ego's frame, whose world pose the scene knows
-    xy = to_global(points[0, 0].double().numpy(), ego_pose)
-    heading = wrap_angle(headings_of(batch, ego)[0, 0].double().numpy() + ego_pose[2])
-    return np.concatenate([xy, heading[..., None]], -1).astype(np.float32), valid[0, 0].numpy().copy()
 
 
 def decode_prediction(

@@ -1,9 +1,9 @@
 """Wire codec throughput: encode + decode of transition chunks and one episode buffer.
 
-    python benchmarks/codec.py [--chunk 1000] [--dim 128] [--repeats 200] [--lanes 0]
+    python benchmarks/codec.py [--chunk 1000] [--dim 128] [--repeats 200] [--lanes 50]
 
-`--lanes L`: the episode carries L polylines of 20 waypoints a step, as a model with
-`model.lane_refinement` sends (the default config's 50), or none (0, the default model).
+`--lanes L`: the episode's steps have L polyline slots (the default config's 50) indexing 2L
+distinct polylines of 20 waypoints, carried once per episode, as every actor sends them.
 
 Last line: one JSON object with transitions per second (encode, decode) and episode bytes.
 """
@@ -31,7 +31,7 @@ def main() -> None:
     p.add_argument("--chunk", type=int, default=1000)
     p.add_argument("--dim", type=int, default=128)
     p.add_argument("--repeats", type=int, default=200)
-    p.add_argument("--lanes", type=int, default=0)
+    p.add_argument("--lanes", type=int, default=50)
     args = p.parse_args()
     rng = np.random.default_rng(0)
     n, d = args.chunk, args.dim
@@ -61,8 +61,9 @@ def main() -> None:
         np.zeros((steps, tracked, 3), np.float32),
         np.zeros((steps, tracked, 80, 2), np.float32),
         np.ones((steps, tracked, 80), bool),
-        rng.normal(size=(steps, args.lanes, 20, 3)).astype(np.float32),
-        np.ones((steps, args.lanes, 20), bool),
+        rng.integers(-1, 2 * args.lanes, (steps, args.lanes)).astype(np.int32),
+        rng.normal(size=(2 * args.lanes, 20, 3)).astype(np.float32),  # the episode's distinct polylines
+        np.ones((2 * args.lanes, 20), bool),
         1,
         "merge:0",
     )

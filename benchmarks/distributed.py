@@ -101,7 +101,8 @@ def fake_episode(cfg: Config, steps: int, version: int) -> tuple[list[Transition
     ]
     t = len(chunks) * c
     o = cfg.observation
-    lanes = o.num_polylines if cfg.model.lane_refinement else 0  # what the actors send
+    # the road's distinct polylines: 55-81 in the test suite's 81-196-step episodes; a 1024-step drive sees more
+    distinct = 4 * o.num_polylines
     ep = EpisodeBuffer(
         rng.normal(size=(t, n, d)).astype(np.float32),
         np.tile(np.arange(n), (t, 1)),
@@ -110,8 +111,9 @@ def fake_episode(cfg: Config, steps: int, version: int) -> tuple[list[Transition
         np.zeros((t, n, 3), np.float32),
         rng.normal(size=(t, n, o.future_steps, 2)).astype(np.float32),
         np.ones((t, n, o.future_steps), bool),
-        np.zeros((t, lanes, o.waypoints, 3), np.float32),
-        np.ones((t, lanes, o.waypoints), bool),
+        rng.integers(0, distinct, (t, o.num_polylines)).astype(np.int32),
+        rng.normal(size=(distinct, o.waypoints, 3)).astype(np.float32),
+        np.ones((distinct, o.waypoints), bool),
         version,
         "bench:0",
     )

@@ -45,9 +45,12 @@ class EpisodeBuffer:
     anchor (T, N, R, K, 2) each agent's anchors' points (what the decoder's modes are residuals on);
     pose (T, N, 3) each agent's world x, y, heading (its frame at that step: consecutive
     predictions are compared in one frame); futures (T, N, T_f, 2) and future_valid (T, N, T_f)
-    the ground truth in each agent's frame, known only after the episode; lanes (T, L, N_w, 3) the
-    observed centreline waypoints' world x, y and lane heading, lanes_valid (T, L, N_w) which
-    exist: what the lane refinement read at that step (L = 0 for a model without one).
+    the ground truth in each agent's frame, known only after the episode. The lanes the
+    observation held, for the lane refinement in hindsight, once per episode: lanes (U, N_w, 3) the
+    episode's distinct centreline polylines (world x, y and lane heading of each waypoint),
+    lanes_valid (U, N_w) which waypoints exist, and lane_index (T, L) which of them filled each of
+    a step's L polyline slots (-1: an empty slot). A road's polylines are few and the same from
+    step to step, so this is a small fraction of one table per step (`step_lanes` gives those).
     """
 
     z: NDArray[np.float32]
@@ -57,6 +60,7 @@ class EpisodeBuffer:
     pose: NDArray[np.float32]
     futures: NDArray[np.float32]
     future_valid: NDArray[np.bool_]
+    lane_index: NDArray[np.int32]
     lanes: NDArray[np.float32]
     lanes_valid: NDArray[np.bool_]
     version: int
@@ -65,9 +69,26 @@ class EpisodeBuffer:
     def __len__(self) -> int:
         return len(self.ids)
 
+    def step_lanes(self) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+        """Each step's lane table, (T, L, N_w, 3) and (T, L, N_w): the polylines its slots name,
+        zeros and invalid in an empty slot."""
+        w = self.lanes.shape[1]
+        # an empty slot's -1 reads the empty polyline appended last
+        lanes = np.concatenate([self.lanes, np.zeros((1, w, 3), np.float32)])
+        valid = np.concatenate([self.lanes_valid, np.zeros((1, w), np.bool_)])
+        return lanes[self.lane_index], valid[self.lane_index]
+
     def first_steps(self, steps: int) -> EpisodeBuffer:
-        """The episode's first `steps` steps (copies), as if it had ended there."""
-        cut = {
-            f.name: getattr(self, f.name)[:steps].copy() for f in fields(self) if f.name not in ("version", "scenario")
-        }
-        return EpisodeBuffer(**cut, version=self.version, scenario=self.scenario)
+        """The episode's first `steps` steps (copies), as if it had ended there (its lanes whole)."""
+        cut = {f.name: getattr(self, f.name)[:steps].copy() for f in fields(self) if f.name in STEP_FIELDS}
+        return EpisodeBuffer(
+            **cut,
+            lanes=self.lanes.copy(),
+            lanes_valid=self.lanes_valid.copy(),
+            version=self.version,
+            scenario=self.scenario,
+        )
+
+
+STEP_FIELDS = ("z", "ids", "ego_plan", "anchor", "pose", "futures", "future_valid", "lane_index")
+"""The episode buffer's fields with one row per step (the lanes have one per distinct polyline)."""

@@ -21,9 +21,9 @@ import numpy as np
 
 from common.experience import EpisodeBuffer, Transitions
 
-SCHEMA_VERSION = 5
-"""5: episode buffers carry each step's lanes, for the lane refinement (4: each agent's anchors'
-points instead of its speed)."""
+SCHEMA_VERSION = 6
+"""6: an episode buffer's lanes once per episode, its distinct polylines and each step's index
+into them (5: one lane table per step; 4: each agent's anchors' points instead of its speed)."""
 # the only dtypes on the wire (little-endian); anything else is rejected before numpy parses it
 WIRE_DTYPES = {"<f4": np.float32, "<f8": np.float64, "<i8": np.int64, "<i4": np.int32, "|b1": np.bool_, "|u1": np.uint8}
 
@@ -86,9 +86,13 @@ EPISODE_SCHEMA: dict[str, tuple[str, tuple[Any, ...]]] = {
     "pose": ("float32", ("N", 3)),
     "futures": ("float32", ("N", "Tf", 2)),
     "future_valid": ("bool", ("N", "Tf")),
-    "lanes": ("float32", ("L", "W", 3)),
-    "lanes_valid": ("bool", ("L", "W")),
+    "lane_index": ("int32", ("L",)),
 }
+EPISODE_LANES_SCHEMA: dict[str, tuple[str, tuple[Any, ...]]] = {
+    "lanes": ("float32", ("W", 3)),
+    "lanes_valid": ("bool", ("W",)),
+}
+"""An episode's distinct polylines: one row each, not one per step."""
 
 
 def _pack_array(a: np.ndarray) -> dict[str, Any]:
@@ -148,7 +152,7 @@ def encode(message: Payload, source: Source = Source()) -> bytes:
         body = {f.name: _pack_array(getattr(message, f.name)) for f in fields(Transitions)}
         kind = "transitions"
     elif isinstance(message, EpisodeBuffer):
-        body = {name: _pack_array(getattr(message, name)) for name in EPISODE_SCHEMA}
+        body = {name: _pack_array(getattr(message, name)) for name in (*EPISODE_SCHEMA, *EPISODE_LANES_SCHEMA)}
         body["meta"] = {"version": int(message.version), "scenario": str(message.scenario)}
         kind = "episode"
     elif isinstance(message, Weights):
@@ -223,9 +227,14 @@ def _payload(kind: Any, body: dict[Any, Any], limits: Limits) -> Payload:
         ):
             raise CodecError("episode: missing or bad meta")
         arrays = {k: _unpack_array(v, k, limits) for k, v in body.items()}
+        lanes = {k: arrays.pop(k) for k in EPISODE_LANES_SCHEMA if k in arrays}
         _check(arrays, EPISODE_SCHEMA, kind, limits)
+        _check(lanes, EPISODE_LANES_SCHEMA, "episode lanes", limits)
+        index = arrays["lane_index"]
+        if index.size and (index.min() < -1 or index.max() >= len(lanes["lanes"])):
+            raise CodecError(f"episode: lane_index outside [-1, {len(lanes['lanes'])}) (the episode's polylines)")
         return EpisodeBuffer(
-            **{k: a.copy() for k, a in arrays.items()}, version=meta["version"], scenario=meta["scenario"]
+            **{k: a.copy() for k, a in {**arrays, **lanes}.items()}, version=meta["version"], scenario=meta["scenario"]
         )
     if kind == "weights":
         meta, packed = body.get("meta"), body.get("arrays")

@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--first is at least 1")
     try:
         reports = [json.loads(path.read_text()) for path in (args.base, args.other)]
-        c = paired(*reports, first=args.first)
+        c = paired(reports[0], reports[1], first=args.first)
     except (OSError, ValueError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

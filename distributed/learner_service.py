@@ -159,7 +159,12 @@ class LearnerService:
                     "episode: (tracked, latent, plan steps, anchors, anchor points, future steps) = "
                     f"{got}, expected {want}"
                 )
-            if not all(np.isfinite(a).all() for a in (p.z, p.ego_plan, p.anchor, p.pose, p.futures)):
+            lanes = (p.lane_index.shape[1], p.lanes.shape[1])
+            if lanes != (o.num_polylines, o.waypoints):
+                raise CodecError(
+                    f"episode: (polyline slots, waypoints) = {lanes}, expected {(o.num_polylines, o.waypoints)}"
+                )
+            if not all(np.isfinite(a).all() for a in (p.z, p.ego_plan, p.anchor, p.pose, p.futures, p.lanes)):
                 raise CodecError("episode: non-finite values")
         elif isinstance(p, Weights):
             raise CodecError("weights: the learner publishes weights, it does not accept them")

@@ -134,13 +134,9 @@ def refined_in_hindsight(
     lanes are one table, which every agent of that step reads from its own pose."""
     if net.refine is None or not len(latent):
         return pred
-    if any(ep.lanes.shape[1] == 0 for ep in episodes):
-        raise ValueError(
-            "an episode buffer carries no lanes (recorded by a model with model.lane_refinement=0), so the "
-            "lane refinement cannot be re-run in hindsight: train a refined model's belief on its own episodes"
-        )
-    lanes = torch.cat([torch.from_numpy(ep.lanes) for ep in episodes])
-    valid = torch.cat([torch.from_numpy(ep.lanes_valid) for ep in episodes])
+    tables = [ep.step_lanes() for ep in episodes]
+    lanes = torch.cat([torch.from_numpy(lanes) for lanes, _ in tables])
+    valid = torch.cat([torch.from_numpy(valid) for _, valid in tables])
     starts = np.cumsum([0, *(len(ep) for ep in episodes[:-1])])
     step = [
         torch.nonzero(torch.from_numpy(ep.ids >= 0))[:, 0] + int(t0) for ep, t0 in zip(episodes, starts, strict=True)

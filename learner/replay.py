@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import Tensor
 
 from common.experience import EpisodeBuffer, Transitions
@@ -99,11 +100,32 @@ EPISODE_FIELDS_ADDED = {
     "anchor": "the agents' anchor points instead of their speeds",
     "lanes": "each step's lanes, for the lane refinement",
     "lanes_valid": "each step's lanes, for the lane refinement",
+    "lane_index": "each step's lanes, for the lane refinement",
 }
 """Episode buffer fields older releases did not save, and what they hold, for the message that refuses them."""
 
 
+def compact_lanes(
+    lanes: NDArray[np.float32], valid: NDArray[np.bool_]
+) -> tuple[NDArray[np.int32], NDArray[np.float32], NDArray[np.bool_]]:
+    """One lane table per step, (T, L, N_w, 3) and (T, L, N_w), as `EpisodeBuffer` holds lanes:
+    (lane_index, distinct polylines, their validity). A slot with no valid waypoint becomes -1; the
+    others keep their values bit for bit (how a release that saved one table per step is read)."""
+    t, n, w, _ = lanes.shape
+    filled = valid.reshape(t * n, w).any(axis=1)
+    rows = np.concatenate([lanes.reshape(t * n, w * 3).view(np.uint32), valid.reshape(t * n, w)], axis=1)
+    distinct, inverse = np.unique(rows[filled], axis=0, return_inverse=True)
+    index = np.full(t * n, -1, dtype=np.int32)
+    index[filled] = inverse.reshape(-1)
+    points = np.ascontiguousarray(distinct[:, : w * 3].astype(np.uint32)).view(np.float32).reshape(-1, w, 3)
+    return index.reshape(t, n), points, distinct[:, w * 3 :].astype(np.bool_)
+
+
 def episode_from_state(state: dict[str, Any]) -> EpisodeBuffer:
+    if "lane_index" not in state and "lanes" in state and state["lanes"].ndim == 4:
+        state = dict(state)
+        per_step = (np.asarray(state["lanes"]), np.asarray(state["lanes_valid"]))
+        state["lane_index"], state["lanes"], state["lanes_valid"] = compact_lanes(*per_step)
     missing = {f.name for f in fields(EpisodeBuffer)} - set(state)
     if missing:
         why = "; ".join(f"{k}: {EPISODE_FIELDS_ADDED.get(k, 'a field this code needs')}" for k in sorted(missing))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -36,8 +37,9 @@ def episode(t: int = 5) -> EpisodeBuffer:
         rng.normal(size=(t, 2, 3)).astype(np.float32),
         rng.normal(size=(t, 2, 6, 2)).astype(np.float32),
         np.ones((t, 2, 6), bool),
-        rng.normal(size=(t, 4, 5, 3)).astype(np.float32),
-        np.ones((t, 4, 5), bool),
+        np.tile(np.array([0, 2, 1, -1], np.int32), (t, 1)),
+        rng.normal(size=(3, 5, 3)).astype(np.float32),
+        np.ones((3, 5), bool),
         3,
         "merge:5",
     )
@@ -53,7 +55,8 @@ def test_round_trips() -> None:
     e = episode()
     eb = decode(encode(e))
     assert isinstance(eb, EpisodeBuffer) and eb.version == 3 and eb.scenario == "merge:5"
-    np.testing.assert_array_equal(eb.futures, e.futures)
+    for name in ("futures", "lane_index", "lanes", "lanes_valid"):
+        np.testing.assert_array_equal(getattr(eb, name), getattr(e, name))
     assert decode(encode({"reward": 1.5})) == {"reward": 1.5}
 
 
@@ -101,6 +104,33 @@ def _tamper(blob: bytes, fn) -> bytes:  # type: ignore[no-untyped-def]
 def test_bad_messages_are_rejected_with_a_reason(mutate, needle: str) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(CodecError, match=needle):
         decode(_tamper(encode(transitions()), mutate))
+
+
+def _shrink(m: dict[str, Any], field: str, shape: list[int], dtype: str) -> None:
+    a = np.zeros(shape, np.dtype(dtype))
+    m["body"][field] = {"dtype": a.dtype.str, "shape": shape, "data": a.tobytes()}
+
+
+def _no_lanes(m: dict[str, Any]) -> None:
+    _shrink(m, "lanes", [0, 5, 3], "float32")
+    _shrink(m, "lanes_valid", [0, 5], "bool")
+
+
+@pytest.mark.parametrize(
+    ("mutate", "needle"),
+    [
+        (lambda m: m["body"].pop("lanes_valid"), "episode lanes: fields"),
+        (lambda m: _shrink(m, "lanes_valid", [2, 5], "bool"), "episode lanes: fields have different lengths"),
+        (lambda m: _shrink(m, "lanes_valid", [3, 4], "bool"), "dimension W is 4, elsewhere 5"),
+        (lambda m: _shrink(m, "lane_index", [4, 4], "int32"), "different lengths"),
+        (lambda m: _shrink(m, "lane_index", [5, 4], "int64"), "lane_index' is int64, expected int32"),
+        (lambda m: _no_lanes(m), "lane_index outside [-1, 0)"),
+    ],
+)
+def test_bad_episode_lanes_are_rejected_with_a_reason(mutate, needle: str) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(CodecError, match=None) as err:
+        decode(_tamper(encode(episode()), mutate))
+    assert needle in str(err.value)
 
 
 def test_size_limits() -> None:

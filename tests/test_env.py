@@ -123,12 +123,29 @@ def test_hindsight_futures_arrive_with_the_last_step(smoke_cfg: Config) -> None:
     env = DrivingEnv(smoke_cfg, "test")
     obs, info = env.reset(options={"scenario": SCENARIOS[0]})
     assert "hindsight" not in info
-    steps, done = 0, False
+    steps, done, seen = 0, False, [obs]
     while not done:
         obs, _, term, trunc, info = env.step(np.array([0.5, 0.0], dtype=np.float32))
         steps += 1
         done = term or trunc
+        seen.append(obs)
     h = info["hindsight"]
+    # each step's lanes, from the episode's distinct polylines, are the polylines its observation
+    # held: in each polyline's own frame (its first waypoint), the observation's points and headings
+    o = smoke_cfg.observation
+    assert h["lane_index"].shape == (steps + 1, o.num_polylines) and h["lanes"].shape[1:] == (o.waypoints, 3)
+    assert len(np.unique(h["lane_index"][h["lane_index"] >= 0])) == len(h["lanes"])  # each one used
+    for t in (0, steps // 2, steps):
+        slots = h["lane_index"][t]
+        assert (slots >= 0).sum() == seen[t]["polylines_mask"].any(-1).sum() > 0
+        table, valid = h["lanes"][slots[slots >= 0]], h["lanes_valid"][slots[slots >= 0]]
+        np.testing.assert_array_equal(valid, seen[t]["polylines_mask"][: len(table)].astype(bool))
+        origin = table[:, :1].astype(np.float64)
+        c, s = np.cos(origin[..., 2]), np.sin(origin[..., 2])
+        dx, dy = table[..., 0] - origin[..., 0], table[..., 1] - origin[..., 1]
+        local = np.stack([c * dx + s * dy, -s * dx + c * dy, np.cos(table[..., 2] - origin[..., 2])], -1)
+        feats = seen[t]["polylines"][: len(table), :, [0, 1, 2]]  # x, y, cos(heading) in that frame
+        np.testing.assert_allclose(np.where(valid[..., None], local, 0), feats, atol=2e-3)
     n, tf = smoke_cfg.observation.num_tracked, smoke_cfg.observation.future_steps
     assert h["futures"].shape == (steps + 1, n, tf, 2) and h["valid"].shape == (steps + 1, n, tf)
     assert not h["valid"][-1].any()  # nothing is known after the last step

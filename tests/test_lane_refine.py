@@ -296,7 +296,12 @@ def test_the_learner_refines_the_modes_the_actor_refined(smoke_cfg: Config) -> N
 
     agent.predict = recording  # type: ignore[method-assign]
     _, ep = actor.run_episode(Scenario("roundabout", 900000), 0.0, lambda t: None)
-    assert ep.lanes.shape[1:] == (smoke_cfg.observation.num_polylines, smoke_cfg.observation.waypoints, 3)
+    o = smoke_cfg.observation
+    assert ep.lane_index.shape == (len(ep), o.num_polylines) and ep.step_lanes()[0].shape[1:] == (
+        o.num_polylines,
+        o.waypoints,
+        3,
+    )
     points = len(anchor_times(smoke_cfg.observation.future_steps, smoke_cfg.scenario.dt))
     assert ep.anchor.shape[2:] == (ANCHORS_PER_AGENT, points, 2)  # the anchors the actor decoded on
     with torch.no_grad():
@@ -312,11 +317,3 @@ def test_the_learner_refines_the_modes_the_actor_refined(smoke_cfg: Config) -> N
         plain = hindsight_predictions(agent.net, [ep], use_ego=True)
     moved = float((plain.pred.mean - h.pred.mean).abs().max())
     assert moved > 0.5, "the refinement moves the modes, so the comparison tests its replay"
-
-
-def test_a_refined_belief_cannot_learn_from_episodes_without_lanes(smoke_cfg: Config) -> None:
-    actor = refined_actor(smoke_cfg)
-    _, ep = actor.run_episode(Scenario("roundabout", 900000), 1.0, lambda t: None)
-    bare = dataclasses.replace(ep, lanes=ep.lanes[:, :0], lanes_valid=ep.lanes_valid[:, :0])
-    with pytest.raises(ValueError, match="carries no lanes"):
-        hindsight_predictions(actor.agent.net, [bare], use_ego=True)

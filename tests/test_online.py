@@ -183,10 +183,22 @@ def test_a_replayed_episode_of_an_older_release_is_a_clear_error(episode: Episod
     np.testing.assert_array_equal(getattr(episode_from_state(state), field), getattr(episode, field))
     del state[field]  # what a run saved before buffers carried the field holds
     if field == "lanes":
-        del state["lanes_valid"]
+        del state["lanes_valid"], state["lane_index"]
     with pytest.raises(ValueError, match="older release.*start a new run") as err:
         episode_from_state(state)
     assert field in str(err.value) and EPISODE_FIELDS_ADDED[field] in str(err.value)
+
+
+def test_a_replayed_episode_with_one_lane_table_per_step_is_read_as_the_same_lanes(episode: EpisodeBuffer) -> None:
+    lanes, valid = episode.step_lanes()
+    state = episode_state(episode)
+    del state["lane_index"]  # what a release that saved one table per step holds
+    state["lanes"], state["lanes_valid"] = torch.from_numpy(lanes), torch.from_numpy(valid)
+    back = episode_from_state(state)
+    assert len(back.lanes) <= len(np.unique(episode.lane_index[episode.lane_index >= 0]))
+    again, again_valid = back.step_lanes()
+    np.testing.assert_array_equal(again_valid, valid)
+    np.testing.assert_array_equal(np.where(valid[..., None], again, 0), np.where(valid[..., None], lanes, 0))
 
 
 def test_a_variant_without_belief_learning_leaves_the_decoder_alone(smoke_cfg: Config, episode: EpisodeBuffer) -> None:

@@ -79,8 +79,8 @@ class Lanes:
     @classmethod
     def of_world(cls, lanes: Tensor, valid: Tensor, source: Tensor, pose: Tensor) -> Lanes:
         """From world waypoints (S, L, N_w, 3: x, y, lane heading) and their validity (S, L, N_w),
-        agent r seeing table `source[r]` from its world pose `pose[r]` (what episode buffers carry
-        per step, `actors.predictors.observed_lanes`)."""
+        agent r seeing table `source[r]` from its world pose `pose[r]` (an episode buffer's tables,
+        `EpisodeBuffer.step_lanes`)."""
         local = torch.stack([lanes[..., 0], lanes[..., 1], torch.cos(lanes[..., 2]), torch.sin(lanes[..., 2])], -1)
         pose = pose.double()  # the world origin seen from each agent: world metres, so in float64
         c, s = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
