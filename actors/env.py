@@ -231,7 +231,8 @@ class DrivingEnv(gym.Env[dict[str, NDArray[Any]], NDArray[np.float32]]):
     def episode_lanes(self) -> dict[str, NDArray[Any]]:
         """lanes (U, N_w, 3) world x, y, heading of the distinct polylines the episode's
         observations held (zeros where a waypoint does not exist), lanes_valid (U, N_w), and
-        lane_index (T, L): which of them filled each step's polyline slots, -1 where none did."""
+        lane_index (T + 1, L): which of them filled each observation's polyline slots, -1 where
+        none did (one row per observation; a prediction buffer keeps its decisions' T)."""
         lane_map = self.builder.lane_map
         assert lane_map is not None, "reset() gives the builder its lane map"
         seen = [near for near in self._polylines if len(near)]

@@ -72,6 +72,8 @@ class EpisodeBuffer:
     def step_lanes(self) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
         """Each step's lane table, (T, L, N_w, 3) and (T, L, N_w): the polylines its slots name,
         zeros and invalid in an empty slot."""
+        if len(self.lane_index) != len(self.ids):
+            raise ValueError(f"lane_index has {len(self.lane_index)} steps, the episode {len(self.ids)}")
         w = self.lanes.shape[1]
         # an empty slot's -1 reads the empty polyline appended last
         lanes = np.concatenate([self.lanes, np.zeros((1, w, 3), np.float32)])

@@ -13,6 +13,7 @@ message is rejected whole with a `CodecError` and nothing half-built escapes. Ne
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -109,7 +110,7 @@ def _unpack_array(obj: Any, name: str, limits: Limits) -> np.ndarray:
     shape = obj["shape"]
     if not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape) or len(shape) > 8:
         raise CodecError(f"field '{name}': bad shape {shape!r}")
-    n = int(np.prod(shape, dtype=np.int64)) if shape else 1
+    n = math.prod(shape)  # Python ints: a product numpy's int64 would wrap cannot slip under the limit
     if n * dtype.itemsize > limits.max_array_bytes:
         raise CodecError(f"field '{name}': {n * dtype.itemsize} bytes is over the array limit")
     data = obj["data"]
@@ -210,6 +211,8 @@ def decode_envelope(blob: bytes, limits: Limits = Limits()) -> Envelope:
 
 
 def _payload(kind: Any, body: dict[Any, Any], limits: Limits) -> Payload:
+    if not all(isinstance(k, str) for k in body):  # msgpack's strict keys still admit bytes
+        raise CodecError(f"{kind}: field names must be strings")
     if kind == "stats":
         if not all(isinstance(v, float) for v in body.values()):
             raise CodecError("stats: values must be numbers")

@@ -24,6 +24,8 @@ import numpy as np
 def paired(base: dict[str, Any], other: dict[str, Any], first: int | None = None) -> dict[str, Any]:
     """The paired comparison of two reports' rows on the scenarios both played (the first `first`
     of them in `base`'s order)."""
+    if first is not None and first < 1:
+        raise ValueError(f"first is at least 1, got {first}")
     a = {r["scenario"]: r for r in base["scenarios"]}
     b = {r["scenario"]: r for r in other["scenarios"]}
     common = [s for s in a if s in b][:first]

@@ -25,8 +25,11 @@ A spec's `series: {rows: [...], control: ROW, steps: N}` also evaluates the weig
 runs kept (`training.keep_steps`) on the same scenarios, each paired with the run's start and with
 the control row's evaluation (`python -m distributed.series`), into TRAIN_RUN/series/. With
 `steps`, those runs train for N env steps (a longer schedule than the config's, for every table
-that names the run) without greedy probes: their kept weights, evaluated on the suite, are what
-the probes would have measured on fewer scenarios.
+of the same invocation that names the run) without greedy probes: their kept weights, evaluated
+on the suite, are what the probes would have measured on fewer scenarios. A run's schedule is set
+when it starts (its exploration decays over it): a run that stopped short of its target is resumed
+on its own schedule, and one whose schedule is shorter than the target is refused, to be moved
+away and trained afresh. An evaluation is redone when its run trained further.
 
 `python -m distributed.results` turns the reports into docs/results/ (tables, findings, plots).
 """
@@ -48,6 +51,7 @@ from common.variants import VARIANTS
 from distributed.launch import offline_checkpoint
 from distributed.recorded import ROOT, run_recorded, total_hours
 from distributed.series import series_folder, up_to_date
+from learner.checkpoint import load_checkpoint
 
 FIXED = {"idm": (), "dipp": ("--predictor", "checkpoint", "--checkpoint", str(offline_checkpoint()))}
 """Policies that learn nothing online, with the evaluation arguments they need (DIPP plans on the
@@ -258,6 +262,25 @@ def trained_steps(run: Path) -> int:
     return int(json.loads(status.read_text()).get("env_steps", 0))
 
 
+def run_schedule(run: Path) -> int:
+    """The env steps a started run trains for: its status.json, or the config its last checkpoint
+    stores (a status written before the field)."""
+    status = json.loads((run / "status.json").read_text())
+    if "online_steps" in status:
+        return int(status["online_steps"])
+    return load_checkpoint(run / "checkpoints" / "last.pt").config.training.online_steps
+
+
+def require_schedule(run: Path, target: int) -> None:
+    """Refuse to resume a run towards `target` env steps that its own schedule stops short of."""
+    own = run_schedule(run)
+    if own < target:
+        raise ConfigError(
+            f"{run} trains for {own:,} env steps and the plan needs {target:,}: a resumed run keeps the "
+            "schedule its exploration decays over, so move it away to train it afresh"
+        )
+
+
 def schedules(specs: list[Spec]) -> dict[str, int]:
     """Env steps per training run name where a spec's series sets them (the longest, where two do)."""
     out: dict[str, int] = {}
@@ -270,14 +293,14 @@ def schedules(specs: list[Spec]) -> dict[str, int]:
 def train_command(
     spec: Spec, row: Row, seed: int, out: Path, args: argparse.Namespace, steps: int | None = None
 ) -> list[str]:
-    """The launcher's command for the row's run: fresh, or resumed where it stopped; `steps`, a
-    series' schedule, sets its length (a resumed run trains on to it) and turns its probes off."""
+    """The launcher's command for the row's run: resumed where it stopped, on its own schedule, or
+    fresh; `steps`, a series' schedule, sets a fresh run's length and turns its probes off."""
     run = train_dir(out, row.run, seed)
     cluster = ["--address", args.address] if args.address else ["--num-cpus", str(args.num_cpus)]
     common = ["--num-actors", str(args.num_actors), *cluster, "--no-progress"]
-    schedule = ["--set", f"training.online_steps={steps}", "--set", "training.probe_every_steps=0"] if steps else []
     if (run / "checkpoints" / "last.pt").is_file():
-        return [sys.executable, "-m", "distributed.launch", "--resume", str(run), *schedule, *common]
+        return [sys.executable, "-m", "distributed.launch", "--resume", str(run), *common]
+    schedule = ["--set", f"training.online_steps={steps}", "--set", "training.probe_every_steps=0"] if steps else []
     model = ["--set", f"model.predictor={row.predictor}", "--init", str(require_offline(row))] if row.predictor else []
     sets = [a for s in row.train_set for a in ("--set", s)]
     return [
@@ -307,6 +330,21 @@ def eval_command(spec: Spec, row: Row, seed: int, out: Path, args: argparse.Name
     return cmd
 
 
+def evaluated(out: Path, row: Row, seed: int, planned: set[Path]) -> bool:
+    """Whether the row's evaluation for `seed` is done and of its run as it is now: not trained
+    or tuned again by this plan (`planned`), nor since the report was written."""
+    report = eval_dir(out, row, seed) / "report.json"
+    if not report.is_file():
+        return False
+    if not row.trains:
+        return True
+    run = train_dir(out, row.run, seed)
+    if run in planned or tuned_checkpoint(run) in planned:
+        return False
+    ckpt = tuned_checkpoint(run) if row.tunes else run / "checkpoints" / "last.pt"
+    return not ckpt.is_file() or report.stat().st_mtime_ns >= ckpt.stat().st_mtime_ns
+
+
 def control_evaluation(spec: Spec, out: Path) -> Path:
     """The evaluation the spec's series are paired with: its control row's (played once)."""
     row = next(r for r in spec.rows if r.name == spec.control)
@@ -332,6 +370,8 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
                 target = long.get(row.run, spec_config(spec).training.online_steps)
                 if seed not in spec.seeds or run in seen or trained_steps(run) >= target:
                     continue
+                if trained_steps(run):
+                    require_schedule(run, target)
                 seen.add(run)
                 command = train_command(spec, row, seed, out, args, long.get(row.run))
                 todo.append((f"train {row.run} seed {seed}", command, run))
@@ -351,7 +391,7 @@ def plan(specs: list[Spec], out: Path, args: argparse.Namespace) -> list[tuple[s
                 if seed not in row_seeds(spec, row):
                     continue
                 d = eval_dir(out, row, seed)
-                if d in seen or (d / "report.json").is_file():
+                if d in seen or evaluated(out, row, seed, seen):
                     continue
                 seen.add(d)
                 what = f"evaluate {spec.name} '{row.name}' seed {seed}"

@@ -241,6 +241,7 @@ class LearnerService:
         c = self.learner.counters
         return {
             "env_steps": self.env_steps,
+            "online_steps": self.cfg.training.online_steps,
             "version": c.version,
             "updates": c.updates,
             "belief_updates": c.belief_updates,

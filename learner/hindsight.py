@@ -134,6 +134,8 @@ def refined_in_hindsight(
     lanes are one table, which every agent of that step reads from its own pose."""
     if net.refine is None or not len(latent):
         return pred
+    if len({ep.lane_index.shape[1] for ep in episodes}) > 1:
+        raise ValueError("episode buffers with different numbers of polyline slots cannot be re-run together")
     tables = [ep.step_lanes() for ep in episodes]
     lanes = torch.cat([torch.from_numpy(lanes) for lanes, _ in tables])
     valid = torch.cat([torch.from_numpy(valid) for _, valid in tables])

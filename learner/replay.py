@@ -111,6 +111,7 @@ def compact_lanes(
     """One lane table per step, (T, L, N_w, 3) and (T, L, N_w), as `EpisodeBuffer` holds lanes:
     (lane_index, distinct polylines, their validity). A slot with no valid waypoint becomes -1; the
     others keep their values bit for bit (how a release that saved one table per step is read)."""
+    lanes, valid = np.asarray(lanes, dtype=np.float32), np.asarray(valid, dtype=np.bool_)
     t, n, w, _ = lanes.shape
     filled = valid.reshape(t * n, w).any(axis=1)
     rows = np.concatenate([lanes.reshape(t * n, w * 3).view(np.uint32), valid.reshape(t * n, w)], axis=1)
@@ -122,7 +123,7 @@ def compact_lanes(
 
 
 def episode_from_state(state: dict[str, Any]) -> EpisodeBuffer:
-    if "lane_index" not in state and "lanes" in state and state["lanes"].ndim == 4:
+    if "lane_index" not in state and {"lanes", "lanes_valid"} <= set(state) and state["lanes"].ndim == 4:
         state = dict(state)
         per_step = (np.asarray(state["lanes"]), np.asarray(state["lanes_valid"]))
         state["lane_index"], state["lanes"], state["lanes_valid"] = compact_lanes(*per_step)

@@ -99,6 +99,8 @@ def _tamper(blob: bytes, fn) -> bytes:  # type: ignore[no-untyped-def]
         (lambda m: m["body"]["z"].update(dtype="|O"), "not allowed on the wire"),
         (lambda m: m["body"]["z"].update(dtype=","), "not allowed on the wire"),
         (lambda m: m["body"]["z"].update(shape=[10**9, 10**3]), "over the array limit"),
+        (lambda m: m["body"]["z"].update(shape=[2**32, 2**32], data=b""), "over the array limit"),  # wraps int64
+        (lambda m: m["body"].update({b"z": m["body"].pop("z")}), "field names must be strings"),
     ],
 )
 def test_bad_messages_are_rejected_with_a_reason(mutate, needle: str) -> None:  # type: ignore[no-untyped-def]
@@ -109,6 +111,11 @@ def test_bad_messages_are_rejected_with_a_reason(mutate, needle: str) -> None:  
 def _shrink(m: dict[str, Any], field: str, shape: list[int], dtype: str) -> None:
     a = np.zeros(shape, np.dtype(dtype))
     m["body"][field] = {"dtype": a.dtype.str, "shape": shape, "data": a.tobytes()}
+
+
+def _index(m: dict[str, Any], value: int) -> None:
+    a = np.full((5, 4), value, np.int32)
+    m["body"]["lane_index"] = {"dtype": a.dtype.str, "shape": [5, 4], "data": a.tobytes()}
 
 
 def _no_lanes(m: dict[str, Any]) -> None:
@@ -125,6 +132,8 @@ def _no_lanes(m: dict[str, Any]) -> None:
         (lambda m: _shrink(m, "lane_index", [4, 4], "int32"), "different lengths"),
         (lambda m: _shrink(m, "lane_index", [5, 4], "int64"), "lane_index' is int64, expected int32"),
         (lambda m: _no_lanes(m), "lane_index outside [-1, 0)"),
+        (lambda m: _index(m, -2), "lane_index outside [-1, 3)"),
+        (lambda m: _index(m, 3), "lane_index outside [-1, 3)"),
     ],
 )
 def test_bad_episode_lanes_are_rejected_with_a_reason(mutate, needle: str) -> None:  # type: ignore[no-untyped-def]

@@ -14,7 +14,7 @@ import yaml
 
 from common.config import ConfigError, PredictorName
 from distributed import experiments
-from distributed.experiments import Row, load_spec, plan
+from distributed.experiments import Row, Spec, load_spec, plan
 from distributed.series import last_written, series_folder
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -84,10 +84,11 @@ def test_bad_specs_are_clear_errors(tmp_path: Path, data: dict[str, Any], needle
     assert needle in str(err.value)
 
 
-def fake_finished_run(run: Path, steps: int) -> None:
-    (run / "checkpoints").mkdir(parents=True)
+def fake_finished_run(run: Path, steps: int, schedule: int | None = None) -> None:
+    """A run's checkpoint and status after `steps` env steps of a `schedule`-step run (`steps` if None)."""
+    (run / "checkpoints").mkdir(parents=True, exist_ok=True)
     (run / "checkpoints" / "last.pt").write_bytes(b"")
-    (run / "status.json").write_text(json.dumps({"env_steps": steps}))
+    (run / "status.json").write_text(json.dumps({"env_steps": steps, "online_steps": schedule or steps}))
 
 
 def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluations(
@@ -102,7 +103,8 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     out = tmp_path / "runs"
     target = experiments.spec_config(specs[0]).training.online_steps
     fake_finished_run(experiments.train_dir(out, "dqn", 0), target)  # done: skipped
-    fake_finished_run(experiments.train_dir(out, "mcts-online", 0), target // 2)  # stopped: resumed
+    # stopped half way to the 100,000 steps of Table I's series: resumed
+    fake_finished_run(experiments.train_dir(out, "mcts-online", 0), 50000, schedule=100000)
     todo = plan(specs, out, runner_args())
     trains = [cmd for what, cmd, _ in todo if what.startswith("train")]
     # ten learning rows (two on the MTR / GameFormer models, two on the scaled reward) and the Fig. 4
@@ -110,10 +112,11 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     assert len(trains) == (10 + 1) * 3 - 1
     resumed = [cmd for cmd in trains if "--resume" in cmd]
     assert len(resumed) == 1 and resumed[0][resumed[0].index("--resume") + 1].endswith("mcts-online-s0")
-    # Table I's series rows train for its series' 100,000 steps (the stopped one resumes to them)
+    # Table I's series rows start on its series' 100,000 steps (the stopped one resumes on its own)
     long = [cmd for cmd in trains if "training.online_steps=100000" in cmd]
-    names = {Path(cmd[cmd.index("--out" if "--out" in cmd else "--resume") + 1]).name for cmd in long}
-    assert names == {f"{p}-s{k}" for p in ("mcts-dqn-online-ego", "mcts-dqn-offline", "mcts-online") for k in range(3)}
+    names = {Path(cmd[cmd.index("--out") + 1]).name for cmd in long}
+    long_runs = {f"{p}-s{k}" for p in ("mcts-dqn-online-ego", "mcts-dqn-offline", "mcts-online") for k in range(3)}
+    assert names == long_runs - {"mcts-online-s0"}
     evals = [target for what, _, target in todo if what.startswith("evaluate")]
     assert len(evals) == len(set(evals))
     # Table I: 4 fixed rows once + 10 learning rows x 3 seeds; Tables II and III add their
@@ -157,34 +160,61 @@ def test_a_series_row_is_evaluated_after_its_training_and_its_control_until_up_t
     assert [what for what, _, _ in plan([spec], out, runner_args())][-1] == "series spec 'DQN' seed 3"
 
 
-def test_a_series_schedule_trains_its_runs_longer_without_probes_in_every_table_that_names_them(
+def test_a_series_schedule_starts_its_runs_longer_without_probes_and_never_lengthens_a_started_one(
     tmp_path: Path,
 ) -> None:
     rows = [{"row": "IDM", "policy": "idm"}, {"row": "DQN", "policy": "dqn"}, {"row": "B", "policy": "mcts-online"}]
-    long = load_spec(
-        write_spec(
-            tmp_path, {"seeds": [0], "rows": rows, "series": {"rows": ["DQN"], "control": "IDM", "steps": 70000}}
-        )
-    )
+    series = {"rows": ["DQN"], "control": "IDM", "steps": 70000}
+    long = load_spec(write_spec(tmp_path, {"seeds": [0], "rows": rows, "series": series}))
     (tmp_path / "other").mkdir()
     other = load_spec(write_spec(tmp_path / "other", {"seeds": [0], "rows": [{"row": "DQN again", "policy": "dqn"}]}))
-    out = tmp_path / "runs"
+    out, run = tmp_path / "runs", experiments.train_dir(tmp_path / "runs", "dqn", 0)
     base = experiments.spec_config(long).training.online_steps
     assert base < 70000
-    # the run is done at the config's steps, so a table without the series would skip it
-    fake_finished_run(experiments.train_dir(out, "dqn", 0), base)
-    assert not [w for w, _, _ in plan([other], out, runner_args()) if w.startswith("train")]
-    for specs in ([long, other], [other, long]):
-        trains = {target.name: cmd for what, cmd, target in plan(specs, out, runner_args()) if what.startswith("train")}
-        assert set(trains) == {"dqn-s0", "mcts-online-s0"}
-        resumed, fresh = trains["dqn-s0"], trains["mcts-online-s0"]
-        assert "--resume" in resumed and "training.online_steps=70000" in resumed
-        assert "training.probe_every_steps=0" in resumed
-        assert "--resume" not in fresh and not any("online_steps" in a or "probe_every" in a for a in fresh)
-    (out / "train" / "dqn-s0" / "status.json").write_text(json.dumps({"env_steps": 70000}))
-    assert [w for w, _, _ in plan([long, other], out, runner_args()) if w.startswith("train")] == [
-        "train mcts-online seed 0"
+
+    def trains(specs: list[Spec]) -> dict[str, list[str]]:
+        return {target.name: cmd for what, cmd, target in plan(specs, out, runner_args()) if what.startswith("train")}
+
+    for specs in ([long, other], [other, long]):  # whichever table names the run first
+        fresh = trains(specs)
+        assert set(fresh) == {"dqn-s0", "mcts-online-s0"}
+        assert "training.online_steps=70000" in fresh["dqn-s0"] and "training.probe_every_steps=0" in fresh["dqn-s0"]
+        assert not any("online_steps" in a or "probe_every" in a for a in fresh["mcts-online-s0"])
+    fake_finished_run(run, 40000, schedule=70000)  # stopped on the way: resumed on its own schedule
+    resumed = trains([long, other])["dqn-s0"]
+    assert "--resume" in resumed and not any("online_steps" in a or "probe_every" in a for a in resumed)
+    fake_finished_run(run, base)  # trained on the config's schedule, by a table without the series
+    assert not trains([other])
+    with pytest.raises(ConfigError, match=f"trains for {base:,} env steps and the plan needs 70,000"):
+        plan([long, other], out, runner_args())
+    fake_finished_run(run, 70000)
+    assert list(trains([long, other])) == ["mcts-online-s0"]
+
+
+def test_an_evaluation_is_redone_when_its_run_trains_further_or_is_trained_by_the_same_plan(tmp_path: Path) -> None:
+    spec = load_spec(
+        write_spec(
+            tmp_path, {"seeds": [0], "rows": [{"row": "IDM", "policy": "idm"}, {"row": "B", "policy": "mcts-online"}]}
+        )
+    )
+    out, target = tmp_path / "runs", experiments.spec_config(spec).training.online_steps
+    run = experiments.train_dir(out, "mcts-online", 0)
+    for row in spec.rows:
+        report = experiments.eval_dir(out, row, 0) / "report.json"
+        report.parent.mkdir(parents=True)
+        report.write_text("{}")
+    fake_finished_run(run, target // 2, schedule=target)  # still training: its evaluation is redone after
+    assert [w for w, _, _ in plan([spec], out, runner_args())] == [
+        "train mcts-online seed 0",
+        "evaluate spec 'B' seed 0",
     ]
+    fake_finished_run(run, target)
+    report = experiments.eval_dir(out, spec.rows[1], 0) / "report.json"
+    os.utime(report, ns=(5, 5))
+    os.utime(run / "checkpoints" / "last.pt", ns=(1, 1))  # the report is newer than the weights: done
+    assert plan([spec], out, runner_args()) == []
+    os.utime(run / "checkpoints" / "last.pt", ns=(9, 9))  # trained further since the report
+    assert [w for w, _, _ in plan([spec], out, runner_args())] == ["evaluate spec 'B' seed 0"]
 
 
 def test_a_trained_dqn_prior_is_evaluated_at_the_tau_tuned_for_its_run_until_it_trains_further(tmp_path: Path) -> None:

@@ -123,6 +123,14 @@ def _tamper(blob: bytes, fn) -> bytes:  # type: ignore[no-untyped-def]
             ),
             "future steps",
         ),
+        (
+            lambda t, b: encode(dataclasses.replace(b, lane_index=b.lane_index[:, :3].copy())),
+            "(polyline slots, waypoints)",
+        ),
+        (
+            lambda t, b: encode(dataclasses.replace(b, lanes=np.full_like(b.lanes, np.nan))),
+            "non-finite values",
+        ),
         (lambda t, b: encode(Weights({}, 1, 0.0)), "does not accept"),
         (lambda t, b: b"\x93garbage", "not a"),
         (lambda t, b: "not bytes", "is bytes"),

@@ -189,12 +189,19 @@ def test_a_replayed_episode_of_an_older_release_is_a_clear_error(episode: Episod
     assert field in str(err.value) and EPISODE_FIELDS_ADDED[field] in str(err.value)
 
 
-def test_a_replayed_episode_with_one_lane_table_per_step_is_read_as_the_same_lanes(episode: EpisodeBuffer) -> None:
-    lanes, valid = episode.step_lanes()
+@pytest.mark.parametrize("slots", [None, 0])
+def test_a_replayed_episode_with_one_lane_table_per_step_is_read_as_the_same_lanes(
+    episode: EpisodeBuffer, slots: int | None
+) -> None:
+    lanes, valid = (a[:, :slots] for a in episode.step_lanes())
+    # what a release that saved one table per step holds: values wherever a waypoint does not
+    # exist too, and a validity array of whatever integer type
+    old = np.where(valid[..., None], lanes, np.float32(7.5))
     state = episode_state(episode)
-    del state["lane_index"]  # what a release that saved one table per step holds
-    state["lanes"], state["lanes_valid"] = torch.from_numpy(lanes), torch.from_numpy(valid)
+    del state["lane_index"]
+    state["lanes"], state["lanes_valid"] = torch.from_numpy(old), torch.from_numpy(valid.astype(np.int8))
     back = episode_from_state(state)
+    assert back.lane_index.shape == valid.shape[:2] and back.lanes.dtype == np.float32
     assert len(back.lanes) <= len(np.unique(episode.lane_index[episode.lane_index >= 0]))
     again, again_valid = back.step_lanes()
     np.testing.assert_array_equal(again_valid, valid)

@@ -14,7 +14,7 @@ gradient (a point does not learn to move by where the waypoints are), the residu
 Refinement runs on predictions in each agent's current frame, after the decoder (and after a held
 belief frame is undone), and reads the latent the modes were decoded from: z for the offline
 model, the belief for the online one, as the rest of f_phi. It is trained offline with f_phi and
-frozen online like f_theta. Episode buffers carry each step's lanes, so the belief's hindsight loss
+frozen online like f_theta. Episode buffers carry the lanes each step's observation held, so the belief's hindsight loss
 re-runs the refinement on the re-run beliefs as the actor ran it, and f_rho learns through it.
 """
 
