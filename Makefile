@@ -22,7 +22,7 @@ install: $(STAMP)
 # shipped offline model; then evaluation of its checkpoint on the test suite, fanned over 2 Ray
 # actors. It starts afresh each time: runs/make-run is replaced.
 RUN_DIR := runs/make-run
-RUN_STEPS := 18000
+RUN_STEPS := 25000
 RUN_CPUS := 2
 run: $(STAMP)
 	rm -rf $(RUN_DIR)
