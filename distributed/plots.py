@@ -151,12 +151,10 @@ def training_curves(
     return out
 
 
-def figure5(
-    cfg: Config, models: list[tuple[str, Path]], scenario: Scenario, steps: list[int], png: Path
-) -> dict[str, Any]:
-    """One row per (policy, checkpoint), one column per step: the scene as that policy drove it,
-    zoomed on the ego and the tracked agents near it, every mode as opaque as its probability and
-    the ego's searched plan. Returns each row's episode outcome."""
+def figure5(models: list[tuple[str, Path, Config]], scenario: Scenario, steps: list[int], png: Path) -> dict[str, Any]:
+    """One row per (policy, checkpoint, its config), one column per step: the scene as that policy
+    drove it, zoomed on the ego and the tracked agents near it, every mode as opaque as its
+    probability and the ego's searched plan. Returns each row's episode outcome."""
     from actors.env import DrivingEnv
     from actors.episode import run_episode
     from actors.expert import ExpertCache
@@ -167,14 +165,20 @@ def figure5(
 
     InferenceSettings(threads=1).apply()
     fig, axes = plt.subplots(len(models), len(steps), figsize=(3.2 * len(steps), 3.4 * len(models)), squeeze=False)
-    env = DrivingEnv(cfg, None, expert_cache=ExpertCache(cfg.scenario))
+    first = models[0][2]
+    env = DrivingEnv(first, None, expert_cache=ExpertCache(first.scenario))
     outcomes: dict[str, Any] = {}
     lanes: list[Any] = []  # the same road in every row
-    for r, (policy_name, ckpt) in enumerate(models):
+    for r, (policy_name, ckpt, cfg) in enumerate(models):
         policy, predictor, _ = build_policy(cfg, policy_name, None, ckpt)
 
         def draw(
-            env: DrivingEnv, info: dict[str, Any], r: int = r, name: str = policy_name, policy: Any = policy
+            env: DrivingEnv,
+            info: dict[str, Any],
+            r: int = r,
+            name: str = policy_name,
+            policy: Any = policy,
+            cfg: Config = cfg,
         ) -> None:
             step = info["scene"].step
             if not lanes:
@@ -260,11 +264,10 @@ def main(argv: list[str] | None = None) -> int:
             if template not in TEMPLATES or not seed.isdigit():
                 raise ConfigError(f"--scenario must be TEMPLATE:SEED with TEMPLATE one of {sorted(TEMPLATES)}")
             scenario, steps = Scenario(template, int(seed)), sorted(args.steps)
-        models = [(name, Path(ckpt)) for name, ckpt in args.policy]
-        # the model keys the config leaves unset are the first model's, as in distributed.evaluate;
-        # a second model trained with others stops with an error naming them
-        cfg = run_config(args.config, args.set, models[0][1])
-        outcomes = figure5(cfg, models, scenario, steps, args.out)
+        # each row under the model keys its own checkpoint stores where the config leaves them
+        # unset (its tuned tau among them), as `distributed.evaluate` would play it
+        models = [(name, Path(ckpt), run_config(args.config, args.set, Path(ckpt))) for name, ckpt in args.policy]
+        outcomes = figure5(models, scenario, steps, args.out)
     except (ConfigError, CheckpointError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

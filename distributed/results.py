@@ -28,7 +28,9 @@ from typing import Any
 import numpy as np
 
 from common.config import ConfigError
-from distributed.experiments import (
+from distributed.findings import VERDICTS, check_findings, load_raw
+from distributed.series import markdown_over_seeds, over_seeds, read_run, series_folder
+from distributed.specs import (
     Row,
     Spec,
     control_evaluation,
@@ -39,8 +41,6 @@ from distributed.experiments import (
     train_dir,
     trained_policies,
 )
-from distributed.findings import VERDICTS, check_findings, load_raw
-from distributed.series import markdown_over_seeds, over_seeds, read_run, series_folder
 from learner.metrics import PREDICTION_KEYS, TASK_KEYS
 
 OFFLINE_KEYS = tuple(f"offline_{k}" for k in PREDICTION_KEYS)

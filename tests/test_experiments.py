@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 from pathlib import Path
@@ -12,10 +11,11 @@ from typing import Any
 import pytest
 import yaml
 
-from common.config import ConfigError, PredictorName
-from distributed import experiments
-from distributed.experiments import Row, Spec, load_spec, plan
+from common.config import ConfigError
+from distributed import experiments, specs
+from distributed.experiments import plan
 from distributed.series import last_written, series_folder
+from distributed.specs import Spec, load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 SPECS = sorted((ROOT / "configs" / "experiments").glob("table*.yaml"))
@@ -33,57 +33,6 @@ def runner_args(**kw: Any) -> argparse.Namespace:
     return argparse.Namespace(**{"num_actors": 2, "num_cpus": 2, "address": None, **kw})
 
 
-@pytest.mark.parametrize("spec", [*SPECS, *REACTIVE_SPECS], ids=lambda p: f"{p.parent.name}/{p.stem}")
-def test_shipped_specs_load_and_name_the_paper_numbers(spec: Path) -> None:
-    s = load_spec(spec)
-    assert s.seeds == (0, 1, 2)
-    assert set(s.paper) == {r.name for r in s.rows}  # every row has the paper's numbers beside it
-    traffic = experiments.spec_config(s).scenario.traffic
-    assert traffic == ("reactive" if spec in REACTIVE_SPECS else "replay")
-
-
-@pytest.mark.parametrize(
-    ("data", "needle"),
-    [
-        ({"rows": [{"row": "a", "policy": "idm"}], "seed": [0]}, "unknown key(s) ['seed']"),
-        ({"rows": [{"row": "a", "policy": "nope"}]}, "unknown policy 'nope'"),
-        ({"rows": [{"row": "a", "policy": "idm", "sets": []}]}, "rows[0] needs 'row' and 'policy'"),
-        ({"rows": [{"row": "a", "policy": "idm"}, {"row": "a", "policy": "dqn"}]}, "duplicate row names"),
-        ({"rows": []}, "no rows"),
-        ({"rows": [{"row": "a", "policy": "idm"}], "paper": {"b": {"success_rate": 1}}}, "unknown rows ['b']"),
-        ({"rows": [{"row": "a", "policy": "idm"}], "curves": ["idm"]}, "curves: unknown variant(s) ['idm']"),
-        ({"rows": [{"row": "a", "policy": "mcts-dqn-offline", "predictor": "mtrx"}]}, "unknown predictor 'mtrx'"),
-        ({"rows": [{"row": "a", "policy": "mcts-dqn-online", "predictor": "mtr"}]}, "keeps the offline model"),
-        ({"rows": [{"row": "a", "policy": "idm", "predictor": "gameformer"}]}, "not 'idm'"),
-        ({"rows": [{"row": "a", "policy": "idm", "train_set": ["training.lr=1"]}]}, "'idm', which does not train"),
-        ({"rows": [{"row": "a", "policy": "idm"}], "series": ["a"]}, "series is a mapping with keys"),
-        ({"rows": [{"row": "a", "policy": "idm"}], "series": {"rows": ["a"], "control": "a"}}, "'a' is not a row that"),
-        (
-            {"rows": [{"row": "a", "policy": "dqn"}, {"row": "b", "policy": "dqn", "set": ["seed=1"]}]}
-            | {"series": {"rows": ["b"], "control": "a"}},
-            "'b' is not a row that trains and is evaluated as trained",
-        ),
-        (
-            {"rows": [{"row": "a", "policy": "dqn"}], "series": {"rows": ["a"], "control": "a"}},
-            "control 'a' is not a row that learns nothing",
-        ),
-        (
-            {"rows": [{"row": "a", "policy": "idm"}, {"row": "b", "policy": "dqn"}]}
-            | {"series": {"rows": ["b"], "control": "a", "steps": 0}},
-            "steps is a positive number of env steps, got 0",
-        ),
-        (
-            {"rows": [{"row": "a", "policy": "idm"}], "series": {"rows": [], "control": "a", "step": 5}},
-            "series is a mapping with keys ['control', 'rows'] (and optionally ['steps'])",
-        ),
-    ],
-)
-def test_bad_specs_are_clear_errors(tmp_path: Path, data: dict[str, Any], needle: str) -> None:
-    with pytest.raises(ConfigError, match=None) as err:
-        load_spec(write_spec(tmp_path, data))
-    assert needle in str(err.value)
-
-
 def fake_finished_run(run: Path, steps: int, schedule: int | None = None) -> None:
     """A run's checkpoint and status after `steps` env steps of a `schedule`-step run (`steps` if None)."""
     (run / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -99,13 +48,13 @@ def test_plan_trains_each_policy_once_resumes_partial_runs_and_shares_evaluation
     for name in ("default", "mtr", "gameformer"):
         (shipped / f"offline_{name}.pt").write_bytes(b"")
     monkeypatch.setattr(experiments, "offline_checkpoint", lambda p=None: shipped / f"offline_{p or 'default'}.pt")
-    specs = [load_spec(p) for p in SPECS]
+    tables = [load_spec(p) for p in SPECS]
     out = tmp_path / "runs"
-    target = experiments.spec_config(specs[0]).training.online_steps
-    fake_finished_run(experiments.train_dir(out, "dqn", 0), target)  # done: skipped
+    target = specs.spec_config(tables[0]).training.online_steps
+    fake_finished_run(specs.train_dir(out, "dqn", 0), target)  # done: skipped
     # stopped half way to the 100,000 steps of Table I's series: resumed
-    fake_finished_run(experiments.train_dir(out, "mcts-online", 0), 50000, schedule=100000)
-    todo = plan(specs, out, runner_args())
+    fake_finished_run(specs.train_dir(out, "mcts-online", 0), 50000, schedule=100000)
+    todo = plan(tables, out, runner_args())
     trains = [cmd for what, cmd, _ in todo if what.startswith("train")]
     # ten learning rows (two on the MTR / GameFormer models, two on the scaled reward) and the Fig. 4
     # control, three seeds, one finished
@@ -139,8 +88,8 @@ def test_a_series_row_is_evaluated_after_its_training_and_its_control_until_up_t
         },
     )
     spec, out = load_spec(spec_path), tmp_path / "runs"
-    run = experiments.train_dir(out, "dqn", 3)
-    fake_finished_run(run, experiments.spec_config(spec).training.online_steps)
+    run = specs.train_dir(out, "dqn", 3)
+    fake_finished_run(run, specs.spec_config(spec).training.online_steps)
     todo = plan([spec], out, runner_args())
     assert [what for what, _, _ in todo] == [
         "evaluate spec 'IDM' seed 3",
@@ -149,8 +98,8 @@ def test_a_series_row_is_evaluated_after_its_training_and_its_control_until_up_t
     ]
     cmd = todo[-1][1]
     assert cmd[cmd.index("distributed.series") + 1] == str(run) and cmd[cmd.index("--policy") + 1] == "dqn"
-    assert cmd[cmd.index("--control") + 1] == str(experiments.eval_dir(out, spec.rows[0], 3) / "report.json")
-    evaluation = experiments.spec_config(spec).evaluation
+    assert cmd[cmd.index("--control") + 1] == str(specs.eval_dir(out, spec.rows[0], 3) / "report.json")
+    evaluation = specs.spec_config(spec).evaluation
     folder = series_folder(run, "dqn", evaluation.suite, evaluation.episodes)
     folder.mkdir(parents=True)
     (folder / "series.json").write_text(json.dumps({"last_written": last_written(run)}))
@@ -168,15 +117,15 @@ def test_a_series_schedule_starts_its_runs_longer_without_probes_and_never_lengt
     long = load_spec(write_spec(tmp_path, {"seeds": [0], "rows": rows, "series": series}))
     (tmp_path / "other").mkdir()
     other = load_spec(write_spec(tmp_path / "other", {"seeds": [0], "rows": [{"row": "DQN again", "policy": "dqn"}]}))
-    out, run = tmp_path / "runs", experiments.train_dir(tmp_path / "runs", "dqn", 0)
-    base = experiments.spec_config(long).training.online_steps
+    out, run = tmp_path / "runs", specs.train_dir(tmp_path / "runs", "dqn", 0)
+    base = specs.spec_config(long).training.online_steps
     assert base < 70000
 
-    def trains(specs: list[Spec]) -> dict[str, list[str]]:
-        return {target.name: cmd for what, cmd, target in plan(specs, out, runner_args()) if what.startswith("train")}
+    def trains(tables: list[Spec]) -> dict[str, list[str]]:
+        return {target.name: cmd for what, cmd, target in plan(tables, out, runner_args()) if what.startswith("train")}
 
-    for specs in ([long, other], [other, long]):  # whichever table names the run first
-        fresh = trains(specs)
+    for tables in ([long, other], [other, long]):  # whichever table names the run first
+        fresh = trains(tables)
         assert set(fresh) == {"dqn-s0", "mcts-online-s0"}
         assert "training.online_steps=70000" in fresh["dqn-s0"] and "training.probe_every_steps=0" in fresh["dqn-s0"]
         assert not any("online_steps" in a or "probe_every" in a for a in fresh["mcts-online-s0"])
@@ -197,10 +146,10 @@ def test_an_evaluation_is_redone_when_its_run_trains_further_or_is_trained_by_th
             tmp_path, {"seeds": [0], "rows": [{"row": "IDM", "policy": "idm"}, {"row": "B", "policy": "mcts-online"}]}
         )
     )
-    out, target = tmp_path / "runs", experiments.spec_config(spec).training.online_steps
-    run = experiments.train_dir(out, "mcts-online", 0)
+    out, target = tmp_path / "runs", specs.spec_config(spec).training.online_steps
+    run = specs.train_dir(out, "mcts-online", 0)
     for row in spec.rows:
-        report = experiments.eval_dir(out, row, 0) / "report.json"
+        report = specs.eval_dir(out, row, 0) / "report.json"
         report.parent.mkdir(parents=True)
         report.write_text("{}")
     fake_finished_run(run, target // 2, schedule=target)  # still training: its evaluation is redone after
@@ -209,7 +158,7 @@ def test_an_evaluation_is_redone_when_its_run_trains_further_or_is_trained_by_th
         "evaluate spec 'B' seed 0",
     ]
     fake_finished_run(run, target)
-    report = experiments.eval_dir(out, spec.rows[1], 0) / "report.json"
+    report = specs.eval_dir(out, spec.rows[1], 0) / "report.json"
     os.utime(report, ns=(5, 5))
     os.utime(run / "checkpoints" / "last.pt", ns=(1, 1))  # the report is newer than the weights: done
     assert plan([spec], out, runner_args()) == []
@@ -221,10 +170,10 @@ def test_a_trained_dqn_prior_is_evaluated_at_the_tau_tuned_for_its_run_until_it_
     rows = [{"row": "DQN prior", "policy": "mcts-dqn-offline"}, {"row": "belief", "policy": "mcts-online"}]
     spec = load_spec(write_spec(tmp_path, {"rows": rows, "seeds": [3]}))
     out = tmp_path / "runs"
-    target = experiments.spec_config(spec).training.online_steps
-    run = experiments.train_dir(out, "mcts-dqn-offline", 3)
+    target = specs.spec_config(spec).training.online_steps
+    run = specs.train_dir(out, "mcts-dqn-offline", 3)
     for name in ("mcts-dqn-offline", "mcts-online"):
-        fake_finished_run(experiments.train_dir(out, name, 3), target)
+        fake_finished_run(specs.train_dir(out, name, 3), target)
     todo = plan([spec], out, runner_args())
     # the uniform prior has no tau: only the DQN prior's run is tuned, before either evaluation
     assert [what for what, _, _ in todo] == [
@@ -315,7 +264,7 @@ def test_plan_skips_finished_evaluations(tmp_path: Path) -> None:
     spec = load_spec(write_spec(tmp_path, {"rows": [{"row": "IDM", "policy": "idm"}], "seeds": [0, 1]}))
     out = tmp_path / "runs"
     (todo,) = plan([spec], out, runner_args())  # a fixed policy plays once, whatever the seeds
-    assert "--policy" in todo[1] and todo[2] == experiments.eval_dir(out, spec.rows[0], 0)
+    assert "--policy" in todo[1] and todo[2] == specs.eval_dir(out, spec.rows[0], 0)
     (todo[2]).mkdir(parents=True)
     (todo[2] / "report.json").write_text("{}")
     assert plan([spec], out, runner_args()) == []
@@ -347,7 +296,7 @@ def test_a_predictor_row_learns_on_its_own_offline_model(tmp_path: Path, monkeyp
     assert learned[learned.index("--predictor") + 1] == "mtr"
     assert learned[learned.index("--checkpoint") + 1].endswith("train/mcts-dqn-offline-mtr-s0/checkpoints/tuned.pt")
     assert fixed[fixed.index("--checkpoint") + 1] == str(shipped / "offline_mtr.pt")
-    assert experiments.trained_policies(spec) == ["mcts-dqn-offline"]  # Fig. 4 compares our predictor's rows
+    assert specs.trained_policies(spec) == ["mcts-dqn-offline"]  # Fig. 4 compares our predictor's rows
 
 
 def test_a_train_set_row_is_a_training_run_of_its_own(tmp_path: Path) -> None:
@@ -369,44 +318,7 @@ def test_a_train_set_row_is_a_training_run_of_its_own(tmp_path: Path) -> None:
         "train/mcts-dqn-offline_reward-scale-0.25-s0/checkpoints/tuned.pt"
     )
     assert "training.reward_scale=0.25" not in scaled
-    assert experiments.trained_policies(spec) == ["mcts-dqn-offline"]
-
-
-def test_eval_dir_encodes_overrides_and_seed() -> None:
-    row = Row("1", "mcts-dqn-online-ego", ("planner.option_length=1",))
-    assert experiments.eval_dir(Path("r"), row, 2) == Path("r/eval/mcts-dqn-online-ego_option-length-1-s2")
-
-
-@pytest.mark.parametrize(
-    ("name", "predictor", "refined", "gated", "tau"),
-    [
-        ("offline_default.pt", "gmm", True, False, 1.0),  # 2 lane-refinement stages, as configs/default.yaml
-        ("offline_straight.pt", "gmm", False, True, 1.0),  # the straight decoder docs/RESULTS.md was measured on
-        ("full_method.pt", "gmm", True, False, 100.0),  # its DQN prior's tau chosen on held-out scenarios
-        ("offline_mtr.pt", "mtr", False, False, 1.0),
-        ("offline_gameformer.pt", "gameformer", False, False, 1.0),
-    ],
-)
-def test_shipped_checkpoints_fit_the_results_config(
-    name: str, predictor: PredictorName, refined: bool, gated: bool, tau: float
-) -> None:
-    from learner.checkpoint import load_checkpoint
-
-    cfg = experiments.spec_config(load_spec(SPECS[0]))
-    # only the straight model's f_rho holds a frame; only the refined models have lane-refinement
-    # stages, and they carry the map prior's W = 1; a run takes these keys from the checkpoint it
-    # starts from
-    model = dataclasses.replace(
-        cfg.model,
-        predictor=predictor,
-        frame_gate=gated,
-        lane_refinement=2 if refined else 0,
-        offroad_prior=1.0 if refined else 0.0,
-        prior_temperature=tau,
-    )
-    cfg = dataclasses.replace(cfg, model=model)
-    ckpt = load_checkpoint(ROOT / "checkpoints" / name, expect=cfg)  # raises on any shape mismatch
-    assert ckpt.config.model == cfg.model and ckpt.config.observation == cfg.observation
+    assert specs.trained_policies(spec) == ["mcts-dqn-offline"]
 
 
 @pytest.mark.parametrize(

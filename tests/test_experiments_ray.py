@@ -11,8 +11,9 @@ import yaml
 
 from common.config import Config
 from distributed import experiments, results
-from distributed.experiments import load_spec, plan
+from distributed.experiments import plan
 from distributed.recorded import total_hours
+from distributed.specs import load_spec
 from tests.conftest import ROOT
 from tests.test_experiments import runner_args
 

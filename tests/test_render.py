@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -86,17 +87,31 @@ def test_evaluate_render_draws_the_first_episodes(smoke_args: list[str], tmp_pat
     assert len(list((tmp_path / "r").glob("*.gif"))) == 1
 
 
-def test_figure5_has_a_row_per_model(smoke_cfg: Config, smoke_args: list[str], tmp_path: Path) -> None:
+def test_figure5_has_a_row_per_model_each_at_its_own_checkpoints_keys(
+    smoke_cfg: Config, smoke_args: list[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from learner.checkpoint import Checkpoint, save_checkpoint
     from learner.models.networks import Networks
 
-    ckpt = tmp_path / "m.pt"
-    save_checkpoint(ckpt, Checkpoint(smoke_cfg, Networks(smoke_cfg).state_dict()))
+    ckpt, tuned = tmp_path / "m.pt", tmp_path / "tuned.pt"
+    weights = Networks(smoke_cfg).state_dict()
+    save_checkpoint(ckpt, Checkpoint(smoke_cfg, weights))
+    at_10 = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, prior_temperature=10.0))
+    save_checkpoint(tuned, Checkpoint(at_10, weights))  # a checkpoint tuned_prior chose tau = 10 for
     _, scenario = smoke_env(smoke_cfg)
     png = tmp_path / "fig5.png"
-    models = ["--policy", "mcts-offline", str(ckpt), "--policy", "mcts-online", str(ckpt)]
+    built: list[float] = []
+    real = evaluate.build_policy
+
+    def recording(cfg: Config, *args: Any) -> Any:
+        built.append(cfg.model.prior_temperature)
+        return real(cfg, *args)
+
+    monkeypatch.setattr(evaluate, "build_policy", recording)
+    models = ["--policy", "mcts-offline", str(ckpt), "--policy", "mcts-dqn-online-ego", str(tuned)]
     argv = ["fig5", *smoke_args, *models, "--steps", "2", "4", "--out", str(png), "--scenario"]
     assert plots.main([*argv, str(scenario)]) == 0
     width, height = Image.open(png).size
     assert height > width / 2  # two rows of two panels
+    assert built == [smoke_cfg.model.prior_temperature, 10.0]  # each row plans at its own checkpoint's tau
     assert plots.main([*argv, "nowhere:1"]) == 2

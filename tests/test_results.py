@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from common.config import ConfigError
-from distributed import experiments, findings, results
-from distributed.experiments import load_spec
+from distributed import findings, results, specs
+from distributed.specs import load_spec
 from tests.test_experiments import REACTIVE_SPECS, ROOT, SPECS, write_spec
 
 
@@ -74,7 +74,7 @@ def test_the_belief_is_compared_with_its_offline_model_within_each_evaluation(tm
     runs = tmp_path / "runs"
     # seeds 0-2: the belief at 0.4, 0.5 and 0.6 of the offline model's consistency
     for seed, (belief, offline) in enumerate([(2.0, 5.0), (2.0, 4.0), (3.0, 5.0)]):
-        d = experiments.eval_dir(runs, spec.rows[0], seed)
+        d = specs.eval_dir(runs, spec.rows[0], seed)
         d.mkdir(parents=True)
         (d / "report.json").write_text(json.dumps(belief_report(seed, belief, offline)))
     docs = tmp_path / "docs"
@@ -109,7 +109,7 @@ def test_fill_markers_rewrites_only_its_blocks(tmp_path: Path) -> None:
 def test_collect_refuses_missing_evaluations_unless_told(tmp_path: Path) -> None:
     spec = load_spec(write_spec(tmp_path, {"rows": [{"row": "DQN", "policy": "dqn"}], "seeds": [0, 1]}))
     runs = tmp_path / "runs"
-    d = experiments.eval_dir(runs, spec.rows[0], 0)
+    d = specs.eval_dir(runs, spec.rows[0], 0)
     d.mkdir(parents=True)
     fields = {k: 0.5 for k in results.METRICS}
     (d / "report.json").write_text(json.dumps({**fields, "episodes": 3, "suite": "test", "scenarios": []}))
@@ -127,10 +127,10 @@ def test_the_committed_tables_and_findings_follow_from_the_committed_raw_reports
     worlds = [("reactive", REACTIVE_SPECS)]
     if (docs / "results" / "replay" / "raw").is_dir():
         worlds.append(("replay", SPECS))
-    for world, specs in worlds:
+    for world, world_specs in worlds:
         committed, out = docs / "results" / world, tmp_path / world
         prefix = "reactive/" if world == "reactive" else ""
-        args = [*map(str, specs), "--raw", str(committed / "raw"), "--out", str(out), "--doc", str(doc)]
+        args = [*map(str, world_specs), "--raw", str(committed / "raw"), "--out", str(out), "--doc", str(doc)]
         assert results.main([*args, "--blocks", prefix, "--no-plots"]) == 0
         for name in ("table1.json", "table2.json", "table3.json", "findings.json"):
             assert (out / name).read_bytes() == (committed / name).read_bytes(), f"{world}/{name}"
