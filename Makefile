@@ -29,7 +29,8 @@ run: $(STAMP)
 	$(PY) -m distributed.launch --config configs/default.yaml --set training.online_steps=$(RUN_STEPS) --set training.probe_every_steps=0 --num-actors 2 --num-cpus $(RUN_CPUS) --out $(RUN_DIR)
 	$(PY) -m distributed.evaluate --config configs/default.yaml --policy mcts-dqn-online-ego --checkpoint $(RUN_DIR)/checkpoints/last.pt --suite test --episodes 20 --num-actors 2 --out $(RUN_DIR)/eval
 
-# The shipped checkpoint of the full method (docs/RESULTS.md, seed 0), evaluated without training.
+# The shipped checkpoint of the full method (seed 0 of its 100,000-step runs, docs/MEASUREMENTS.md),
+# evaluated without training.
 eval: $(STAMP)
 	$(PY) -m distributed.evaluate --config configs/experiments/results.yaml --policy mcts-dqn-online-ego --checkpoint checkpoints/full_method.pt --suite test --episodes 50 --num-actors 2 --out runs/eval-full-method
 
