@@ -78,8 +78,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first", type=int, default=None, help="pair only the first N common scenarios")
     p.add_argument("--out", type=Path, default=None, help="write compare.json and compare.md here")
     args = p.parse_args(argv)
-    if args.first is not None and args.first < 1:
-        p.error("--first is at least 1")
     try:
         reports = [json.loads(path.read_text()) for path in (args.base, args.other)]
         c = paired(reports[0], reports[1], first=args.first)

@@ -123,8 +123,11 @@ def schedules(specs: list[Spec]) -> dict[str, int]:
     """Env steps per training run name where a spec's series sets them (the longest, where two do)."""
     out: dict[str, int] = {}
     for spec in specs:
-        for row in (r for r in spec.rows if r.name in spec.series and spec.series_steps):
-            out[row.run] = max(out.get(row.run, 0), int(spec.series_steps or 0))
+        steps = spec.series_steps
+        if steps is None:
+            continue
+        for row in (r for r in spec.rows if r.name in spec.series):
+            out[row.run] = max(out.get(row.run, 0), steps)
     return out
 
 

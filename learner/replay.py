@@ -118,15 +118,14 @@ def compact_lanes(
     distinct, inverse = np.unique(rows[filled], axis=0, return_inverse=True)
     index = np.full(t * n, -1, dtype=np.int32)
     index[filled] = inverse.reshape(-1)
-    points = np.ascontiguousarray(distinct[:, : w * 3].astype(np.uint32)).view(np.float32).reshape(-1, w, 3)
+    points = np.ascontiguousarray(distinct[:, : w * 3]).view(np.float32).reshape(-1, w, 3)
     return index.reshape(t, n), points, distinct[:, w * 3 :].astype(np.bool_)
 
 
 def episode_from_state(state: dict[str, Any]) -> EpisodeBuffer:
     if "lane_index" not in state and {"lanes", "lanes_valid"} <= set(state) and state["lanes"].ndim == 4:
         state = dict(state)
-        per_step = (np.asarray(state["lanes"]), np.asarray(state["lanes_valid"]))
-        state["lane_index"], state["lanes"], state["lanes_valid"] = compact_lanes(*per_step)
+        state["lane_index"], state["lanes"], state["lanes_valid"] = compact_lanes(state["lanes"], state["lanes_valid"])
     missing = {f.name for f in fields(EpisodeBuffer)} - set(state)
     if missing:
         why = "; ".join(f"{k}: {EPISODE_FIELDS_ADDED.get(k, 'a field this code needs')}" for k in sorted(missing))
